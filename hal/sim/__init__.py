@@ -1,0 +1,1 @@
+"""SAPIEN-simulated stand-ins for every HAL device (needs the ``sim`` extra)."""
