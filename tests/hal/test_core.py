@@ -1,0 +1,110 @@
+"""The HAL core: `import hal` is vendor-free, configs validate with field paths, registry errors are clear."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from hal import CameraIntrinsics, FingerCommand, GripperCommand, load_layout
+from hal.config import check_positive, config_from_dict
+from hal.errors import BackendUnavailableError, ConfigError
+from hal.geometry import as_pose, invert, look_at, make_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix, rot_z
+from hal.registry import BACKENDS, create, resolve
+
+
+def test_import_hal_imports_no_vendor_library() -> None:
+    code = "import sys, hal, hal.registry; bad=[m for m in ('pymodbus','can','sapien','torch','serial','smbus2','pyrealsense2','rtde_control','onnxruntime') if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Inner:
+    rate_hz: float = 10.0
+
+    def __post_init__(self) -> None:
+        check_positive("rate_hz", self.rate_hz)
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Outer:
+    port: str
+    timeout_s: float = 0.1
+    inner: _Inner = _Inner()
+
+
+def test_config_from_dict_names_the_field() -> None:
+    cfg = config_from_dict(_Outer, {"port": "/dev/ttyUSB0", "inner": {"rate_hz": 5}}, path="gripper")
+    assert cfg.inner.rate_hz == 5.0
+    with pytest.raises(ConfigError, match=r"gripper\.timout_s.*did you mean 'timeout_s'"):
+        config_from_dict(_Outer, {"port": "x", "timout_s": 1}, path="gripper")
+    with pytest.raises(ConfigError, match=r"gripper\.inner\.rate_hz"):
+        config_from_dict(_Outer, {"port": "x", "inner": {"rate_hz": -1}}, path="gripper")
+    with pytest.raises(ConfigError, match=r"gripper\.port.*required"):
+        config_from_dict(_Outer, {}, path="gripper")
+
+
+def test_unknown_backend_type_is_one_clear_error() -> None:
+    with pytest.raises(ConfigError, match=r"gripper\.type.*unknown backend 'robotik'.*robotiq"):
+        create("gripper", {"type": "robotik"})
+    with pytest.raises(ConfigError, match="type.*required"):
+        create("gripper", {})
+    with pytest.raises(ConfigError, match="unknown device category"):
+        resolve("laser", "x")
+
+
+def test_missing_backend_package_gives_install_hint(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(BACKENDS["camera"], "ghost", "vtgrasp_no_such_module.cam:Cam")
+    with pytest.raises(BackendUnavailableError, match="vtgrasp_no_such_module"):
+        resolve("camera", "ghost")
+
+
+def test_counts_outside_0_255_rejected() -> None:
+    for bad in (-1, 256, 3.5, True):
+        with pytest.raises(ConfigError, match="0..255"):
+            FingerCommand(position=bad)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="finger_b/finger_c"):
+        GripperCommand(fingers=FingerCommand(position=1), finger_b=FingerCommand(position=2))
+
+
+def test_nan_pose_rejected() -> None:
+    T = np.eye(4)
+    T[0, 3] = np.nan
+    with pytest.raises(ConfigError, match="NaN"):
+        as_pose(T, name="T_world_wrist")
+    with pytest.raises(ConfigError, match="4x4"):
+        as_pose(np.eye(3))
+    with pytest.raises(ConfigError, match="orthonormal"):
+        as_pose(np.diag([2.0, 1.0, 1.0, 1.0]))
+
+
+def test_pose_helpers_round_trip() -> None:
+    T = make_pose(rot_z(0.7), [0.1, -0.2, 0.3])
+    assert np.allclose(invert(T) @ T, np.eye(4))
+    q = matrix_to_quat_wxyz(T[:3, :3])
+    assert np.allclose(quat_wxyz_to_matrix(q), T[:3, :3])
+    cam = look_at([1.0, 0.0, 1.0], [0.0, 0.0, 0.0])
+    assert np.allclose(cam[:3, 2], np.array([-1.0, 0.0, -1.0]) / np.sqrt(2))  # z forward toward the target
+    as_pose(cam)
+
+
+def test_intrinsics_validation() -> None:
+    with pytest.raises(ConfigError, match="3x3"):
+        CameraIntrinsics(width=640, height=480, K=np.eye(4))
+    K = CameraIntrinsics.from_fov(640, 480, 1.0)
+    assert K.cx == 320 and K.cy == 240
+
+
+def test_default_layout() -> None:
+    layout = load_layout()
+    assert layout.n_taxels == 30
+    assert len({t.name for t in layout.taxels}) == 30
+    assert [t.index for t in layout.taxels] == list(range(30))
+    t = layout.taxels[layout.index_of(3, 2)]
+    assert t.i2c_select_address == (3 << 3) + 2 and t.phalanx == "distal" and t.finger == "B"
+    with pytest.raises(ConfigError, match="not found"):
+        load_layout("/nonexistent/layout.json")
