@@ -17,7 +17,8 @@ from hal.registry import BACKENDS, create, resolve
 
 
 def test_import_hal_imports_no_vendor_library() -> None:
-    code = "import sys, hal, hal.registry; bad=[m for m in ('pymodbus','can','sapien','torch','serial','smbus2','pyrealsense2','rtde_control','onnxruntime') if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)"
+    vendors = "('pymodbus', 'can', 'sapien', 'torch', 'serial', 'smbus2', 'pyrealsense2', 'rtde_control', 'onnxruntime')"
+    code = f"import sys, hal, hal.registry; bad=[m for m in {vendors} if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
 
