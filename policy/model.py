@@ -9,13 +9,18 @@ Architecture, and why:
 
 - **Per-channel normalisation inside the network** (``channel_mean`` / ``channel_std`` buffers, fitted on the training split): the
   encoder's own depth normalisation leaves channels on different scales (metres, kPa-free blobs, unit normals scaled by thickness);
-  putting the affine step in the graph means the ONNX file cannot be run with the wrong statistics.
+  putting the affine step in the graph means the ONNX file cannot be run with the wrong statistics. It is folded into the stem
+  convolution's weights (see ``forward``), so it costs nothing at inference (as separate Sub/Div nodes it was a third of the
+  batch-64 time).
 - **A small VGG-like stack of 3x3 convolutions with batch norm**, the shape of the Dex-Net 2.0 GQ-CNN the paper builds on
   ("augment the first and last layers") but about 50x narrower: a stride-2 stem of ``widths[0]`` filters, then one stage per further
   width (a stride-2 3x3 convolution, then a 3x3 convolution), and extra stride-2 stages of the last width until the map is at most
-  ``max_final_px`` on each side. With the defaults a 64x64 input costs about 8 MMAC per grasp, so thousands of grasps train in
-  minutes on a 2-core CPU, and a batch of 64 scores in a few milliseconds with onnxruntime. Batch norm folds into the convolutions
-  at export, so it is free at inference.
+  ``max_final_px`` on each side. Inputs of 96 pixels and more per side (the encoder's 120x160 default) get a 5x5 stem at
+  stride 4 instead of 3x3 at stride 2, so no full-resolution feature map is ever stored and every later layer costs a quarter
+  (blobs are several pixels wide after the encoder's blur, so nothing is lost). Cost with the defaults: about 8 MMAC per grasp
+  at 64x64 and about 11 MMAC at 5x120x160 (:func:`macs_per_sample`), so thousands of grasps train in
+  minutes on a 2-core CPU and a batch of 64 scores in a few milliseconds with onnxruntime. Batch norm folds into the
+  convolutions at export, so it is free at inference.
 - **Flatten, not global pooling**, before the fully-connected layer: where a contact sits relative to the depth edges (left jaw vs
   right jaw, on the rim vs on the handle) is the information the tactile channels add, and global pooling would discard it.
 - **Two heads on one trunk**: grasp success is trained on every attempt; task success only on attempts that carry a task label
@@ -38,6 +43,7 @@ from hal.errors import ConfigError
 GRASP_OUTPUT = "grasp_success"
 TASK_OUTPUT = "task_success"
 INPUT_NAME = "x"
+STRIDE4_MIN_PX = 96
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -50,6 +56,10 @@ class ModelConfig:
     task_head: bool = False  # add the task-success head (only meaningful with an encoder task channel)
     widths: tuple[int, ...] = (16, 32, 64)  # filters of the stem, then of each stride-2 stage
     max_final_px: int = 8  # extra stride-2 stages are added until the feature map is at most this on each side
+    # stride of the stem convolution (3x3 at stride 2, 5x5 at stride 4); None = automatic: 4 when the smaller input side is
+    # at least STRIDE4_MIN_PX (the encoder's 120x160 default: a quarter of the cost of every later layer), else 2 (small crops
+    # such as Dex-Net's 32x32 keep their detail)
+    stem_stride: int | None = None
     hidden: int = 64  # units of the fully-connected layer shared by the heads
     dropout: float = 0.2  # dropout before the heads; training only
     channel_names: tuple[str, ...] = field(default_factory=tuple)  # the encoder's channel names, for metadata and errors
@@ -65,6 +75,10 @@ class ModelConfig:
         if not self.widths or any(isinstance(w, bool) or not isinstance(w, int) or w <= 0 for w in self.widths):
             raise ConfigError("widths", f"must be a non-empty tuple of positive integers, got {self.widths!r}")
         check_range("dropout", self.dropout, 0.0, 0.9)
+        if self.stem_stride is None:
+            object.__setattr__(self, "stem_stride", 4 if min(self.height_px, self.width_px) >= STRIDE4_MIN_PX else 2)
+        elif self.stem_stride not in (2, 4) or isinstance(self.stem_stride, bool):
+            raise ConfigError("stem_stride", f"must be 2, 4 or null (automatic), got {self.stem_stride!r}")
         if self.channel_names and len(self.channel_names) != self.in_channels:
             raise ConfigError(
                 "channel_names", f"has {len(self.channel_names)} names for {self.in_channels} input channels: {self.channel_names}"
@@ -82,6 +96,7 @@ class ModelConfig:
             "task_head": self.task_head,
             "widths": list(self.widths),
             "max_final_px": self.max_final_px,
+            "stem_stride": self.stem_stride,
             "hidden": self.hidden,
             "dropout": self.dropout,
             "channel_names": list(self.channel_names),
@@ -119,8 +134,9 @@ class GraspCNN(nn.Module):
         c, h, w = config.input_shape
         self.register_buffer("channel_mean", torch.zeros(c))
         self.register_buffer("channel_std", torch.ones(c))
-        layers: list[nn.Module] = _conv_bn_relu(c, config.widths[0], stride=2)
-        h, w = _out_px(h, 2), _out_px(w, 2)
+        stride = int(config.stem_stride or 2)
+        layers: list[nn.Module] = _conv_bn_relu(c, config.widths[0], stride=stride, kernel=3 if stride == 2 else 5)
+        h, w = _out_px(h, stride), _out_px(w, stride)
         prev = config.widths[0]
         for width in config.widths[1:]:
             layers += _conv_bn_relu(prev, width, stride=2) + _conv_bn_relu(width, width, stride=1)
@@ -158,9 +174,15 @@ class GraspCNN(nn.Module):
         return {"channel_mean": self.channel_mean.tolist(), "channel_std": self.channel_std.tolist()}
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        mean = self.channel_mean.view(1, -1, 1, 1)
-        std = self.channel_std.view(1, -1, 1, 1)
-        z = self.trunk(self.features((x - mean) / std))
+        # The normalisation is folded into the stem convolution: conv(W / std, x) - sum(W * mean / std) equals
+        # conv(W, (x - mean) / std) with the zero padding taken in raw input units. Same maths in training and in the
+        # exported graph (constant folding turns it into one Conv), and it saves two full passes over the input batch.
+        stem = self.features[0]
+        assert isinstance(stem, nn.Conv2d)
+        weight = stem.weight / self.channel_std.view(1, -1, 1, 1)
+        bias = -(weight * self.channel_mean.view(1, -1, 1, 1)).sum(dim=(1, 2, 3))
+        y = nn.functional.conv2d(x, weight, bias, stride=stem.stride, padding=stem.padding)
+        z = self.trunk(self.features[1:](y))
         grasp = self.grasp_head(z).squeeze(1)
         task = self.task_head(z).squeeze(1) if self.task_head is not None else None
         return grasp, task

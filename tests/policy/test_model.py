@@ -31,11 +31,20 @@ def test_task_head_present_only_when_asked() -> None:
 def test_normalisation_is_applied_inside_the_network() -> None:
     torch.manual_seed(0)
     model = GraspCNN(ModelConfig(in_channels=2, height_px=16, width_px=16)).eval()
-    x = torch.randn(4, 2, 16, 16)
-    ref, _ = model(x)
-    model.set_normalisation([10.0, -3.0], [2.0, 0.5])
-    shifted, _ = model(x * torch.tensor([2.0, 0.5]).view(1, 2, 1, 1) + torch.tensor([10.0, -3.0]).view(1, 2, 1, 1))
-    assert torch.allclose(ref, shifted, atol=1e-5)
+    mean, std = torch.tensor([10.0, -3.0]), torch.tensor([2.0, 0.5])
+    model.set_normalisation(mean.tolist(), std.tolist())
+    x = torch.randn(4, 2, 16, 16) * std.view(1, 2, 1, 1) + mean.view(1, 2, 1, 1)
+    got, _ = model(x)
+    # reference: zero-pad in raw units, normalise, then the unchanged network without the stem's own padding
+    stem = model.features[0]
+    p = stem.padding[0]
+    xn = (torch.nn.functional.pad(x, (p, p, p, p)) - mean.view(1, 2, 1, 1)) / std.view(1, 2, 1, 1)
+    y = torch.nn.functional.conv2d(xn, stem.weight, None, stride=stem.stride)
+    ref = model.grasp_head(model.trunk(model.features[1:](y))).squeeze(1)
+    assert torch.allclose(got, ref, atol=1e-4)
+    # and it matters: the same weights without the normalisation give different scores
+    model.set_normalisation([0.0, 0.0], [1.0, 1.0])
+    assert not torch.allclose(model(x)[0], got, atol=1e-3)
     # a channel that never varies gets std 1 instead of a division by zero
     model.set_normalisation([0.0, 0.0], [0.0, float("nan")])
     assert model.normalisation()["channel_std"] == [1.0, 1.0]
