@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from policy.dataset import codec, rows, schema
-from policy.dataset.errors import DatasetError
+from policy.dataset.errors import DatasetError, SchemaVersionError
 from policy.dataset.migrate import open_current
 from policy.dataset.records import Labels
 from policy.dataset.store import iter_verified_rows
@@ -62,7 +62,7 @@ def check_dataset(path: str | Path, *, quick: bool = False, lock_timeout_s: floa
     try:
         conn, version = open_current(path, read_only=True, timeout_s=lock_timeout_s, migrate=False)
     except DatasetError as exc:
-        report.add("database", None, "schema" if "schema version" in str(exc) else "open", str(exc))
+        report.add("database", None, "schema" if isinstance(exc, SchemaVersionError) else "open", str(exc))
         return report
     report.schema_version = version
     try:
@@ -110,7 +110,7 @@ def _check(conn: sqlite3.Connection, report: CheckReport, *, quick: bool) -> Non
             if table is schema.OBSERVATIONS:
                 row = {k: row[k] for k in ("uid", "scene_id")}  # keep no image in memory
             good[table.name][int(rid)] = row
-    _references(good, report)
+    _references(conn, good, report)
 
 
 def _decode(table: schema.Table, rid: int, row: dict[str, Any]) -> None:
@@ -129,7 +129,7 @@ def _decode(table: schema.Table, rid: int, row: dict[str, Any]) -> None:
             raise ValueError("config text does not hash to its id")
 
 
-def _references(good: dict[str, dict[int, dict[str, Any]]], report: CheckReport) -> None:
+def _references(conn: sqlite3.Connection, good: dict[str, dict[int, dict[str, Any]]], report: CheckReport) -> None:
     obs = good["observations"]
     atts = good["attempts"]
     configs = {r["config_hash"] for r in good["encoder_configs"].values()}
@@ -159,6 +159,11 @@ def _references(good: dict[str, dict[int, dict[str, Any]]], report: CheckReport)
             report.add("attempts", aid, "reference", "has no label row")
     obs_per_scene = Counter(o["scene_id"] for o in obs.values())
     att_per_scene = Counter(a["scene_id"] for a in atts.values())
+    try:  # count damaged rows too (as SQLite reads their scene id): they are reported already, not as missing
+        obs_per_scene = Counter(dict(conn.execute("SELECT scene_id, COUNT(*) FROM observations GROUP BY scene_id").fetchall()))
+        att_per_scene = Counter(dict(conn.execute("SELECT scene_id, COUNT(*) FROM attempts GROUP BY scene_id").fetchall()))
+    except sqlite3.DatabaseError:
+        pass  # unreadable pages are reported by integrity_check; the intact rows' counts stand
     for sid, s in good["scenes"].items():
         if s["status"] != "complete":
             continue

@@ -43,7 +43,9 @@ class BlobError(ValueError):
 def encode_array(arr: NDArray[Any], *, level: int = 3, codec: Codec | None = None) -> bytes:
     """Encode ``arr`` losslessly. The codec is picked from the dtype unless given: bool -> BITS, multi-byte -> ZLIB_SHUFFLE,
     single-byte -> ZLIB; ``level`` 0 stores RAW."""
-    a = np.ascontiguousarray(arr)
+    a = np.asarray(arr)
+    if not a.flags.c_contiguous:
+        a = a.copy(order="C")  # not ascontiguousarray: it turns 0-d arrays into 1-d
     if a.dtype.byteorder == ">" or (a.dtype.byteorder == "=" and not _little()):
         a = a.astype(a.dtype.newbyteorder("<"))
     if codec is None:

@@ -42,6 +42,7 @@ def observation(
     rgb: bool = True,
     heatmaps: bool = True,
     seed: int | None = None,
+    source: str = "sim",
 ) -> Observation:
     K = CameraIntrinsics.from_fov(width, height, np.deg2rad(58.0))
     T_world_camera = look_at([0.0, -0.6, 0.9], [0.0, 0.0, 0.0])
@@ -70,7 +71,7 @@ def observation(
         )
         for i in range(int(rng.integers(1, 4)))
     )
-    return Observation(frame=frame, scene_id=scene_id, source="sim", heatmaps=maps, objects=objects, seed=seed, meta={"table_z_m": 0.0})
+    return Observation(frame=frame, scene_id=scene_id, source=source, heatmaps=maps, objects=objects, seed=seed, meta={"table_z_m": 0.0})
 
 
 def _status(rng: np.random.Generator, *, closed: bool, requested: int, t: float) -> GripperStatus:
