@@ -31,6 +31,7 @@ with DatasetWriter(path, WriterConfig(durable=(mode == "attempts"), compression_
             sid = f"s{s:05d}"
             if sid in done:
                 continue
+            print("begin", sid, flush=True)
             with w.scene(sid, seed=s):
                 oid = w.add_observation(synthetic.observation(rng, scene_id=sid, height=96, width=128))
                 for _ in range(3):
@@ -39,13 +40,17 @@ with DatasetWriter(path, WriterConfig(durable=(mode == "attempts"), compression_
     else:  # the robot daemon: every attempt is its own commit
         oid = w.add_observation(synthetic.observation(rng, scene_id=f"real-{seed}", source="real", height=96, width=128))
         for _ in range(100000):
+            print("begin", flush=True)
             aid = w.add_attempt(synthetic.attempt(rng, oid))
             print("done", aid, flush=True)
 """
 
 
-def _kill_after(args: list[str], *, lines: int, rng: np.random.Generator) -> list[str]:
-    """Start the writer, wait for ``lines`` committed records, then SIGKILL it after a random extra delay."""
+def _kill_after(args: list[str], *, lines: int, rng: np.random.Generator) -> tuple[list[str], bool]:
+    """Start the writer, wait for ``lines`` committed records, then SIGKILL it after a random extra delay.
+
+    Returns the records it reported committed, and whether it was killed inside a record (after "begin", before "done").
+    """
     proc = subprocess.Popen(
         [sys.executable, "-c", WRITER, *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONPATH": str(REPO)},
@@ -58,7 +63,8 @@ def _kill_after(args: list[str], *, lines: int, rng: np.random.Generator) -> lis
             line = proc.stdout.readline()
             if not line:
                 raise AssertionError(f"writer exited early: {proc.stderr.read() if proc.stderr else ''}")
-            done.append(line.split()[1])
+            if line.startswith("done"):
+                done.append(line.split()[1])
             assert time.monotonic() < deadline, "writer too slow"
         time.sleep(float(rng.uniform(0.0, 0.03)))  # land anywhere inside the next record
     finally:
@@ -66,33 +72,39 @@ def _kill_after(args: list[str], *, lines: int, rng: np.random.Generator) -> lis
         proc.wait(timeout=10)
     assert proc.returncode == -signal.SIGKILL
     # lines printed after the ones we counted were committed too
-    rest = proc.stdout.read()
-    done.extend(line.split()[1] for line in rest.splitlines() if line.startswith("done"))
-    return done
+    rest = proc.stdout.read().splitlines()
+    done.extend(line.split()[1] for line in rest if line.startswith("done"))
+    inside = bool(rest) and rest[-1].startswith("begin")
+    return done, inside
 
 
 def test_sigkill_during_scene_collection_then_resume(tmp_path: Path) -> None:
     rng = np.random.default_rng(1)
-    printed: list[str] = []
+    before: set[str] = set()
+    inside = []
     for round_ in range(3):
-        printed += _kill_after([str(tmp_path), "scenes", str(round_)], lines=int(rng.integers(2, 6)), rng=rng)
+        printed, mid_record = _kill_after([str(tmp_path), "scenes", str(round_)], lines=int(rng.integers(2, 6)), rng=rng)
+        inside.append(mid_record)
         report = check_dataset(tmp_path)
         assert report.ok, report.problems
         with DatasetReader(tmp_path) as r:
             complete = sorted(r.scene_ids())
-            assert set(printed) <= set(complete)
-            assert len(complete) - len(set(printed)) <= 1  # only the scene in flight may have committed unprinted
+            new = set(complete) - before
+            assert set(printed) <= new
+            assert len(new - set(printed)) <= 1  # only the scene in flight may have committed without being reported
             assert complete == [f"s{s:05d}" for s in range(len(complete))]  # resume: no gap, no duplicate
             info = r.info()
             assert info.observations == len(complete) and info.attempts == 3 * len(complete)  # nothing partial
             assert r.skipped == []
+        before = set(complete)
+    assert any(inside)  # at least one kill landed inside a scene's transaction
 
 
 def test_sigkill_of_the_daemon_loses_at_most_the_attempt_in_flight(tmp_path: Path) -> None:
     rng = np.random.default_rng(2)
     for round_ in range(2):
         target = tmp_path / f"d{round_}"
-        printed = _kill_after([str(target), "attempts", str(round_)], lines=int(rng.integers(3, 9)), rng=rng)
+        printed, _ = _kill_after([str(target), "attempts", str(round_)], lines=int(rng.integers(3, 9)), rng=rng)
         report = check_dataset(target)
         assert report.ok, report.problems
         with DatasetReader(target) as r:
