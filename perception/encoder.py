@@ -27,7 +27,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -37,7 +36,7 @@ from hal.types import DepthFrame
 from perception.crop import View, crop_view, full_view, resample, resample_depth
 from perception.errors import PerceptionInputError
 from perception.inpaint import fill_holes
-from perception.projection import check_intrinsics, check_points, project_points
+from perception.projection import check_depth_frame, check_points, project_points
 from perception.representations import (
     NEEDS_CAMERA_DEPTH,
     REPRESENTATIONS,
@@ -50,8 +49,6 @@ from perception.tactile_map import BlobKernel, TactileMap, kernel_for_depth, ren
 log = logging.getLogger(__name__)
 
 ENCODER_CONFIG_VERSION = 1
-MIN_DEPTH_M = 1e-4  # depths outside [MIN_DEPTH_M, MAX_DEPTH_M] are treated as invalid pixels
-MAX_DEPTH_M = 1e4
 VIEWS = ("full", "crop")
 DEPTH_NORMALIZATIONS = ("none", "range", "median")
 
@@ -391,30 +388,7 @@ class VisuotactileEncoder:
     # ---------------------------------------------------------------- validation
 
     def _check_depth(self, frame: DepthFrame) -> tuple[NDArray[np.float32], NDArray[np.bool_], int]:
-        if not isinstance(frame, DepthFrame):
-            raise PerceptionInputError("depth", f"must be a hal.types.DepthFrame, got {type(frame).__name__}")
-        check_intrinsics(frame.intrinsics)
-        d = frame.depth_m
-        shape = (frame.intrinsics.height, frame.intrinsics.width)
-        if not isinstance(d, np.ndarray) or d.dtype != np.float32 or d.shape != shape:
-            raise PerceptionInputError(
-                "depth_m", f"must be float32 with shape {shape} (the intrinsics' size), got "
-                f"{getattr(d, 'dtype', type(d).__name__)} {getattr(d, 'shape', '')}",
-            )
-        v = frame.valid
-        if not isinstance(v, np.ndarray) or v.dtype != np.bool_ or v.shape != shape:
-            got = f"{getattr(v, 'dtype', type(v).__name__)} {getattr(v, 'shape', '')}"
-            raise PerceptionInputError("valid", f"must be bool with shape {shape}, got {got}")
-        # valid pixels must also hold a finite positive depth (the comparisons are False for NaN)
-        valid = (d > MIN_DEPTH_M) & (d < MAX_DEPTH_M) & v
-        n_valid = int(cv2.countNonZero(valid.view(np.uint8)))
-        if n_valid == 0:
-            raise PerceptionInputError("depth_m", "has no valid pixel (all invalid)", hint="check the camera's range and exposure")
-        if n_valid < self.config.min_valid_fraction * d.size:
-            raise PerceptionInputError(
-                "depth_m", f"only {n_valid} of {d.size} pixels are valid (min_valid_fraction = {self.config.min_valid_fraction})"
-            )
-        return d, valid, d.size - n_valid
+        return check_depth_frame(frame, min_valid_fraction=self.config.min_valid_fraction)
 
     @staticmethod
     def _check_taxels(

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hal.errors import ConfigError
-from hal.types import CameraIntrinsics
+from hal.types import CameraIntrinsics, DepthFrame
 from perception.errors import PerceptionInputError
 
 SUPPORTED_DIST_LENGTHS = (0, 4, 5, 8, 12)
@@ -143,3 +143,34 @@ def backproject(depth_m: NDArray[np.floating], intrinsics: CameraIntrinsics, *, 
     y = (vs[:, None] - K[1, 2]) / K[1, 1] * z
     x = (us[None, :] - K[0, 2] - K[0, 1] * (vs[:, None] - K[1, 2]) / K[1, 1]) / K[0, 0] * z
     return np.stack([x, y, z], axis=-1)
+
+
+MIN_DEPTH_M = 1e-4  # depths outside (MIN_DEPTH_M, MAX_DEPTH_M) count as invalid pixels whatever ``valid`` says
+MAX_DEPTH_M = 1e4
+
+
+def check_depth_frame(frame: DepthFrame, *, min_valid_fraction: float = 0.0) -> tuple[NDArray[np.float32], NDArray[np.bool_], int]:
+    """Validate a depth frame; returns (depth_m, effective valid mask, number of invalid pixels).
+
+    Raises PerceptionInputError for a wrong type, shape or dtype, and for a frame with no valid pixel (or fewer than
+    ``min_valid_fraction``); ConfigError for a K that is not 3x3 or a distortion of unsupported length.
+    """
+    if not isinstance(frame, DepthFrame):
+        raise PerceptionInputError("depth", f"must be a hal.types.DepthFrame, got {type(frame).__name__}")
+    check_intrinsics(frame.intrinsics)
+    d = frame.depth_m
+    shape = (frame.intrinsics.height, frame.intrinsics.width)
+    if not isinstance(d, np.ndarray) or d.dtype != np.float32 or d.shape != shape:
+        got = f"{getattr(d, 'dtype', type(d).__name__)} {getattr(d, 'shape', '')}"
+        raise PerceptionInputError("depth_m", f"must be float32 with shape {shape} (the intrinsics' size), got {got}")
+    v = frame.valid
+    if not isinstance(v, np.ndarray) or v.dtype != np.bool_ or v.shape != shape:
+        got = f"{getattr(v, 'dtype', type(v).__name__)} {getattr(v, 'shape', '')}"
+        raise PerceptionInputError("valid", f"must be bool with shape {shape}, got {got}")
+    valid = (d > MIN_DEPTH_M) & (d < MAX_DEPTH_M) & v  # the comparisons are False for NaN
+    n_valid = int(np.count_nonzero(valid))
+    if n_valid == 0:
+        raise PerceptionInputError("depth_m", "has no valid pixel (all invalid)", hint="check the camera's range and exposure")
+    if n_valid < min_valid_fraction * d.size:
+        raise PerceptionInputError("depth_m", f"only {n_valid} of {d.size} pixels are valid (min_valid_fraction = {min_valid_fraction})")
+    return d, valid, d.size - n_valid
