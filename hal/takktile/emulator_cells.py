@@ -78,6 +78,11 @@ class CellBank:
         with self._lock:
             self._press[self.index(cell)] = float(kpa)
 
+    def press_all(self, kpa: Sequence[float] | NDArray[np.float64]) -> None:
+        """Set the contact pressure of every cell at once (layout order, kPa above ambient)."""
+        with self._lock:
+            self._press = np.broadcast_to(np.asarray(kpa, dtype=np.float64), self._press.shape).copy()
+
     def release(self, cell: int | str | None = None) -> None:
         with self._lock:
             if cell is None:

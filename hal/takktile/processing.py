@@ -255,7 +255,8 @@ class TaxelProcessor:
             seq=int(seq), timestamp_s=float(timestamp_s), layout_id=self.layout.layout_id,
             padc=np.where(pr, pa, 0).astype(np.uint16), tadc=np.where(pr, ta, 0).astype(np.uint16),
             pressure_kpa=pressure.astype(np.float32), delta_kpa=delta.astype(np.float32),
-            temperature_c=temp.astype(np.float32), contact=contact, valid=valid, dropped_before=int(dropped_before),
+            temperature_c=temp.astype(np.float32), contact=contact.copy(), valid=valid.copy(),
+            dropped_before=int(dropped_before),
         )
 
     def _process_vectorised(
