@@ -448,9 +448,9 @@ def load_samples(directory: Path, *, spec: CharucoBoardSpec | None = None
             raise CalibrationError(f"cannot read image {directory / entry['image']}")
         if img.ndim == 3:
             img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-        img = np.asarray(img, dtype=np.uint8)
+        pixels: NDArray[np.uint8] = np.asarray(img, dtype=np.uint8)
         T = as_pose(np.asarray(entry["T_base_wrist"]), name=f"{entry['image']}: T_base_wrist")
-        samples.append(CalibrationSample(T_base_wrist=T, image=img, detection=detect_board(img, board, intrinsics)))
+        samples.append(CalibrationSample(T_base_wrist=T, image=pixels, detection=detect_board(pixels, board, intrinsics)))
     return samples, intrinsics, board
 
 
