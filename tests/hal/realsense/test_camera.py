@@ -194,3 +194,25 @@ def test_missing_package_is_backend_unavailable_with_the_install_hint() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                          cwd=Path(__file__).resolve().parents[3])
     assert "vtgrasp[realsense]" in out.stdout, out.stdout + out.stderr
+
+
+def test_frames_pass_through_the_encoder_unchanged(recordings: dict[str, Path]) -> None:
+    from hal.types import DepthFrame
+    from perception.encoder import EncoderConfig, VisuotactileEncoder
+
+    cfg = RealSenseConfig(playback_path=str(recordings["basic"]), repeat_playback=True, align_to_color=False)
+    with RealSenseCamera(cfg) as cam:
+        frame = cam.capture(timeout_s=3.0)
+    h, w = frame.depth_m.shape
+    # identity encoding: full view at the frame's own size, metres, no inpainting: the depth channel is the frame itself
+    enc = VisuotactileEncoder(EncoderConfig(representation="none", output_height_px=h, output_width_px=w,
+                                            depth_normalization="none", inpaint=False))
+    no_taxels = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, bool))
+    out = enc.encode(frame, *no_taxels)
+    assert out.shape == (1, h, w) and out.dtype == np.float32
+    assert np.array_equal(out[0][frame.valid], frame.depth_m[frame.valid])
+    # and the camera's frame encodes exactly like a hand-built DepthFrame with the same arrays: nothing backend-specific
+    plain = DepthFrame(depth_m=frame.depth_m.copy(), valid=frame.valid.copy(), timestamp_s=0.0, seq=0,
+                       intrinsics=frame.intrinsics, T_world_camera=np.eye(4))
+    default = VisuotactileEncoder(EncoderConfig(representation="none", output_height_px=24, output_width_px=32))
+    assert np.array_equal(default.encode(frame, *no_taxels), default.encode(plain, *no_taxels))
