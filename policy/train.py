@@ -40,6 +40,7 @@ from torch import nn
 
 from hal.config import check_positive, check_range, config_from_dict
 from hal.errors import ConfigError, HalError
+from policy.inputs import Split, TrainingData, split_by_group
 from policy.metrics import classification_metrics, evaluate_predictions, json_safe
 from policy.model import GraspCNN, ModelConfig
 
@@ -101,134 +102,6 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> TrainConfig:
         return config_from_dict(cls, d, path="train")
-
-
-@dataclass(kw_only=True, eq=False)
-class TrainingData:
-    """Arrays for training and evaluation. ``task_y`` is NaN where a sample has no task label; ``tasks`` holds the task
-    name of each sample ("" for none)."""
-
-    X: NDArray[np.float32]
-    y: NDArray[np.int64]
-    groups: NDArray[Any]
-    tasks: NDArray[Any] | None = None
-    task_y: NDArray[np.float64] | None = None
-    channel_names: tuple[str, ...] = ()
-    encoder_config: Mapping[str, Any] | None = None
-    source: Mapping[str, Any] = field(default_factory=dict)  # where the data came from (dataset path, id, counts), for metadata
-
-    def __post_init__(self) -> None:
-        self.X = np.asarray(self.X)
-        if self.X.ndim != 4:
-            raise ValueError(f"X must be (N, C, H, W), got shape {self.X.shape}")
-        if self.X.dtype != np.float32:
-            raise ValueError(f"X must be float32, got {self.X.dtype}")
-        n = self.X.shape[0]
-        y = np.asarray(self.y).reshape(-1)
-        if y.shape != (n,) or (n and not np.all((y == 0) | (y == 1))):
-            raise ValueError(f"y must be {n} labels in {{0, 1}}, got shape {y.shape}")
-        self.y = y.astype(np.int64)
-        self.groups = np.asarray(self.groups).reshape(-1)
-        if self.groups.shape != (n,):
-            raise ValueError(f"groups must have one id per sample ({n}), got {self.groups.shape}")
-        if self.tasks is not None:
-            self.tasks = np.asarray(["" if t is None else str(t) for t in self.tasks])
-            if self.tasks.shape != (n,):
-                raise ValueError(f"tasks must have one name per sample ({n}), got {self.tasks.shape}")
-        if self.task_y is not None:
-            self.task_y = np.asarray(self.task_y, dtype=np.float64).reshape(-1)
-            if self.task_y.shape != (n,):
-                raise ValueError(f"task_y must have one label per sample ({n}), got {self.task_y.shape}")
-            lab = self.task_y[np.isfinite(self.task_y)]
-            if not np.all((lab == 0) | (lab == 1)):
-                raise ValueError("task_y must be 0, 1 or NaN (no label)")
-        if self.channel_names and len(self.channel_names) != self.X.shape[1]:
-            raise ValueError(f"{len(self.channel_names)} channel names for {self.X.shape[1]} channels")
-        if n and not np.all(np.isfinite(self.X)):
-            raise ValueError("X holds NaN or inf values")
-
-    def __len__(self) -> int:
-        return int(self.X.shape[0])
-
-    @property
-    def has_task_labels(self) -> bool:
-        return self.task_y is not None and bool(np.any(np.isfinite(self.task_y)))
-
-    def subset(self, idx: NDArray[np.int64]) -> TrainingData:
-        return TrainingData(
-            X=self.X[idx], y=self.y[idx], groups=self.groups[idx],
-            tasks=None if self.tasks is None else self.tasks[idx],
-            task_y=None if self.task_y is None else self.task_y[idx],
-            channel_names=self.channel_names, encoder_config=self.encoder_config, source=self.source,
-        )
-
-
-@dataclass(frozen=True)
-class Split:
-    train: NDArray[np.int64]
-    val: NDArray[np.int64]
-    test: NDArray[np.int64]
-    train_groups: tuple[str, ...]
-    val_groups: tuple[str, ...]
-    test_groups: tuple[str, ...]
-
-    def summary(self, y: NDArray[np.int64]) -> dict[str, Any]:
-        def part(idx: NDArray[np.int64], groups: tuple[str, ...]) -> dict[str, Any]:
-            return {"n": int(idx.size), "positives": int(y[idx].sum()), "groups": len(groups)}
-
-        return {
-            "rule": "by group: no group (object or family id) in more than one split",
-            "train": part(self.train, self.train_groups),
-            "val": part(self.val, self.val_groups),
-            "test": {**part(self.test, self.test_groups), "group_ids": list(self.test_groups)[:200]},
-        }
-
-
-def split_by_group(
-    groups: Sequence[Any] | NDArray[Any],
-    *,
-    val_fraction: float,
-    test_fraction: float,
-    seed: int,
-    test_groups: Sequence[Any] | None = None,
-) -> Split:
-    """Split sample indices so that each group id is in exactly one of train / val / test.
-
-    Groups are shuffled with ``seed`` and assigned to test until at least ``test_fraction`` of the samples are there (unless
-    ``test_groups`` names them explicitly, e.g. held-out object families), then to validation for ``val_fraction``, the rest
-    to training. Needs at least 2 groups (3 with a test split); each split gets at least one group.
-    """
-    g = np.asarray([str(x) for x in np.asarray(groups).reshape(-1)])
-    n = g.size
-    unique = sorted(set(g.tolist()))
-    need = 3 if (test_fraction > 0 or test_groups) else 2
-    if len(unique) < need:
-        raise ConfigError("groups", f"a split by object needs at least {need} distinct groups, got {len(unique)}",
-                          hint="collect grasps on more objects")
-    rng = np.random.default_rng(seed)
-    order = [unique[i] for i in rng.permutation(len(unique))]
-    counts = {u: int(c) for u, c in zip(*np.unique(g, return_counts=True), strict=True)}
-    test: list[str] = []
-    if test_groups is not None:
-        test = sorted({str(t) for t in test_groups})
-        missing = [t for t in test if t not in counts]
-        if missing:
-            raise ConfigError("test_groups", f"not in the data: {missing[:5]}")
-        order = [u for u in order if u not in set(test)]
-    elif test_fraction > 0:
-        while order and (not test or sum(counts[t] for t in test) < test_fraction * n) and len(order) > 2:
-            test.append(order.pop(0))
-    val: list[str] = []
-    while order and (not val or sum(counts[v] for v in val) < val_fraction * n) and len(order) > 1:
-        val.append(order.pop(0))
-    train = order
-    if not train or not val:
-        raise ConfigError("groups", f"too few groups ({len(unique)}) for train, validation and test splits")
-
-    def idx(names: list[str]) -> NDArray[np.int64]:
-        return np.flatnonzero(np.isin(g, np.asarray(names, dtype=g.dtype))).astype(np.int64) if names else np.zeros(0, np.int64)
-
-    return Split(idx(train), idx(val), idx(test), tuple(sorted(train)), tuple(sorted(val)), tuple(sorted(test)))
 
 
 def channel_statistics(X: NDArray[np.float32], *, chunk: int = 4096) -> tuple[list[float], list[float]]:

@@ -79,3 +79,55 @@ def pred_trained(tmp_path_factory: pytest.TempPathFactory) -> Trained:
 @pytest.fixture(scope="session")
 def pred_trained_task(tmp_path_factory: pytest.TempPathFactory) -> Trained:
     return _train_and_export(tmp_path_factory.mktemp("pred_task"), tasks=True)
+
+
+# ------------------------------------------------------------------------------------------------------------------------------
+# A small grasp dataset in the project's format (policy.dataset), built from the dataset's synthetic records with wrist poses
+# above the table so the taxels project into the camera image.
+
+OBJECTS = [("mug", i) for i in range(4)] + [("box", i) for i in range(4)] + [("bottle", i) for i in range(4)]
+
+
+def write_grasp_dataset(path: Path, *, scenes: int = 24, attempts_per_scene: int = 4, seed: int = 0) -> dict[str, Any]:
+    """Each scene: one observation with one object (a (family, shape_id) from OBJECTS, reused across scenes); each attempt:
+    a top-down pinch at a random point over the table. Success iff at least 6 taxels are in contact (so the tactile
+    channels carry the label); every attempt has a task and its heat map."""
+    import dataclasses
+
+    from hal.geometry import make_pose
+    from policy.dataset import DatasetWriter, Labels, LabelSource, ObjectInfo
+    from policy.dataset import synthetic as syn
+
+    rng = np.random.default_rng(seed)
+    R = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # wrist +y (approach) = world -z
+    truth: dict[str, Any] = {"objects": [], "success": []}
+    with DatasetWriter(path) as w:
+        for s in range(scenes):
+            family, shape = OBJECTS[s % len(OBJECTS)]
+            name = f"{family}-{shape}"
+            obs = syn.observation(rng, scene_id=f"scene{s:03d}", height=48, width=64)
+            obj = ObjectInfo(object_id=name, family=family, T_world_object=np.eye(4))
+            obs = dataclasses.replace(obs, objects=(obj,))
+            with w.scene(obs.scene_id, seed=s):
+                oid = w.add_observation(obs)
+                for _ in range(attempts_per_scene):
+                    a = syn.attempt(rng, oid, with_prediction=False)
+                    T = make_pose(R, [rng.uniform(-0.08, 0.08), rng.uniform(-0.08, 0.08), 0.2])
+                    ok = int(a.tactile.contact.sum()) >= 6
+                    task = str(rng.choice(syn.TASKS))
+                    labels = Labels(grasp_success=ok, source=LabelSource.SIM_ORACLE, task=task,
+                                    task_success=bool(ok and rng.random() < 0.7))
+                    a = dataclasses.replace(a, T_world_wrist=T, T_world_wrist_actual=T, labels=labels, meta={})
+                    w.add_attempt(a)
+                    truth["objects"].append(name)
+                    truth["success"].append(ok)
+    return truth
+
+
+@pytest.fixture(scope="session")
+def pred_dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    path = tmp_path_factory.mktemp("grasps") / "ds"
+    return path, write_grasp_dataset(path)
+
+
+SMALL_ENCODER = {"representation": "constant", "view": "full", "output_height_px": 24, "output_width_px": 32}

@@ -1,0 +1,116 @@
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hal.errors import ConfigError
+from hal.geometry import invert
+from perception.encoder import EncoderConfig, VisuotactileEncoder
+from perception.kinematics import GripperKinematics, counts_to_joint_angles
+from policy.dataset import DatasetReader
+from policy.inputs import SkipAttempt, attempt_group, encode_attempt, load_training_data, make_decider, target_object
+from tests.policy.conftest import SMALL_ENCODER
+
+
+@pytest.fixture(scope="module")
+def kin() -> GripperKinematics:
+    return GripperKinematics()
+
+
+def test_encode_attempt_follows_the_executor_path(pred_dataset, kin) -> None:
+    path, _ = pred_dataset
+    enc = VisuotactileEncoder(EncoderConfig.from_dict(SMALL_ENCODER))
+    with DatasetReader(path) as r:
+        a = next(r.attempts())
+        obs = r.observation(a.observation_id)
+    x = encode_attempt(enc, kin, a, obs)
+    # the same steps written out: counts -> joint angles -> taxel poses in the camera frame -> encoder
+    q = counts_to_joint_angles(a.status_after.counts(), a.status_after.mode)
+    T_cw = invert(obs.frame.T_world_camera) @ a.T_world_wrist_actual
+    pos, nrm = kin.taxel_poses(q, T_cw)
+    ref = enc.encode(obs.frame, pos[0], nrm[0], a.tactile.contact, T_camera_wrist=T_cw)
+    np.testing.assert_array_equal(x, ref)
+    assert x.shape == enc.input_shape and x[1].max() > 0.5  # contacts landed in the image
+
+
+def test_skips_with_reasons(pred_dataset, kin) -> None:
+    path, _ = pred_dataset
+    with DatasetReader(path) as r:
+        a = next(r.attempts())
+        obs = r.observation(a.observation_id)
+    task_enc = VisuotactileEncoder(EncoderConfig.from_dict({**SMALL_ENCODER, "task_channel": True}))
+    x = encode_attempt(task_enc, kin, a, obs)
+    np.testing.assert_allclose(x[-1].max(), obs.heatmaps[a.labels.task].max(), atol=0.2)
+    with pytest.raises(SkipAttempt, match="no task heat map"):
+        encode_attempt(task_enc, kin, a, dataclasses.replace(obs, heatmaps={}))
+    no_task = dataclasses.replace(a, labels=dataclasses.replace(a.labels, task=None, task_success=None))
+    with pytest.raises(SkipAttempt, match="no task"):
+        encode_attempt(task_enc, kin, no_task, obs)
+    other_layout = dataclasses.replace(a, tactile=dataclasses.replace(a.tactile, layout_id="another-layout"))
+    with pytest.raises(SkipAttempt, match="layout"):
+        encode_attempt(VisuotactileEncoder(EncoderConfig.from_dict(SMALL_ENCODER)), kin, other_layout, obs)
+
+
+def test_groups(pred_dataset) -> None:
+    path, _ = pred_dataset
+    with DatasetReader(path) as r:
+        a = next(r.attempts())
+        obs = r.observation(a.observation_id)
+    assert target_object(a, obs) == ("mug-0", "mug")
+    assert attempt_group(a, obs, "object") == ("object:mug-0", False)
+    assert attempt_group(a, obs, "family") == ("family:mug", False)
+    assert attempt_group(a, obs, "scene") == ("scene:scene000", False)
+    crowded = dataclasses.replace(obs, objects=(*obs.objects, dataclasses.replace(obs.objects[0], object_id="box-9", family="box")))
+    assert attempt_group(a, crowded, "object") == ("scene:scene000", True)  # which object? unknown: the scene
+    aimed = dataclasses.replace(a, meta={"object_id": "box-9"})
+    assert attempt_group(aimed, crowded, "family") == ("family:box", False)
+    with pytest.raises(ConfigError):
+        attempt_group(a, obs, "colour")
+
+
+def test_load_training_data(pred_dataset) -> None:
+    path, truth = pred_dataset
+    td = load_training_data(path, SMALL_ENCODER)
+    assert td.X.shape == (96, 2, 24, 32) and td.channel_names == ("depth", "tactile_constant")
+    np.testing.assert_array_equal(td.y, np.asarray(truth["success"], dtype=int))
+    assert sorted(set(td.groups)) == sorted({f"object:{o}" for o in truth["objects"]})
+    assert td.encoder_config == EncoderConfig.from_dict(SMALL_ENCODER).to_dict()
+    assert td.source["used"] == 96 and td.source["skipped"] == {} and td.source["group_fallbacks"] == 0
+    assert np.isfinite(td.task_y).all() and set(td.tasks) <= {"carry", "pour", "handover", "open"}
+    pour = load_training_data(path, SMALL_ENCODER, task="pour", group_by="family")
+    assert set(pour.tasks) == {"pour"} and set(pour.groups) <= {"family:mug", "family:box", "family:bottle"}
+    assert len(load_training_data(path, SMALL_ENCODER, max_attempts=10)) == 10
+
+
+def test_make_decider(pred_dataset, kin, tmp_path) -> None:
+    from policy.executor import GraspObservation
+    from policy.export import build_metadata, export_onnx
+    from policy.model import GraspCNN, ModelConfig
+    from policy.predictor import GraspPredictor, ModelMismatchError
+
+    path, _ = pred_dataset
+    cfg = EncoderConfig.from_dict(SMALL_ENCODER)
+    enc = VisuotactileEncoder(cfg)
+    model = GraspCNN(ModelConfig(in_channels=2, height_px=24, width_px=32))
+    export_onnx(model, tmp_path / "m.onnx", build_metadata(model, encoder_config=cfg.to_dict()))
+    pred = GraspPredictor(tmp_path / "m.onnx", encoder_config=cfg)
+    with DatasetReader(path) as r:
+        a = next(r.attempts())
+        o = r.observation(a.observation_id)
+    q = counts_to_joint_angles(a.status_after.counts(), a.status_after.mode)[0]
+    T_cw = invert(o.frame.T_world_camera) @ a.T_world_wrist
+    pos, nrm = kin.taxel_poses(q, T_cw)
+    gobs = GraspObservation(
+        frame=o.frame, T_world_wrist_goal=a.T_world_wrist, T_world_wrist=a.T_world_wrist, command=a.command,
+        gripper_before=a.status_before, gripper_after=a.status_after, tactile=a.tactile, joint_angles=q,
+        taxel_positions_cam=pos[0], taxel_normals_cam=nrm[0], T_camera_wrist=T_cw,
+    )
+    expected = float(pred.score(encode_attempt(enc, kin, a, o))[0])
+    always = make_decider(pred, enc, threshold=0.0)(gobs)
+    assert always.commit and always.success_probability == pytest.approx(expected, abs=1e-6)
+    assert not make_decider(pred, enc, threshold=1.01)(gobs).commit
+    other = VisuotactileEncoder(cfg.replace(representation="z"))
+    with pytest.raises(ModelMismatchError):
+        make_decider(pred, other)
