@@ -30,7 +30,6 @@ from hal.errors import (
     DeviceInitError,
     DeviceOperationError,
     DeviceTimeoutError,
-    HalError,
     NotConnectedError,
     StaleDataError,
 )
@@ -139,11 +138,7 @@ class TakkTileArray(TactileArray):
                 log.warning("%s: the reader thread did not stop within 2 s", self)
         transport, self._transport = self._transport, None
         if transport is not None:
-            if isinstance(transport, CanTransport):
-                try:
-                    transport.stop_streaming()
-                except HalError as exc:
-                    log.debug("%s: stop streaming: %s", self, exc)
+            # no STOP to a CAN bridge: another host (the daemon, while someone runs the CLI) may be reading it
             transport.close()
         with self._cond:
             self._cond.notify_all()

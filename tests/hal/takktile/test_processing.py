@@ -301,18 +301,19 @@ def _precision_recall(drift_tracking: bool, *, seconds: float = 60.0, seed: int 
 
 
 @pytest.mark.slow
-def test_contact_precision_recall_with_drift_and_noise() -> None:
+def test_contact_precision_recall_with_drift_and_noise(capsys: pytest.CaptureFixture[str]) -> None:
     tracked = _precision_recall(True)
     frozen = _precision_recall(False)
-    print(
-        "\ncontact detection, 30 taxels x 60 s at 100 Hz, ramped presses 1.5..10 kPa, noise 0.15 kPa, "
-        "drift up to 0.05 kPa/s:\n"
-        f"  Kalman drift tracking: precision {tracked['precision']:.4f} recall {tracked['recall']:.4f} "
-        f"press recall {tracked['press_recall']:.4f} ({tracked['presses']} presses) "
-        f"false onsets {tracked['false_onsets']}\n"
-        f"  frozen baseline:       precision {frozen['precision']:.4f} recall {frozen['recall']:.4f} "
-        f"press recall {frozen['press_recall']:.4f} false onsets {frozen['false_onsets']}"
-    )
+    with capsys.disabled():  # shown in the normal test output, not only on failure
+        print(
+            "\ncontact detection, 30 taxels x 60 s at 100 Hz, ramped presses 1.5..10 kPa, noise 0.15 kPa, "
+            "drift up to 0.05 kPa/s:\n"
+            f"  Kalman drift tracking: precision {tracked['precision']:.4f} recall {tracked['recall']:.4f} "
+            f"press recall {tracked['press_recall']:.4f} ({tracked['presses']} presses) "
+            f"false onsets {tracked['false_onsets']}\n"
+            f"  frozen baseline:       precision {frozen['precision']:.4f} recall {frozen['recall']:.4f} "
+            f"press recall {frozen['press_recall']:.4f} false onsets {frozen['false_onsets']}"
+        )
     assert tracked["presses"] > 300
     assert tracked["precision"] > 0.97 and tracked["recall"] > 0.95 and tracked["press_recall"] > 0.99
     assert tracked["false_onsets"] <= 0.01 * tracked["presses"]
