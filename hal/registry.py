@@ -25,7 +25,7 @@ BACKENDS: dict[str, dict[str, str]] = {
     },
     "camera": {
         "realsense": "hal.realsense.camera:RealSenseCamera",
-        "replay": "hal.replay:ReplayCamera",
+        "replay": "policy.replay_camera:ReplayCamera",  # serves frames from a recorded dataset (lives with the dataset format)
         "sim": "hal.sim.camera:SimDepthCamera",
     },
     "arm": {
