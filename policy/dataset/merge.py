@@ -59,6 +59,18 @@ def list_shards(root: str | Path) -> list[Path]:
     return sorted(p for p in d.iterdir() if schema.db_path(p).is_file()) if d.is_dir() else []
 
 
+def completed_scene_ids(root: str | Path) -> set[str]:
+    """Scene ids complete in the dataset at ``root`` or in any of its shards: what ``collect --resume`` must skip."""
+    from policy.dataset.reader import DatasetReader
+
+    done: set[str] = set()
+    for p in [Path(root), *list_shards(root)]:
+        if schema.db_path(p).is_file():
+            with DatasetReader(p) as r:
+                done |= r.scene_ids()
+    return done
+
+
 def merge_into(writer: DatasetWriter, source: str | Path) -> MergeReport:
     """Copy every intact record of the dataset at ``source`` into ``writer``'s dataset, in one transaction."""
     src_path = Path(source)

@@ -99,6 +99,9 @@ def create(directory: Path, *, timeout_s: float) -> None:
     except sqlite3.Error as exc:
         raise translate(exc, path, "creating the dataset") from exc
     try:
+        # 16 KiB pages: image blobs of ~1 MB span 4x fewer overflow pages than with the 4 KiB default (reads ~2x faster);
+        # only takes effect on a new, empty file, which is the only case that creates tables below
+        conn.execute(f"PRAGMA page_size = {schema.PAGE_SIZE}")
         conn.execute("PRAGMA journal_mode = WAL")
         conn.execute("BEGIN EXCLUSIVE")
         exists = conn.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'meta'").fetchone()

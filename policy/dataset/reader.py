@@ -91,6 +91,17 @@ class AttemptArrays:
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
+class DepthImage:
+    """The part of an observation a training batch needs, decoded without its RGB and heat maps."""
+
+    observation_id: int
+    depth_m: NDArray[np.float32]  # (H, W) metres, 0 where invalid
+    valid: NDArray[np.bool_]  # (H, W)
+    K: NDArray[np.float64]  # (3, 3)
+    T_world_camera: NDArray[np.float64]  # (4, 4)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
 class TrainingBatch:
     """One training batch: B attempts and the U distinct observations they were planned on (each image decoded once).
 
@@ -201,6 +212,7 @@ class DatasetReader:
         self._conn: sqlite3.Connection | None = conn
         self._pid = os.getpid()
         self._cache: OrderedDict[int, ObservationRecord] = OrderedDict()
+        self._depth_cache: OrderedDict[int, DepthImage] = OrderedDict()
         self._configs: dict[str, dict[str, Any] | None] = {}
 
     def __str__(self) -> str:
@@ -231,6 +243,7 @@ class DatasetReader:
         state = dict(self.__dict__)
         state["_conn"] = None
         state["_cache"] = OrderedDict()
+        state["_depth_cache"] = OrderedDict()
         return state
 
     def __len__(self) -> int:
@@ -252,9 +265,9 @@ class DatasetReader:
     # --- raw rows with their checks ------------------------------------------------------------------------------------------
 
     def _rows(
-        self, table: schema.Table, ids: Sequence[int], *, key: str = "id", chunk: int = _CHUNK
+        self, table: schema.Table, ids: Sequence[int], *, key: str = "id", chunk: int = _CHUNK, skip: frozenset[str] = frozenset()
     ) -> Iterator[tuple[int, tuple[Any, ...] | str]]:
-        for rid, r in iter_verified_rows(self._db, table, ids, key=key, chunk=chunk):
+        for rid, r in iter_verified_rows(self._db, table, ids, key=key, chunk=chunk, skip=skip):
             yield int(rid), r
 
     def _labels_for(self, attempt_ids: Sequence[int]) -> dict[int, tuple[int, tuple[Any, ...]] | str]:
@@ -385,6 +398,41 @@ class DatasetReader:
                 return None
         return None
 
+    def depth(self, observation_id: int) -> DepthImage:
+        """The depth image, mask, K and camera pose of one observation, without decoding its RGB or heat maps (LRU-cached).
+
+        Only the blobs it reads are verified (each large blob has its own CRC). Raises KeyError / CorruptRecordError.
+        """
+        oid = int(observation_id)
+        hit = self._depth_cache.get(oid)
+        if hit is not None:
+            self._depth_cache.move_to_end(oid)
+            return hit
+        full = self._cache.get(oid)
+        if full is not None:
+            f = full.frame
+            img = DepthImage(observation_id=oid, depth_m=f.depth_m, valid=f.valid, K=f.intrinsics.K, T_world_camera=f.T_world_camera)
+        else:
+            img = self._load_depth(oid)
+        if self.cache_observations > 0:
+            self._depth_cache[oid] = img
+            while len(self._depth_cache) > self.cache_observations:
+                self._depth_cache.popitem(last=False)
+        return img
+
+    def _load_depth(self, oid: int) -> DepthImage:
+        for rid, r in self._rows(schema.OBSERVATIONS, [oid], chunk=1, skip=schema.NOT_FOR_DEPTH):
+            if isinstance(r, str):
+                self._skip("observations", rid, r)
+                raise CorruptRecordError("observations", oid, r, path=str(self.path))
+            try:
+                d, v, K, T = rows.depth_from_row(dict(zip(schema.OBSERVATIONS.names, r, strict=True)))
+            except (codec.BlobError, ValueError, KeyError, TypeError) as exc:
+                self._skip("observations", rid, f"cannot decode: {exc}")
+                raise CorruptRecordError("observations", oid, f"cannot decode: {exc}", path=str(self.path)) from exc
+            return DepthImage(observation_id=oid, depth_m=d, valid=v, K=K, T_world_camera=T)
+        raise KeyError(f"no observation {oid} in {self.path}")
+
     def observation(self, observation_id: int) -> ObservationRecord:
         """One observation by id (LRU-cached). Raises KeyError if absent, CorruptRecordError if damaged."""
         oid = int(observation_id)
@@ -445,11 +493,11 @@ class DatasetReader:
 
     def depth_batch(self, observation_ids: Sequence[int]) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
         """(depth_m, valid) stacked as (B, H, W) for the given observation ids (cached decode). All must share one size."""
-        obs = [self.observation(i) for i in observation_ids]
-        _same_size(obs, self.path)
-        if not obs:
+        imgs = [self.depth(i) for i in observation_ids]
+        _same_size(imgs, self.path)
+        if not imgs:
             return np.zeros((0, 0, 0), np.float32), np.zeros((0, 0, 0), np.bool_)
-        return np.stack([o.frame.depth_m for o in obs]), np.stack([o.frame.valid for o in obs])
+        return np.stack([o.depth_m for o in imgs]), np.stack([o.valid for o in imgs])
 
     def iter_batches(
         self,
@@ -491,11 +539,11 @@ class DatasetReader:
                 )
                 continue
             uniq, inverse = np.unique(sub.observation_ids, return_inverse=True)
-            obs: list[ObservationRecord] = []
+            obs: list[DepthImage] = []
             bad: set[int] = set()
             for oid in uniq:
                 try:
-                    obs.append(self.observation(int(oid)))
+                    obs.append(self.depth(int(oid)))
                 except (CorruptRecordError, KeyError) as exc:
                     bad.add(int(oid))
                     log.debug("%s: observation %s unusable: %s", self.path, oid, exc)
@@ -512,10 +560,10 @@ class DatasetReader:
                 attempts=sub,
                 observation_index=inverse.astype(np.int64),
                 observation_ids=uniq.astype(np.int64),
-                depth_m=np.stack([o.frame.depth_m for o in obs]),
-                depth_valid=np.stack([o.frame.valid for o in obs]),
-                K=np.stack([o.frame.intrinsics.K for o in obs]),
-                T_world_camera=np.stack([o.frame.T_world_camera for o in obs]),
+                depth_m=np.stack([o.depth_m for o in obs]),
+                depth_valid=np.stack([o.valid for o in obs]),
+                K=np.stack([o.K for o in obs]),
+                T_world_camera=np.stack([o.T_world_camera for o in obs]),
             )
 
     # --- summary and integrity -----------------------------------------------------------------------------------------------
@@ -578,8 +626,8 @@ class DatasetReader:
         return check_dataset(self.path, quick=quick, lock_timeout_s=self.lock_timeout_s)
 
 
-def _same_size(obs: Sequence[ObservationRecord], path: Path) -> None:
-    sizes = {o.frame.depth_m.shape for o in obs}
+def _same_size(imgs: Sequence[DepthImage], path: Path) -> None:
+    sizes = {o.depth_m.shape for o in imgs}
     if len(sizes) > 1:
         raise DatasetError(
             f"observations of different image sizes {sorted(sizes)} cannot be stacked in one batch",

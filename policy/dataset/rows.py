@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zlib
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -66,11 +67,28 @@ def config_hash(config_json: str) -> str:
 
 
 def finish_row(table: Table, values: Sequence[object]) -> tuple[object, ...]:
-    """Normalise ``values`` (in ``table.columns`` order) and append the checksum."""
+    """Normalise ``values`` (in ``table.columns`` order; CRC columns of large blobs may be given as None), fill in the
+    large blobs' CRCs and append the row checksum."""
     if len(values) != len(table.columns):
         raise ValueError(f"{table.name}: {len(values)} values for {len(table.columns)} columns")
-    row = tuple(normalise(v, c.type) for v, c in zip(values, table.columns, strict=True))
+    row = [normalise(v, c.type) for v, c in zip(values, table.columns, strict=True)]
+    pos = {c.name: i for i, c in enumerate(table.columns)}
+    for c in table.large:
+        blob = row[pos[c.name]]
+        assert c.crc_column is not None
+        row[pos[c.crc_column]] = None if blob is None else zlib.crc32(blob)  # type: ignore[arg-type]
     return (*row, row_checksum(table, row))
+
+
+def blob_ok(table: Table, row: Sequence[object], name: str) -> bool:
+    """Whether the large blob ``name`` of ``row`` (in ``table.columns`` order) matches its CRC column."""
+    pos = table.position(name)
+    col = table.columns[pos]
+    assert col.crc_column is not None
+    blob, crc = row[pos], row[table.position(col.crc_column)]
+    if blob is None or crc is None:
+        return blob is None and crc is None
+    return isinstance(blob, bytes) and zlib.crc32(blob) == crc
 
 
 def row_checksum(table: Table, row: Sequence[object]) -> int:
@@ -102,16 +120,31 @@ def observation_row(obs: Observation, *, uid: str, software_version: str, level:
         codec.pack_fixed(f.intrinsics.K, POSE_DTYPE),
         codec.pack_fixed(f.intrinsics.dist, POSE_DTYPE),
         codec.pack_fixed(f.T_world_camera, POSE_DTYPE),
-        codec.encode_array(f.depth_m, level=level),
-        codec.encode_array(f.valid, level=level),
-        None if f.rgb is None else codec.encode_array(f.rgb, level=level),
-        dumps(tasks, "observation.heatmaps"),
-        heat,
         obs.seed,
         dumps([_object_to_dict(o) for o in obs.objects], "observation.objects"),
         dumps(obs.meta, "observation.meta"),
+        dumps(tasks, "observation.heatmaps"),
+        None,  # the four CRC columns: finish_row fills them in
+        None,
+        None,
+        None,
+        codec.encode_array(f.depth_m, level=level),
+        codec.encode_array(f.valid, level=level),
+        None if f.rgb is None else codec.encode_array(f.rgb, level=level),
+        heat,
     )
     return finish_row(OBSERVATIONS, values)
+
+
+def depth_from_row(row: Mapping[str, Any]) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]]:
+    """(depth_m, valid, K, T_world_camera) of an observations row, decoding no other blob."""
+    w, h = int(row["width"]), int(row["height"])
+    depth = codec.decode_array(row["depth_m"])
+    valid = codec.decode_array(row["depth_valid"])
+    if depth.shape != (h, w) or depth.dtype != np.float32 or valid.shape != (h, w) or valid.dtype != np.bool_:
+        raise ValueError(f"depth {depth.dtype} {depth.shape} / valid {valid.dtype} {valid.shape} do not match the {w}x{h} camera")
+    K = codec.unpack_fixed(row["K"], POSE_DTYPE, (3, 3))
+    return depth, valid, K, codec.unpack_fixed(row["T_world_camera"], POSE_DTYPE, (4, 4))
 
 
 def observation_from_row(row_id: int, row: Mapping[str, Any]) -> ObservationRecord:

@@ -5,7 +5,9 @@ DDL are all derived from these declarations, so they cannot drift apart. Bump :d
 :mod:`policy.dataset.migrate` for any change to them.
 
 Row checksums cover every column except the local integer ids (``id`` and the ``*_id`` references), which change when
-shards merge; references are also stored by ``uid`` (checksummed), and ``check`` verifies that both agree.
+shards merge (references are also stored by ``uid``, checksummed, and ``check`` verifies that both agree), and except the
+large image blobs: each of those has its own CRC-32 column (``<name>_crc``), which the row checksum covers. So a reader that
+needs only the depth image reads and verifies the depth blob alone, never the heat maps or RGB beside it.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ SCHEMA_VERSION = 1
 FORMAT_NAME = "vtgrasp-grasp-dataset"
 DB_NAME = "dataset.sqlite"
 SHARDS_DIR = "shards"
+PAGE_SIZE = 16384  # bytes per SQLite page, set when a dataset is created
 
 # dtypes of the small per-attempt arrays, stored as raw little-endian bytes (the length follows from n_taxels / n_joints)
 TACTILE_DTYPES: dict[str, str] = {
@@ -39,8 +42,9 @@ class Column:
     name: str
     type: str  # INTEGER, REAL, TEXT or BLOB
     nullable: bool = False
-    checksummed: bool = True  # False only for local integer references, which merging renumbers
+    checksummed: bool = True  # False for local integer references (merging renumbers them) and large blobs (own CRC)
     references: str | None = None  # "table(id)" for a local reference
+    crc_column: str | None = None  # for a large blob: the column holding its CRC-32 (None when the blob is NULL)
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,14 @@ class Table:
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(c.name for c in self.columns)
+
+    def position(self, name: str) -> int:
+        return self.names.index(name)
+
+    @property
+    def large(self) -> tuple[Column, ...]:
+        """The large blob columns, each verified by its own CRC column."""
+        return tuple(c for c in self.columns if c.crc_column)
 
     @property
     def checksummed(self) -> tuple[int, ...]:
@@ -75,13 +87,23 @@ class Table:
         marks = ", ".join("?" for _ in range(len(self.columns) + 1))
         return f"INSERT INTO {self.name} ({cols}, checksum) VALUES ({marks})"
 
-    def select_sql(self) -> str:
-        """SELECT id, <columns...>, checksum FROM table."""
-        return f"SELECT id, {', '.join(self.names)}, checksum FROM {self.name}"
+    def select_sql(self, *, skip: frozenset[str] = frozenset()) -> str:
+        """SELECT id, <columns...>, checksum FROM table; the large blobs named in ``skip`` are selected as NULL (not read)."""
+        cols = ", ".join(f"NULL AS {n}" if n in skip else n for n in self.names)
+        return f"SELECT id, {cols}, checksum FROM {self.name}"
 
 
 def _c(name: str, type_: str, *, null: bool = False, ref: str | None = None) -> Column:
     return Column(name, type_, nullable=null, checksummed=ref is None, references=ref)
+
+
+def _large(name: str, *, null: bool = False) -> Column:
+    """A large array blob, verified by its CRC-32 column ``<name>_crc`` (declare that with :func:`_crc`, before the blobs)."""
+    return Column(name, "BLOB", nullable=null, checksummed=False, crc_column=f"{name}_crc")
+
+
+def _crc(name: str, *, null: bool = False) -> Column:
+    return Column(f"{name}_crc", "INTEGER", nullable=null)
 
 
 SCENES = Table(
@@ -113,14 +135,20 @@ OBSERVATIONS = Table(
         _c("K", "BLOB"),  # 3x3 float64 raw
         _c("dist", "BLOB"),  # n float64 raw (OpenCV order)
         _c("T_world_camera", "BLOB"),  # 4x4 float64 raw
-        _c("depth_m", "BLOB"),  # array blob, float32 HxW metres
-        _c("depth_valid", "BLOB"),  # array blob, bool HxW
-        _c("rgb", "BLOB", null=True),  # array blob, uint8 HxWx3
-        _c("heatmap_tasks", "TEXT"),  # JSON list of task names, the order of the heatmaps stack
-        _c("heatmaps", "BLOB", null=True),  # array blob, float32 TxHxW
         _c("seed", "INTEGER", null=True),
         _c("objects", "TEXT"),  # JSON list of {object_id, family, T_world_object, meta}
         _c("meta", "TEXT"),  # JSON object
+        _c("heatmap_tasks", "TEXT"),  # JSON list of task names, the order of the heatmaps stack
+        _crc("depth_m"),
+        _crc("depth_valid"),
+        _crc("rgb", null=True),
+        _crc("heatmaps", null=True),
+        # The large blobs come last, in the order loads need them: SQLite stores a row as one payload spilling over a chain
+        # of overflow pages, and reading a column means walking the chain up to it, so a depth-only load stops early.
+        _large("depth_m"),  # array blob, float32 HxW metres
+        _large("depth_valid"),  # array blob, bool HxW
+        _large("rgb", null=True),  # array blob, uint8 HxWx3
+        _large("heatmaps", null=True),  # array blob, float32 TxHxW
     ),
     unique=("uid",),
 )
@@ -187,6 +215,8 @@ LABELS = Table(
 )
 
 TABLES: tuple[Table, ...] = (SCENES, OBSERVATIONS, ENCODER_CONFIGS, ATTEMPTS, LABELS)
+# the observation blobs a depth-only load (training batches) leaves unread
+NOT_FOR_DEPTH = frozenset({"rgb", "heatmaps"})
 TABLE_BY_NAME = {t.name: t for t in TABLES}
 
 INDEXES = (

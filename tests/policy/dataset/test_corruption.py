@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from policy.dataset import DatasetError, DatasetReader, check_dataset
+from policy.dataset import CorruptRecordError, DatasetError, DatasetReader, check_dataset
 
 from .helpers import column, execute, flip_byte_of, write_scenes
 
@@ -52,6 +52,19 @@ def test_bit_rot_in_a_depth_image_skips_the_observation_and_its_attempts_in_batc
     assert [(p.table, p.record_id) for p in report.problems] == [("observations", 2)]
 
 
+def test_bit_rot_in_a_heat_map_spares_depth_only_loads(ds: Path) -> None:
+    db = ds / "dataset.sqlite"
+    flip_byte_of(db, column(db, "SELECT heatmaps FROM observations WHERE id = 3"))
+    with DatasetReader(ds) as r:
+        assert sum(len(b.attempts) for b in r.iter_batches(4)) == 15  # batches read depth only: each blob has its own CRC
+        assert r.skipped == []
+        with pytest.raises(CorruptRecordError, match="heatmaps blob fails its CRC"):
+            r.observation(3)
+    assert [(p.table, p.record_id, p.message) for p in check_dataset(ds).problems] == [
+        ("observations", 3, "heatmaps blob fails its CRC")
+    ]
+
+
 def test_damaged_labels_and_broken_references_are_found(ds: Path) -> None:
     db = ds / "dataset.sqlite"
     execute(db, "UPDATE labels SET grasp_success = 1 - grasp_success WHERE attempt_id = 4")  # a tool that bypassed the writer
@@ -76,8 +89,8 @@ def test_a_lost_attempt_of_a_complete_scene_is_reported(ds: Path) -> None:
 
 def test_page_level_damage_fails_check_and_reads_fail_cleanly(ds: Path, tmp_path: Path) -> None:
     db = ds / "dataset.sqlite"
+    page = column(db, "PRAGMA page_size")
     data = bytearray(db.read_bytes())
-    page = 4096
     n_pages = len(data) // page
     rng = np.random.default_rng(0)
     for p in range(n_pages // 2, n_pages):  # scribble over the second half of the file, page headers included

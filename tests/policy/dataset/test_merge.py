@@ -9,6 +9,7 @@ from policy.dataset import (
     DatasetWriter,
     Labels,
     check_dataset,
+    completed_scene_ids,
     list_shards,
     merge_datasets,
     merge_shards,
@@ -32,6 +33,8 @@ def test_shards_merge_into_one_dataset_without_duplicates(tmp_path: Path) -> Non
         w.relabel(1, Labels(grasp_success=False, source="human", note="checked by hand"))
         w.mark_scene_failed("b-crashed", "worker lost", seed=9)
     assert [p.name for p in list_shards(root)] == ["worker-00", "worker-01"]
+    expected = {f"a{i:04d}" for i in range(3)} | {f"b{i:04d}" for i in range(4)}
+    assert completed_scene_ids(root) == expected  # before the merge: from the shards (the failed scene is not complete)
     reports = merge_shards(root)
     assert [(r.observations, r.attempts, r.scenes) for r in reports] == [(3, 6, 3), (4, 12, 5)]
     assert check_dataset(root).ok
@@ -48,6 +51,7 @@ def test_shards_merge_into_one_dataset_without_duplicates(tmp_path: Path) -> Non
         assert (info.scenes_complete, info.scenes_failed, info.attempts, info.relabelled) == (7, 1, 18, 1)
         relabelled = next(a for a in r.attempts() if a.uid == "b0000/a0")
         assert [h.source.value for h in r.label_history(relabelled.id)] == ["sim_oracle", "human"]
+    assert completed_scene_ids(root) == expected
     again = merge_shards(root)  # idempotent
     assert all(r.attempts == 0 and r.observations == 0 for r in again)
     assert len(_by_uid(root)[0]) == 18
