@@ -75,6 +75,9 @@ class TrainConfig:
     threads: int = 2  # torch intra-op threads while training (the machine has 2 cores)
     threshold: float = 0.5  # decision threshold for error rates
     model: Mapping[str, Any] = field(default_factory=dict)  # ModelConfig overrides (widths, hidden, dropout, max_final_px)
+    # train the task-success head; None = automatic: when the data has task labels and a task channel (without the channel
+    # the network cannot know which task it is asked about, so a task head would only learn the task-label base rate)
+    task_head: bool | None = None
 
     def __post_init__(self) -> None:
         for name in ("max_epochs", "batch_size", "patience_epochs", "evals_per_epoch", "threads"):
@@ -210,7 +213,10 @@ def train_model(
                            test_groups=test_groups)
     train, val = data.subset(split.train), data.subset(split.val)
     test = data.subset(split.test) if split.test.size else None
-    task_head = data.has_task_labels
+    has_task_channel = "task" in data.channel_names or bool((data.encoder_config or {}).get("task_channel", False))
+    task_head = (data.has_task_labels and has_task_channel) if cfg.task_head is None else bool(cfg.task_head)
+    if task_head and not data.has_task_labels:
+        raise ConfigError("task_head", "a task head needs task-success labels (task_y), and the data has none")
     n, c, h, w = data.X.shape
     overrides: dict[str, Any] = {k: (tuple(v) if k == "widths" else v) for k, v in cfg.model.items()}
     model_cfg = ModelConfig(

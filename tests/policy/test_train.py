@@ -143,7 +143,7 @@ def test_pickled_code_in_a_checkpoint_is_never_run(tmp_path) -> None:
 
 
 def test_task_head_is_trained_when_task_labels_exist() -> None:
-    data = TrainingData(**synthetic(400, seed=8, tasks=True))
+    data = TrainingData(**synthetic(400, seed=8, tasks=True), channel_names=("depth", "tactile_constant", "task"))
     res = train_model(data, config=TrainConfig(max_epochs=6, **FAST))
     assert res.model.task_head is not None
     test = res.test_metrics
@@ -168,3 +168,13 @@ def test_bad_training_inputs() -> None:
         TrainConfig(model={"depth": 3})
     with pytest.raises(ConfigError):
         TrainConfig(batch_size=0)
+
+
+def test_task_head_needs_a_task_channel() -> None:
+    d = synthetic(120, seed=8, tasks=True)
+    no_channel = TrainingData(X=d["X"][:, :2].copy(), y=d["y"], groups=d["groups"], tasks=d["tasks"], task_y=d["task_y"])
+    assert train_model(no_channel, config=TrainConfig(max_epochs=1, **FAST)).model.task_head is None
+    forced = train_model(no_channel, config=TrainConfig(max_epochs=1, task_head=True, **FAST))
+    assert forced.model.task_head is not None
+    with pytest.raises(ConfigError, match="task-success labels"):
+        train_model(TrainingData(X=d["X"], y=d["y"], groups=d["groups"]), config=TrainConfig(max_epochs=1, task_head=True, **FAST))

@@ -1,0 +1,257 @@
+"""`vtgrasp experiment`: the paper's comparisons, as commands anyone can rerun (needs the training extra: torch).
+
+    vtgrasp experiment representations --data DIR --out REPORT.md [--representations none,constant,z,thickness,normal]
+                                       [--views full,crop] [--task-channel off,on] [--group-by family] [--test-groups ...]
+    vtgrasp experiment dexnet --data DEXNET_DIR --out REPORT.md [--max-files N] [--max-datapoints N]
+
+``representations`` trains depth-only ("none") and every tactile representation, for each view and with and without the task
+channel, all on the same held-out groups (object families by default: chosen once by the seed, or ``--test-groups``), and
+writes a markdown report: the command, the data, a table of test metrics with each representation's error relative to
+depth-only (same view and task setting), the best depth+touch ratio against the paper's claim (<= 0.8), and one error-vs-steps
+plot per view and task setting (SVG, beside the report). Checkpoints go to ``--runs``; all numbers also to REPORT.json.
+
+``dexnet`` is the paper's preliminary result on the Dex-Net 2.0 tensors (policy.dexnet): depth vs depth + simulated touch.
+
+Exit codes: 0 done; 2 bad usage or unreadable data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from runtime.commands.train import (
+    REPRESENTATIONS,
+    add_encoder_arguments,
+    add_training_arguments,
+    cli_record,
+    encoder_config_from_args,
+    progress_printer,
+    train_config_from_args,
+)
+
+EXIT_OK = 0
+EXIT_USAGE = 2
+PAPER_RATIO = 0.8  # the paper's claim as the issue states it: best depth+touch error <= 0.8 x depth-only error
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("experiment", help="rerunnable experiments: tactile representations, Dex-Net depth vs touch")
+    ex = p.add_subparsers(dest="experiment", metavar="EXPERIMENT")
+
+    rep = ex.add_parser("representations", help="depth-only vs every tactile representation on held-out groups")
+    add_training_arguments(rep)
+    add_encoder_arguments(rep, single=False)
+    rep.set_defaults(group_by="family", test_fraction=0.25)
+    rep.add_argument("--representations", default=",".join(REPRESENTATIONS), help="comma-separated; 'none' is depth only")
+    rep.add_argument("--views", default="full,crop", help="comma-separated: full, crop")
+    rep.add_argument("--task-channel", default="off,on", help="comma-separated: off, on")
+    rep.add_argument("--out", required=True, metavar="REPORT.md", help="markdown report (plots and REPORT.json beside it)")
+    rep.add_argument("--runs", metavar="DIR", default="runs/experiment-representations", help="checkpoints of every run")
+    rep.set_defaults(func=_representations)
+
+    dex = ex.add_parser("dexnet", help="Dex-Net 2.0 tensors: depth vs depth + simulated touch (the paper's Fig. 6)")
+    dex.add_argument("--data", required=True, metavar="DIR", help="folder of depth_ims_tf_table_*.npz, hand_poses_*.npz, ...")
+    dex.add_argument("--out", required=True, metavar="REPORT.md")
+    dex.add_argument("--runs", metavar="DIR", default="runs/experiment-dexnet")
+    dex.add_argument("--metric", default="robust_ferrari_canny", help="metric file prefix that gives the labels")
+    dex.add_argument("--threshold", type=float, default=0.002, help="label = metric > threshold")
+    dex.add_argument("--max-files", type=int)
+    dex.add_argument("--max-datapoints", type=int)
+    for name, kw in (("--seed", {"type": int, "default": 0}), ("--epochs", {"type": int, "default": 20}),
+                     ("--patience", {"type": int, "default": 4}), ("--batch-size", {"type": int, "default": 128}),
+                     ("--lr", {"type": float, "default": 1e-3}), ("--evals-per-epoch", {"type": int, "default": 4}),
+                     ("--val-fraction", {"type": float, "default": 0.1}), ("--test-fraction", {"type": float, "default": 0.2}),
+                     ("--threads", {"type": int, "default": 2}), ("--model", {"default": None})):
+        dex.add_argument(name, **kw)  # type: ignore[arg-type]
+    dex.set_defaults(func=_dexnet)
+
+    p.set_defaults(func=lambda args: (p.print_help(), EXIT_USAGE)[1])
+
+
+def _fmt(v: Any, digits: int = 4) -> str:
+    return "n/a" if v is None else f"{v:.{digits}f}"
+
+
+def _csv(text: str, allowed: tuple[str, ...], name: str) -> list[str]:
+    from hal.errors import ConfigError
+
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [t for t in items if t not in allowed]
+    if bad or not items:
+        raise ConfigError(name, f"must be a comma-separated subset of {list(allowed)}, got {text!r}")
+    return items
+
+
+def _command_line(args: argparse.Namespace, sub: str) -> str:
+    parts = ["vtgrasp", "experiment", sub]
+    for key, value in sorted(cli_record(args).items()):
+        if key in ("experiment", "command", "verbose") or value is None or value is False:
+            continue
+        flag = "--" + key.replace("_", "-")
+        parts += [flag] if value is True else [flag, str(value)]
+    return shlex.join(parts)
+
+
+def _representations(args: argparse.Namespace) -> int:
+    from policy.dataset import DatasetError
+    from policy.inputs import load_training_data, split_by_group
+    from policy.metrics import json_safe, write_error_plot
+    from policy.train import train_model
+
+    reps = _csv(args.representations, REPRESENTATIONS, "representations")
+    views = _csv(args.views, ("full", "crop"), "views")
+    task_settings = [t == "on" for t in _csv(args.task_channel, ("off", "on"), "task_channel")]
+    cfg = train_config_from_args(args)
+    out = Path(args.out)
+    plots = out.parent / f"{out.stem}_plots"
+    runs = Path(args.runs)
+    t0 = time.monotonic()
+
+    # One set of held-out groups for every run, so all rows are measured on the same objects.
+    if args.test_groups:
+        test_groups = sorted(g for g in args.test_groups.split(",") if g)
+    else:
+        base = encoder_config_from_args(args, representation="none", view=views[0], task_channel=False)
+        try:
+            probe = load_training_data(args.data, base, group_by=args.group_by, task=args.task_filter, max_attempts=args.max_attempts)
+        except DatasetError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        split = split_by_group(probe.groups, val_fraction=cfg.val_fraction, test_fraction=cfg.test_fraction, seed=cfg.seed)
+        test_groups = list(split.test_groups)
+    print(f"held-out {args.group_by} groups: {', '.join(test_groups)}", file=sys.stderr, flush=True)
+
+    rows: list[dict[str, Any]] = []
+    curves: dict[tuple[str, bool], dict[str, list[tuple[float, float]]]] = {}
+    for view in views:
+        for task in task_settings:
+            for rep in reps:
+                name = f"{view}-{rep}{'-task' if task else ''}"
+                enc = encoder_config_from_args(args, representation=rep, view=view, task_channel=task)
+                print(f"== {name}: encoding", file=sys.stderr, flush=True)
+                try:
+                    data = load_training_data(args.data, enc, group_by=args.group_by, task=args.task_filter,
+                                              max_attempts=args.max_attempts)
+                except DatasetError as exc:
+                    print(f"error: {exc}", file=sys.stderr)
+                    return EXIT_USAGE
+                data.source = {**data.source, "command": "experiment representations", "run": name}
+                present = sorted(set(test_groups) & set(data.groups.astype(str).tolist()))
+                res = train_model(data, config=cfg, out_dir=runs / name, test_groups=present,
+                                  progress=progress_printer(f"[{name}] "))
+                tr = res.metadata["training"]
+                test = tr["test_metrics"] or {}
+                row = {
+                    "run": name, "view": view, "task_channel": task, "representation": rep,
+                    "channels": list(data.channel_names), "n_train": tr["split"]["train"]["n"], "n_test": test.get("n"),
+                    "error_rate": test.get("error_rate"), "balanced_accuracy": test.get("balanced_accuracy"),
+                    "roc_auc": test.get("roc_auc"), "calibration_error": test.get("calibration_error"),
+                    "task_error_rate": (test.get("task_success") or {}).get("error_rate"),
+                    "best_step": tr["best_step"], "wall_s": tr["wall_s"], "checkpoint": str(runs / name),
+                }
+                rows.append(row)
+                curves.setdefault((view, task), {})[rep] = [(float(h["step"]), float(h["val_error_rate"])) for h in res.history]
+    # Ratios to depth-only within each (view, task) setting; the claim is judged on the best depth+touch run per setting.
+    verdicts = []
+    for view in views:
+        for task in task_settings:
+            same = [r for r in rows if r["view"] == view and r["task_channel"] == task]
+            depth = next((r for r in same if r["representation"] == "none"), None)
+            for r in same:
+                r["ratio_to_depth"] = (r["error_rate"] / depth["error_rate"]) if depth and depth["error_rate"] else None
+            touch = [r for r in same if r["representation"] != "none" and r["error_rate"] is not None]
+            if depth is not None and touch:
+                best = min(touch, key=lambda r: r["error_rate"])
+                verdicts.append({"view": view, "task_channel": task, "best": best["representation"],
+                                 "ratio": best["ratio_to_depth"], "depth_error": depth["error_rate"],
+                                 "best_error": best["error_rate"],
+                                 "holds": best["ratio_to_depth"] is not None and best["ratio_to_depth"] <= PAPER_RATIO})
+    plot_files = {}
+    for (view, task), cs in curves.items():
+        label = f"{view}{'_task' if task else ''}"
+        plot_files[label] = write_error_plot(plots / f"error_vs_steps_{label}.svg", cs,
+                                             title=f"validation error vs steps: {view} view{', task channel' if task else ''}")
+    results = {"command": _command_line(args, "representations"), "data": str(args.data), "group_by": args.group_by,
+               "test_groups": test_groups, "train_config": cfg.to_dict(), "rows": rows, "verdicts": verdicts,
+               "wall_s": round(time.monotonic() - t0, 1), "plots": {k: str(v) for k, v in plot_files.items()}}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(json_safe(results), indent=1), encoding="utf-8")
+    out.write_text(_report(results, out, plot_files), encoding="utf-8")
+    summary = {"report": str(out), "rows": len(rows), "verdicts": verdicts, "wall_s": results["wall_s"]}
+    print(json.dumps(json_safe(summary)))
+    return EXIT_OK
+
+
+def _report(results: dict[str, Any], out: Path, plot_files: dict[str, Path]) -> str:
+    lines = [
+        "# Tactile representations: depth only vs depth + touch",
+        "",
+        "Generated by:",
+        "",
+        "```",
+        results["command"],
+        "```",
+        "",
+        f"Data: `{results['data']}`. Split by {results['group_by']}; held-out test groups (never in training or validation): "
+        f"{', '.join(results['test_groups'])}. Seed {results['train_config']['seed']}. Wall time {results['wall_s']} s.",
+        "",
+        "| view | task channel | representation | channels | n train | n test | test error | ratio to depth only | "
+        "balanced acc. | ROC AUC | calibration err. | task error |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results["rows"]:
+        lines.append(
+            f"| {r['view']} | {'on' if r['task_channel'] else 'off'} | {r['representation']} | {len(r['channels'])} | "
+            f"{r['n_train']} | {r['n_test']} | {_fmt(r['error_rate'])} | {_fmt(r.get('ratio_to_depth'), 3)} | "
+            f"{_fmt(r['balanced_accuracy'])} | {_fmt(r['roc_auc'], 3)} | {_fmt(r['calibration_error'])} | "
+            f"{_fmt(r['task_error_rate'])} |"
+        )
+    lines += ["", f"## The paper's claim (best depth+touch error <= {PAPER_RATIO} x depth-only error)", ""]
+    for v in results["verdicts"]:
+        lines.append(
+            f"- {v['view']} view, task channel {'on' if v['task_channel'] else 'off'}: best touch representation "
+            f"**{v['best']}**, error {_fmt(v['best_error'])} vs depth only {_fmt(v['depth_error'])}, ratio "
+            f"{_fmt(v['ratio'], 3)}: {'holds' if v['holds'] else 'does not hold'}."
+        )
+    lines += ["", "## Validation error against training steps (cf. the paper's Fig. 6)", ""]
+    for label, path in plot_files.items():
+        lines.append(f"![{label}]({path.relative_to(out.parent).as_posix()})")
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def _dexnet(args: argparse.Namespace) -> int:
+    from policy.dexnet import DexNetConfig, compare_depth_vs_touch, load_dexnet, summary_table
+    from policy.metrics import json_safe
+
+    cfg = train_config_from_args(args)
+    data = load_dexnet(args.data, DexNetConfig(metric=args.metric, threshold=args.threshold, max_files=args.max_files,
+                                               max_datapoints=args.max_datapoints))
+    print(f"{len(data)} datapoints ({int(data.labels.sum())} positive), {len(set(data.groups.tolist()))} groups by "
+          f"{data.group_source}", file=sys.stderr, flush=True)
+    printers = {name: progress_printer(f"[{name}] ") for name in ("depth", "depth+touch")}
+    res = compare_depth_vs_touch(data, train_config=cfg, out_dir=args.runs, progress=lambda name, p: printers[name](p))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    res["command"] = _command_line(args, "dexnet")
+    out.with_suffix(".json").write_text(json.dumps(json_safe(res), indent=1), encoding="utf-8")
+    split_note = ("by object (object_labels files)" if data.group_source == "object_labels"
+                  else "by file number (no object_labels files: nearly, not strictly, by object)")
+    text = "\n".join([
+        "# Dex-Net 2.0: depth vs depth + simulated touch", "", "Generated by:", "", "```", res["command"], "```", "",
+        f"{len(data)} datapoints, split {split_note}. Contacts: first crossing of the jaw plane along the grasp axis, as "
+        "constant-peak blobs (policy.dexnet).", "", summary_table(res),
+        f"![error vs steps]({Path(os.path.relpath(res['plot'], out.parent)).as_posix()})", "",
+    ])
+    out.write_text(text, encoding="utf-8")
+    print(json.dumps(json_safe({"report": str(out), "error_ratio": res["error_ratio"],
+                                "depth": (res["depth"]["test"] or {}).get("error_rate"),
+                                "depth+touch": (res["depth+touch"]["test"] or {}).get("error_rate")})))
+    return EXIT_OK
