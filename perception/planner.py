@@ -20,7 +20,8 @@ How the antipodal planner works on one depth frame:
    up to ``axis_jitter_rad``) is followed through the height map at a sampled contact height below the object's top
    (``grasp_depth_range_m``) to the far wall: the entry is the B/C contact, the exit the A contact, their distance the width.
 4. Friction test: the closing direction must lie inside the friction cone (half-angle atan(friction_coefficient)) of both
-   contact normals. Width test: the width must fit the gripper's opening less a clearance on each side.
+   contact normals, at each contact and ``contact_patch_m`` either side of it along the wall (a pad is not a point: this keeps
+   contacts off edges and corners). Width test: the width must fit the gripper's opening less a clearance on each side.
 5. The approach is tilted from straight down (-z) about the closing axis by up to ``max_tilt_rad``, either way (top-down to
    angled). The wrist is placed so that the pinch contact of the URDF's pinch profile (:mod:`perception.gripper_model`), at
    the count where the free fingers touch that width, lands on the grasp centre.
@@ -210,6 +211,7 @@ class AntipodalPlannerConfig:
 
     urdf_path: str | None = None  # gripper URDF for the pinch profile and the collision boxes
     friction_coefficient: float = 0.5  # Coulomb friction assumed at the pads (friction cone half-angle atan(mu))
+    contact_patch_m: float = 0.006  # the friction test must also hold this far either side of a contact along the wall (pad width)
     finger_clearance_m: float = 0.015  # free space wanted between each open pad and the object (pose error, object motion)
     min_width_m: float = 0.01  # thinner objects are not pinched
     grasp_depth_range_m: tuple[float, float] = (0.01, 0.03)  # contact height below the lower top of the two contacts
@@ -222,7 +224,7 @@ class AntipodalPlannerConfig:
     max_object_height_m: float = 0.5  # points higher than this above the table are ignored (the arm, the camera mount)
     grid_resolution_m: float = 0.003  # height-map cell size
     cloud_stride_px: int = 2  # use every n-th pixel of the depth image in each direction
-    collision_margin_m: float = 0.005  # a gripper point deeper than this behind the observed surface is in collision
+    collision_margin_m: float = 0.003  # a gripper point deeper than this behind the observed surface is in collision (depth noise)
     approach_check_m: tuple[float, ...] = (0.0, 0.04, 0.08)  # also check the open gripper backed off this far along -approach
     samples_per_candidate: int = 4  # seeds drawn per requested candidate in each round
     max_rounds: int = 3  # sampling rounds before returning fewer candidates than asked
@@ -230,11 +232,13 @@ class AntipodalPlannerConfig:
     weight_centering: float = 0.25
     weight_width: float = 0.15
     weight_approach: float = 0.2
-    gripper_point_spacing_m: float = 0.008  # spacing of the collision points on the fingers (palm: twice this)
+    gripper_point_spacing_m: float = 0.006  # spacing of the collision points on the fingers (palm: twice this)
 
     def __post_init__(self) -> None:
         check_range("friction_coefficient", self.friction_coefficient, 0.01, 5.0)
-        for name in ("finger_clearance_m", "min_contact_height_m", "table_clearance_m", "object_min_height_m", "collision_margin_m"):
+        non_negative = ("contact_patch_m", "finger_clearance_m", "min_contact_height_m", "table_clearance_m", "object_min_height_m",
+                        "collision_margin_m")
+        for name in non_negative:
             check_positive(name, getattr(self, name), allow_zero=True)
         for name in ("min_width_m", "max_object_height_m", "grid_resolution_m", "gripper_point_spacing_m"):
             check_positive(name, getattr(self, name))
@@ -499,16 +503,21 @@ class AntipodalPlanner(GraspPlanner):
         p_bc_xy = start + t_in[:, None] * d
         p_a_xy = start + t_out[:, None] * d
         # friction: the closing direction inside both friction cones (normals from the height gradient at the walls)
-        # the height gradient points into the object: the inward normal. B/C push along +d, A along -d.
-        g_bc = self._grad_at(scene, p_bc_xy)
-        g_a = self._grad_at(scene, p_a_xy)
-        nb, na = np.linalg.norm(g_bc, axis=1), np.linalg.norm(g_a, axis=1)
-        cos_bc = np.einsum("ij,ij->i", g_bc, d) / np.maximum(nb, 1e-9)
-        cos_a = -np.einsum("ij,ij->i", g_a, d) / np.maximum(na, 1e-9)
-        ang_bc = np.arccos(np.clip(cos_bc, -1.0, 1.0))
-        ang_a = np.arccos(np.clip(cos_a, -1.0, 1.0))
+        # the height gradient points into the object: the inward normal. B/C push along +d, A along -d. The test holds over
+        # the pad's contact patch: at the contact and contact_patch_m either side along the wall (no contact on an edge)
+        tangent = np.stack([-d[:, 1], d[:, 0]], axis=1)
         cone = math.atan(cfg.friction_coefficient)
-        fric_ok = (nb > 1e-3) & (na > 1e-3) & (ang_bc <= cone) & (ang_a <= cone)
+        ang_bc = np.zeros(len(d))
+        ang_a = np.zeros(len(d))
+        fric_ok = np.ones(len(d), dtype=bool)
+        for off in (0.0, -cfg.contact_patch_m, cfg.contact_patch_m):
+            for p_xy, sign, ang in ((p_bc_xy, 1.0, ang_bc), (p_a_xy, -1.0, ang_a)):
+                g = self._grad_at(scene, p_xy + off * tangent)
+                gn = np.linalg.norm(g, axis=1)
+                cos = sign * np.einsum("ij,ij->i", g, d) / np.maximum(gn, 1e-9)
+                a = np.arccos(np.clip(cos, -1.0, 1.0))
+                fric_ok &= (gn > 1e-3) & (a <= cone)
+                np.maximum(ang, a, out=ang)
         sel = np.flatnonzero(fric_ok)
         if len(sel) == 0:
             return None

@@ -1,8 +1,9 @@
 """Tactile maps: contact pixels set, then a maximum filter and a Gaussian filter (the paper's Section II).
 
 A tactile map has the camera image's size and C channels (1 for the scalar representations, 3 for normals). Each contact
-pixel holds the contact's value; the map is then maximum-filtered with a square window of half-width ``radius_px`` and
-blurred with a Gaussian of ``sigma_px`` (kernel half-width ``gauss_radius_px``), both with zero outside the image. Both
+pixel holds the contact's value; the map is then maximum-filtered over a disk of radius ``radius_px`` (a disk, not a square,
+so that the blobs do not depend on how the grasp is turned in the image, which the rotated crop view relies on) and blurred
+with a Gaussian of ``sigma_px`` (kernel half-width ``gauss_radius_px``), both with zero outside the image. Both
 sizes come from metric tolerances at the contacts' depth (:func:`kernel_for_depth`), so a calibration error or a small object
 motion of that many metres is absorbed whatever the distance of the object.
 
@@ -11,9 +12,13 @@ are maximum-filtered separately and each pixel keeps the one of larger magnitude
 filter a negative blob would vanish into the zero background. Several contacts on one pixel keep the value of largest
 magnitude, as the filter would.
 
-:func:`render_tactile_map` is the fast path (OpenCV, computed only on the canvas around the contacts, which is exact because
-the map is zero farther away than ``radius_px + gauss_radius_px`` from every contact). :func:`render_tactile_map_reference` is
-the same definition computed the obvious way (whole image, ``scipy.ndimage``); the tests and the benchmark check that both agree.
+:func:`render_tactile_map` is the fast path. It works only on the canvas around the contacts, which is exact because the map
+is zero farther than ``radius_px + gauss_radius_px`` from every contact. Its maximum filter is computed by painting the
+disk footprint, scaled by the contact's value, at each contact pixel with a running maximum: for a map that is zero except
+at M pixels that *is* the maximum filter (M <= 30 small array maxima, where OpenCV's dilate with a non-rectangular kernel
+costs about 0.5 ms per channel on this canvas); the Gaussian is OpenCV's. :func:`render_tactile_map_reference` is the same
+definition computed the obvious way (whole image, ``scipy.ndimage.maximum_filter`` and ``gaussian_filter``); the tests and
+the benchmark check that both agree.
 """
 
 from __future__ import annotations
@@ -92,6 +97,13 @@ class TactileMap:
         return out
 
 
+def disk_footprint(radius_px: int) -> NDArray[np.uint8]:
+    """(2r+1, 2r+1) footprint of the maximum filter: the pixels within ``radius_px`` of the centre."""
+    r = int(radius_px)
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    return (xx * xx + yy * yy <= r * r + r).astype(np.uint8)  # + r: the usual rasterisation, keeps the 4 axis tips of radius r
+
+
 def _check_contacts(pixels: ArrayLike, values: ArrayLike, image_size: tuple[int, int]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     px = np.asarray(pixels)
     vals = np.asarray(values, dtype=np.float64)
@@ -131,6 +143,29 @@ def _seed(
     cols = px[:, 0] - x0
     for j, (k, sign) in enumerate(planes):
         np.maximum.at(canvas[:, :, j], (rows, cols), np.maximum(sign * vals[:, k], 0.0).astype(np.float32))
+    return canvas
+
+
+def _max_filter_sparse(
+    px: NDArray[np.int64],
+    vals: NDArray[np.float64],
+    planes: list[tuple[int, float]],
+    shape: tuple[int, int],
+    x0: int,
+    y0: int,
+    radius: int,
+) -> NDArray[np.float32]:
+    """The disk maximum filter of the (h, w, P) seed canvas, painted contact by contact (see the module text)."""
+    h, w = shape
+    canvas = np.zeros((h, w, len(planes)), dtype=np.float32)
+    fp = disk_footprint(radius).astype(np.float32)[:, :, None]
+    parts = np.stack([np.maximum(sign * vals[:, k], 0.0) for k, sign in planes], axis=1).astype(np.float32)  # (M, P)
+    for (u, v), part in zip(px, parts, strict=True):
+        r0, c0 = int(v) - y0 - radius, int(u) - x0 - radius
+        ra, ca = max(0, r0), max(0, c0)
+        rb, cb = min(h, r0 + 2 * radius + 1), min(w, c0 + 2 * radius + 1)
+        region = canvas[ra:rb, ca:cb]
+        np.maximum(region, fp[ra - r0 : rb - r0, ca - c0 : cb - c0] * part, out=region)
     return canvas
 
 
@@ -175,12 +210,7 @@ def render_tactile_map(
     x1 = min(w_img, -(-(int(px[:, 0].max()) + reach + 1) // ax) * ax)
     y1 = min(h_img, -(-(int(px[:, 1].max()) + reach + 1) // ay) * ay)
     planes = _planes(vals)
-    canvas = _seed(px, vals, planes, (y1 - y0, x1 - x0), x0, y0)
-    if kernel.radius_px > 0:
-        size = 2 * kernel.radius_px + 1
-        canvas = np.asarray(
-            cv2.dilate(canvas, np.ones((size, size), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0), dtype=np.float32
-        ).reshape(canvas.shape)
+    canvas = _max_filter_sparse(px, vals, planes, (y1 - y0, x1 - x0), x0, y0, kernel.radius_px)
     out = _merge_signed(canvas, planes, c)
     if kernel.sigma_px > 0:
         k = 2 * kernel.gauss_radius_px + 1
@@ -203,8 +233,8 @@ def render_tactile_map_reference(
     planes = [(k, sign) for k in range(c) for sign in (1.0, -1.0)]
     seed = _seed(px, vals, planes, image_size, 0, 0).astype(np.float64) if len(px) else np.zeros((*image_size, 2 * c))
     if kernel.radius_px > 0:
-        size = 2 * kernel.radius_px + 1
-        seed = ndimage.maximum_filter(seed, size=(size, size, 1), mode="constant", cval=0.0)
+        foot = disk_footprint(kernel.radius_px).astype(bool)[:, :, None]
+        seed = ndimage.maximum_filter(seed, footprint=foot, mode="constant", cval=0.0)
     out = np.where(seed[:, :, 0::2] >= seed[:, :, 1::2], seed[:, :, 0::2], -seed[:, :, 1::2])
     if kernel.sigma_px > 0:
         out = ndimage.gaussian_filter(

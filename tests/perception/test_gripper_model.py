@@ -1,0 +1,46 @@
+import numpy as np
+import pytest
+
+from perception.gripper_model import pinch_geometry
+from perception.kinematics import GripperKinematics
+
+
+@pytest.fixture(scope="module")
+def geo():
+    return pinch_geometry()
+
+
+def test_pinch_profile_closes_monotonically_from_the_open_gripper(geo):
+    assert geo.counts[0] == 0 and np.all(np.diff(geo.counts) > 0)
+    assert np.all(np.diff(geo.widths_m) < 0)
+    assert 0.15 < geo.max_opening_m < 0.25  # fully open pinch, pad to pad
+    assert geo.widths_m[-1] == pytest.approx(0.0, abs=0.01)
+    for w in (0.02, 0.06, 0.12):
+        c = float(geo.count_for_width(w))
+        assert float(np.interp(c, geo.counts, geo.widths_m)) == pytest.approx(w, abs=1e-3)
+    # the pinch contact sits ahead of the palm along the approach axis, on the closing axis between the fingers
+    assert np.all((geo.contact_y_m > 0.1) & (geo.contact_y_m < 0.2))
+    np.testing.assert_allclose(geo.contact_center_for_width(0.06)[[0, 2]], 0.0, atol=2e-3)
+
+
+def test_profile_agrees_with_the_kinematics(geo):
+    kin = GripperKinematics()
+    pos, _ = kin.taxels_from_counts([60, 60, 60, 0], "pinch")
+    names = kin.taxel_names
+    a = np.mean([pos[0, i] for i, n in enumerate(names) if n.startswith("taxel_a_distal_")], axis=0)
+    b = np.mean([pos[0, i] for i, n in enumerate(names) if n.startswith("taxel_b_distal_")], axis=0)
+    c = np.mean([pos[0, i] for i, n in enumerate(names) if n.startswith("taxel_c_distal_")], axis=0)
+    k = int(np.flatnonzero(geo.counts == 60)[0])
+    np.testing.assert_allclose(geo.contact_a_wrist_m[k], a, atol=1e-9)
+    np.testing.assert_allclose(geo.contact_bc_wrist_m[k], (b + c) / 2, atol=1e-9)
+    assert geo.widths_m[k] == pytest.approx(a[0] - (b[0] + c[0]) / 2)
+
+
+def test_collision_points_cover_every_link(geo):
+    assert set(geo.link_names) >= {"palm", "finger_a_link_3", "finger_b_link_3", "finger_c_link_3"}
+    assert set(np.unique(geo.open_point_link)) == set(range(len(geo.link_names)))
+    palm = geo.open_points_m[geo.open_point_link == geo.link_names.index("palm")]
+    # the URDF's palm box: size 0.13 x 0.06 x 0.11 centred at (0, -0.01, 0)
+    np.testing.assert_allclose(palm.min(axis=0), [-0.065, -0.04, -0.055], atol=1e-9)
+    np.testing.assert_allclose(palm.max(axis=0), [0.065, 0.02, 0.055], atol=1e-9)
+    assert geo.sweep_corners_m.shape[0] == len(geo.counts)
