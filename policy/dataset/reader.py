@@ -35,6 +35,9 @@ from policy.dataset.store import iter_verified_rows
 log = logging.getLogger(__name__)
 
 _CHUNK = 512  # rows fetched per query while iterating
+# connections inherited through fork(): never used and never closed in the child (closing one there could disturb the
+# parent's file locks), so they are kept referenced here for the life of the process
+_INHERITED: list[sqlite3.Connection] = []
 _A = {name: i for i, name in enumerate(schema.ATTEMPTS.names)}  # column -> position in an attempts row (without id)
 _L = {name: i for i, name in enumerate(schema.LABELS.names)}
 
@@ -223,7 +226,9 @@ class DatasetReader:
     @property
     def _db(self) -> sqlite3.Connection:
         if self._conn is None or self._pid != os.getpid():
-            # closed, or inherited through fork / pickling: an SQLite connection must not cross processes
+            # closed, or inherited through fork: an SQLite connection must not cross processes
+            if self._conn is not None:
+                _INHERITED.append(self._conn)
             self._conn, _ = open_current(self.path, read_only=True, timeout_s=self.lock_timeout_s, migrate=False)
             self._pid = os.getpid()
         return self._conn

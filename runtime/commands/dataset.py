@@ -41,7 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     merge.add_argument("--json", action="store_true", help="print one JSON object")
     merge.set_defaults(func=_merge)
 
-    p.set_defaults(func=lambda args: (p.print_help(), EXIT_UNUSABLE)[1])
+    def usage(args: argparse.Namespace) -> int:
+        p.print_help()
+        return EXIT_UNUSABLE
+
+    p.set_defaults(func=usage)
 
 
 def _fail(exc: Exception) -> int:

@@ -3,6 +3,7 @@ from __future__ import annotations
 import dataclasses
 import pickle
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -253,3 +254,36 @@ def test_one_record_by_id_raises_when_damaged(tmp_path: Path, rng: np.random.Gen
         with pytest.raises(CorruptRecordError, match="attempts record 1"):
             r.attempt(1)
         assert r.observation(1).id == 1
+
+
+def test_a_reader_inherited_through_fork_reopens_in_the_child(tmp_path: Path) -> None:
+    import multiprocessing as mp
+
+    write_scenes(tmp_path, scenes=2, attempts=2)
+    r = DatasetReader(tmp_path)
+    want = [a.uid for a in r.attempts()]  # the connection is open and used before the fork
+    _FORKED.append(r)
+    try:
+        ctx = mp.get_context("fork")
+        q = ctx.Queue()
+        child = ctx.Process(target=_uids_in_child, args=(q,))  # the reader is inherited, not pickled
+        child.start()
+        got = q.get(timeout=30)
+        child.join(timeout=30)
+    finally:
+        _FORKED.clear()
+    assert child.exitcode == 0 and got == (want, True)
+    assert [a.uid for a in r.attempts()] == want  # the parent's connection still works
+    r.close()
+
+
+_FORKED: list[DatasetReader] = []
+
+
+def _uids_in_child(q: Any) -> None:
+    import os
+
+    r = _FORKED[0]
+    inherited = r._conn  # noqa: SLF001 - the test checks the reader replaced it
+    uids = [a.uid for a in r.attempts()]
+    q.put((uids, r._conn is not inherited and r._pid == os.getpid()))  # noqa: SLF001
