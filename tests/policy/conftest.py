@@ -12,6 +12,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
 # A network small enough that training it in a test takes about a second.
 TINY_MODEL = {"widths": [8, 16], "hidden": 16, "dropout": 0.0}
 ENCODER_CONFIG = {"version": 1, "representation": "constant", "view": "crop", "task_channel": False, "size_px": [32, 32]}
