@@ -121,3 +121,12 @@ def test_json_fields_must_be_json_safe(rng: np.random.Generator) -> None:
     o = dataclasses.replace(synthetic.observation(rng, scene_id="s"), meta={"bad": float("nan")})
     with pytest.raises(InvalidRecordError, match="observation.meta"):
         rows.observation_row(o, uid="u", software_version="v", level=1)
+
+
+def test_records_pickle_for_worker_processes_and_ray(rng: np.random.Generator) -> None:
+    import pickle
+
+    obs = synthetic.observation(rng, scene_id="s")
+    att = synthetic.attempt(rng, 1)
+    assert_observation_equal(pickle.loads(pickle.dumps(obs)), obs)
+    assert_attempt_equal(pickle.loads(pickle.dumps(att)), att)
