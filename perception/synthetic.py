@@ -8,13 +8,18 @@ Depth is the camera-frame z of the nearest hit, as :class:`hal.types.DepthFrame`
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hal.geometry import look_at
 from hal.types import CameraIntrinsics, DepthFrame
+
+if TYPE_CHECKING:
+    from perception.kinematics import GripperKinematics
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -162,3 +167,50 @@ def render_frame(
             valid[y : y + s, x : x + s] = False
         depth[~valid] = 0.0
     return DepthFrame(depth_m=depth, valid=valid, timestamp_s=0.0, seq=seq, intrinsics=intr, T_world_camera=np.asarray(T, dtype=np.float64))
+
+
+def signed_distance(obj: Box | Cylinder, points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Signed distance (m) of world points (N, 3) to the object's surface: negative inside."""
+    p = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    if isinstance(obj, Box):
+        c, s = np.cos(obj.yaw_rad), np.sin(obj.yaw_rad)
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        q = np.abs((p - np.asarray(obj.center_m)) @ R) - np.asarray(obj.size_m) / 2.0
+        outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+        return np.asarray(outside + np.minimum(q.max(axis=1), 0.0), dtype=np.float64)
+    r = np.linalg.norm(p[:, :2] - np.asarray(obj.center_m[:2]), axis=1) - obj.radius_m
+    h = np.abs(p[:, 2] - obj.center_m[2]) - obj.height_m / 2.0
+    q = np.stack([r, h], axis=1)
+    return np.asarray(np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0), dtype=np.float64)
+
+
+def synthetic_contacts(
+    scene: Scene,
+    T_world_wrist: NDArray[np.float64],
+    finger_count: float,
+    *,
+    T_world_camera: NDArray[np.float64],
+    contact_distance_m: float = 0.006,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Taxel poses in the camera frame and contact flags for a pinch closed to ``finger_count`` at ``T_world_wrist``
+    (free-motion kinematics): a taxel is in contact when it lies within ``contact_distance_m`` of an object's surface.
+    Returns (positions_cam (N, 3), normals_cam (N, 3), contact (N,))."""
+    from hal.geometry import invert
+    from hal.types import GripperMode
+
+    kin = _kinematics()
+    c = float(finger_count)
+    T_cw = invert(T_world_camera) @ np.asarray(T_world_wrist, dtype=np.float64)
+    pos_c, nrm_c = kin.taxels_from_counts([c, c, c, 0.0], GripperMode.PINCH, T_frame_wrist=T_cw)
+    pos_w, _ = kin.taxels_from_counts([c, c, c, 0.0], GripperMode.PINCH, T_frame_wrist=T_world_wrist)
+    dist = np.full(kin.n_taxels, np.inf)
+    for o in scene.objects:
+        dist = np.minimum(dist, np.abs(signed_distance(o, pos_w[0])))
+    return pos_c[0], nrm_c[0], dist <= contact_distance_m
+
+
+@functools.lru_cache(maxsize=1)
+def _kinematics() -> GripperKinematics:
+    from perception.kinematics import GripperKinematics
+
+    return GripperKinematics()
