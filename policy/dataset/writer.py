@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
 
+from hal.config import check_positive, check_range
+from hal.errors import ConfigError
 from policy.dataset import rows, schema
 from policy.dataset.errors import DatasetError, DatasetNotFoundError, DuplicateSceneError, InvalidRecordError
 from policy.dataset.migrate import create, open_current, translate
@@ -48,11 +50,15 @@ class WriterConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.durable, bool):
-            raise InvalidRecordError("writer.durable", f"must be a bool, got {self.durable!r}")
-        if isinstance(self.compression_level, bool) or self.compression_level not in range(10):
-            raise InvalidRecordError("writer.compression_level", f"must be an int in 0..9, got {self.compression_level!r}")
-        if not isinstance(self.lock_timeout_s, (int, float)) or not math.isfinite(self.lock_timeout_s) or self.lock_timeout_s <= 0:
-            raise InvalidRecordError("writer.lock_timeout_s", f"must be a positive number of seconds, got {self.lock_timeout_s!r}")
+            raise ConfigError("durable", f"must be a bool, got {self.durable!r}")
+        if isinstance(self.compression_level, bool) or not isinstance(self.compression_level, int):
+            raise ConfigError("compression_level", f"must be an integer, got {self.compression_level!r}")
+        check_range("compression_level", self.compression_level, 0, 9)
+        check_positive("lock_timeout_s", self.lock_timeout_s)
+        if not math.isfinite(self.lock_timeout_s):
+            raise ConfigError("lock_timeout_s", "must be finite")
+        if not isinstance(self.software_version, str):
+            raise ConfigError("software_version", f"must be a string, got {self.software_version!r}")
 
 
 @dataclass
@@ -144,10 +150,19 @@ class DatasetWriter:
 
     def _write(self, fn: Callable[[], T], doing: str) -> T:
         if self._in_tx:
+            # inside a scene / transaction: a savepoint per record, so a record that fails halfway leaves nothing behind
+            # even when the caller catches the error and goes on with the block
+            self._db.execute("SAVEPOINT record_")
             try:
-                return fn()
-            except sqlite3.Error as exc:
-                raise translate(exc, self.path, doing) from exc
+                result = fn()
+                self._db.execute("RELEASE record_")
+                return result
+            except BaseException as exc:
+                self._db.execute("ROLLBACK TO record_")
+                self._db.execute("RELEASE record_")
+                if isinstance(exc, sqlite3.Error):
+                    raise translate(exc, self.path, doing) from exc
+                raise
         self._begin()
         try:
             result = fn()

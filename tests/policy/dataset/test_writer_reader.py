@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from hal.config import config_from_dict
+from hal.errors import ConfigError
 from policy.dataset import (
     CorruptRecordError,
     DatasetError,
@@ -71,19 +73,29 @@ def test_scene_transaction_commits_together_with_deterministic_uids(tmp_path: Pa
         with pytest.raises(InvalidRecordError, match="scene_id"):
             with w.scene("seed3-s9"):
                 w.add_observation(synthetic.observation(rng, scene_id="other"))
+        with w.scene("seed3-s10"):  # a record refused inside a scene leaves nothing; the rest of the scene commits
+            oid3 = w.add_observation(synthetic.observation(rng, scene_id="seed3-s10"))
+            bad = dataclasses.replace(synthetic.attempt(rng, oid3), meta={"not json": object()}, encoder_config={"only": "bad"})
+            with pytest.raises(InvalidRecordError, match="attempt.meta"):
+                w.add_attempt(bad)
+            with pytest.raises(InvalidRecordError, match="no observation"):
+                w.add_attempt(synthetic.attempt(rng, 999))
+            w.add_attempt(synthetic.attempt(rng, oid3))
         with w.scene("seed3-s8", seed=3):  # a failed scene can be collected again
             w.add_observation(synthetic.observation(rng, scene_id="seed3-s8"))
-        assert w.completed_scene_ids() == {"seed3-s7", "seed3-s8"}
+        assert w.completed_scene_ids() == {"seed3-s7", "seed3-s8", "seed3-s10"}
         with pytest.raises(DuplicateSceneError):
             w.mark_scene_failed("seed3-s7", "late report from a hung worker")
     with DatasetReader(tmp_path) as r:
-        assert [a.uid for a in r.attempts()] == ["seed3-s7/a0", "seed3-s7/a1"]
-        assert [o.uid for o in r.observations()] == ["seed3-s7/o0", "seed3-s8/o0"]
+        assert [a.uid for a in r.attempts()] == ["seed3-s7/a0", "seed3-s7/a1", "seed3-s10/a0"]
+        assert [o.uid for o in r.observations()] == ["seed3-s7/o0", "seed3-s10/o0", "seed3-s8/o0"]
         scenes = {s.scene_id: s for s in r.scenes()}
         assert (scenes["seed3-s7"].n_observations, scenes["seed3-s7"].n_attempts, scenes["seed3-s7"].seed) == (1, 2, 3)
-        assert set(scenes) == {"seed3-s7", "seed3-s8"}  # the rolled-back s9 left nothing
+        assert set(scenes) == {"seed3-s7", "seed3-s8", "seed3-s10"}  # the rolled-back s9 left nothing
+        assert scenes["seed3-s10"].n_attempts == 1
         info = r.info()
-        assert (info.scenes, info.scenes_complete, info.scenes_failed, info.observations, info.attempts) == (2, 2, 0, 2, 2)
+        assert info.encoder_configs == 1  # the refused attempt's config row was rolled back with it
+        assert (info.scenes, info.scenes_complete, info.scenes_failed, info.observations, info.attempts) == (3, 3, 0, 3, 3)
         assert r.check().ok
 
 
@@ -203,10 +215,11 @@ def test_mixed_image_sizes_and_layouts_are_refused_clearly(tmp_path: Path, rng: 
 def test_writer_errors(tmp_path: Path, rng: np.random.Generator) -> None:
     with pytest.raises(DatasetNotFoundError):
         DatasetWriter(tmp_path / "missing", create_missing=False)
-    with pytest.raises(InvalidRecordError, match="compression_level"):
+    with pytest.raises(ConfigError, match="compression_level"):
         WriterConfig(compression_level=12)
-    with pytest.raises(InvalidRecordError, match="lock_timeout_s"):
+    with pytest.raises(ConfigError, match="lock_timeout_s"):
         WriterConfig(lock_timeout_s=0)
+    assert config_from_dict(WriterConfig, {"durable": False, "compression_level": 0}) == WriterConfig(durable=False, compression_level=0)
     w = DatasetWriter(tmp_path)
     with pytest.raises(InvalidRecordError, match="no observation 5"):
         w.add_attempt(synthetic.attempt(rng, 5))
