@@ -31,7 +31,6 @@ from hal.errors import (
     ConfigError,
     DeviceFaultError,
     DeviceInitError,
-    DeviceOperationError,
     DeviceTimeoutError,
     FaultInfo,
     FaultSeverity,
@@ -41,6 +40,7 @@ from hal.errors import (
 from hal.interfaces import Gripper
 from hal.robotiq.codec import command_to_raw, command_words, decode_status
 from hal.robotiq.config import RobotiqConfig
+from hal.robotiq.faults import fault_info
 from hal.robotiq.poller import StatusPoller
 from hal.robotiq.registers import COMMAND_ADDRESS, FC_READ_HOLDING, FC_READ_INPUT, STATUS_ADDRESS, STATUS_REGISTERS
 from hal.robotiq.transport import ModbusRtuTransport, TransportStats
@@ -50,6 +50,24 @@ logger = logging.getLogger(__name__)
 
 ACTIVATION_REQUIRED = 0x07  # both models: "the activation bit must be set before any action"
 AUTO_RELEASE_CODES = frozenset({0x0B, 0x0F})  # both models: auto-release in progress / completed
+
+
+def _bare(exc: HalError) -> str:
+    """The message of ``exc`` without its device prefix and hint (to nest it in another error)."""
+    text = str(exc)
+    if exc.device and text.startswith(f"{exc.device}: "):
+        text = text[len(exc.device) + 2:]
+    if exc.hint and text.endswith(f" (fix: {exc.hint})"):
+        text = text[: -len(f" (fix: {exc.hint})")]
+    return text
+
+
+def _not_activated(model: str) -> FaultInfo:
+    # What the gripper itself reports for an action without rACT (0x07 on both models). Raised by the driver before
+    # anything is sent, because every command carries rACT = 1 and would activate (sweep the fingers of) a reset gripper.
+    return FaultInfo(ACTIVATION_REQUIRED, f"the gripper is not activated ({fault_info(model, ACTIVATION_REQUIRED).meaning}); "
+                     "the driver never activates it implicitly", FaultSeverity.PRIORITY,
+                     "activate first: activate() / `vtgrasp robotiq activate`")
 
 
 def _summary(st: GripperStatus) -> str:
@@ -102,8 +120,8 @@ class RobotiqGripper(Gripper):
             self._transport.close()
             raise DeviceInitError(
                 f"opened {self.config.port} but no {self.config.model.upper()} gripper answered as slave "
-                f"{self.config.slave_id}: {exc}", device=str(self),
-                hint="check power, wiring, --model, --slave-id and the baud rate (docs/robotiq.md)",
+                f"{self.config.slave_id}: {_bare(exc)}", device=str(self),
+                hint=exc.hint or "check power, wiring, the model, the slave id and the baud rate (docs/robotiq.md)",
             ) from exc
         self._connected = True
         if self.config.poll_hz > 0:
@@ -144,8 +162,10 @@ class RobotiqGripper(Gripper):
     # --- bus I/O ------------------------------------------------------------------------------------------------------
 
     def _read_status(self) -> GripperStatus:
-        words = self._transport.read_registers(STATUS_ADDRESS, self._n_status, function=self._status_fc)
-        st = decode_status(self.config.model, words, timestamp_s=time.monotonic())
+        # Stamped with the time the request was sent: the gripper sampled the registers after it. (The reply's arrival
+        # can lag on a loaded host, and a late-arriving old status must not pass for one taken after a command.)
+        words, t_sent = self._transport.read_registers_stamped(STATUS_ADDRESS, self._n_status, function=self._status_fc)
+        st = decode_status(self.config.model, words, timestamp_s=t_sent)
         self._last_status = st
         return st
 
@@ -153,7 +173,7 @@ class RobotiqGripper(Gripper):
         words = command_words(cmd, self.config.model, auto_release_open=self.config.auto_release_open)
         self._transport.write_registers(COMMAND_ADDRESS, words)
         self._last_sent = cmd
-        self._last_sent_t = time.monotonic()
+        self._last_sent_t = time.monotonic()  # after the gripper acknowledged the write: statuses requested later follow it
 
     def _fresh_status(self, after_t: float | None = None) -> GripperStatus:
         """A status measured after ``after_t`` (default: now): the next poller sample, or a bus read."""
@@ -176,12 +196,16 @@ class RobotiqGripper(Gripper):
         *,
         timeout_s: float,
         what: str,
+        deadline: float | None = None,
         expected_faults: frozenset[int] = frozenset(),
         check_faults: bool = True,
     ) -> GripperStatus:
+        """Poll fresh statuses until ``done``; ``deadline`` (monotonic) defaults to now + ``timeout_s``, which is what
+        errors report."""
         if timeout_s < 0:
             raise ConfigError("timeout_s", f"must be >= 0, got {timeout_s}")
-        deadline = time.monotonic() + timeout_s
+        if deadline is None:
+            deadline = time.monotonic() + timeout_s
         after = self._last_sent_t
         pending: FaultInfo | None = None
         while True:
@@ -236,7 +260,7 @@ class RobotiqGripper(Gripper):
             self.activations_sent += 1
         else:
             logger.info("%s: activation already in progress (%s): waiting, nothing sent", self, _summary(st))
-        return self._wait(lambda s: s.ready, timeout_s=max(deadline - time.monotonic(), 0.0), what="activation")
+        return self._wait(lambda s: s.ready, timeout_s=timeout_s, deadline=deadline, what="activation")
 
     def reset(self, *, timeout_s: float = 2.0) -> GripperStatus:
         self._require_connected()
@@ -256,8 +280,7 @@ class RobotiqGripper(Gripper):
         st = self._fresh_status()
         self._raise_if_fatal(st.fault, frozenset())
         if not st.activated:
-            raise DeviceOperationError(f"cannot change mode to {mode.name.lower()}: the gripper is not activated",
-                                       device=str(self), hint="activate() first")
+            raise DeviceFaultError(_not_activated(self.config.model), device=str(self))
         if st.mode == mode and st.ready:
             return st
         cmd = GripperCommand(
@@ -290,10 +313,20 @@ class RobotiqGripper(Gripper):
             finger_c=self._clip_finger("finger C", cmd.finger_c), scissor=self._clip_finger("scissor", cmd.scissor),
         )
 
+    def _activation_asked(self) -> bool:
+        """The gripper is (being) activated: it says so, or this driver already sent rACT = 1."""
+        st = self._poller.latest() if self._poller is not None else self._last_status
+        return (st is not None and st.activated) or (self._last_sent is not None and self._last_sent.activate)
+
     def command(self, cmd: GripperCommand) -> GripperCommand:
+        """As the interface says; also: a goal (rGTO) for a gripper that is not activated raises DeviceFaultError 0x07
+        before anything is sent, because its rACT = 1 would activate the gripper implicitly. A command with rACT = 1 and
+        no goal is an explicit activation request and is sent."""
         self._require_connected()
         sent = self._clip(cmd)
         command_to_raw(sent, self.config.model)  # ConfigError now for what the model cannot do (2F modes)
+        if sent.activate and sent.go and not self._activation_asked():
+            raise DeviceFaultError(_not_activated(self.config.model), device=str(self))
         self._write(sent)
         return sent
 
@@ -342,7 +375,7 @@ class RobotiqGripper(Gripper):
         self._require_connected()
         st = self._fresh_status()
         if not st.activated:
-            raise DeviceOperationError("auto-release needs an activated gripper", device=str(self), hint="activate() first")
+            raise DeviceFaultError(_not_activated(self.config.model), device=str(self))
         cmd = GripperCommand(
             fingers=FingerCommand(position=st.fingers["A"].requested, speed=self.config.default_speed,
                                   force=self.config.default_force),

@@ -74,7 +74,9 @@ __all__ = ["EmulatorConfig", "EmulatorProcess", "RobotiqEmulator"]
 
 logger = logging.getLogger(__name__)
 
-_FRAGMENT_TIMEOUT_S = 0.02  # an incomplete request older than this is dropped (the RTU inter-frame silence, with margin)
+# An incomplete request older than this is dropped. RTU's inter-frame silence is 3.5 characters (0.3 ms at 115200), but USB
+# adapters and a loaded host can split a frame with longer gaps; a master waits far longer than this before it retries.
+_FRAGMENT_TIMEOUT_S = 0.05
 
 
 class RobotiqEmulator:

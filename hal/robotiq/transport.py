@@ -54,14 +54,55 @@ _PORT_HINT = ("the serial port went away: check the USB adapter and its cable; t
               "when it is back (no restart needed)")
 
 
+class _WriteTimeout(ModbusException):
+    """The port did not take the request within the timeout (a stuck adapter or flow control)."""
+
+
 class _SelectSerialClient(ModbusSerialClient):
-    """pymodbus's serial client with a receive that wakes on the first byte instead of polling every millisecond."""
+    """pymodbus's serial client with ``send`` and ``recv`` built on select():
+
+    - ``recv`` wakes on the first byte instead of polling every millisecond, and hands pymodbus whatever has arrived (its
+      RTU framer assembles partial frames). Bytes already buffered are taken even after the deadline, so a host that was
+      descheduled past the timeout does not discard a reply that arrived in time.
+    - ``send`` writes the non-blocking fd in a select() loop. pyserial's write() raises "Write timeout" when the write
+      *succeeded* but the process was descheduled longer than the write timeout; pymodbus turns that into a
+      ConnectionException, which would read as a lost link.
+    """
 
     _rx_deadline: float = 0.0
 
     def send(self, request: bytes, addr: tuple[Any, ...] | None = None) -> int:
-        self._rx_deadline = time.monotonic() + self.comm_params.timeout_connect
-        return super().send(request, addr)
+        sock = self.socket
+        if sock is None:
+            raise ConnectionException(str(self))
+        timeout = self.comm_params.timeout_connect
+        try:
+            fd = sock.fileno()
+        except (AttributeError, ValueError, OSError):  # a pyserial URL handler without a file descriptor
+            self._rx_deadline = time.monotonic() + timeout
+            return super().send(request, addr)
+        try:
+            waiting = sock.in_waiting
+            if waiting:  # a late reply to an earlier, timed-out attempt: not the answer to this request
+                stale = sock.read(waiting)
+                logger.debug("%s: dropped %d stale bytes before sending: %s", self, len(stale), bytes(stale).hex(" "))
+            deadline = time.monotonic() + timeout
+            view = memoryview(request)
+            while view:
+                try:
+                    view = view[os.write(fd, view):]
+                except BlockingIOError:
+                    pass
+                if view:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0 or not select.select([], [fd], [], remaining)[1]:
+                        raise _WriteTimeout(f"the port took {len(request) - len(view)} of {len(request)} bytes "
+                                            f"within {timeout:g} s")
+        except OSError:  # serial.SerialException is an OSError: port gone (EIO), adapter unplugged
+            self.close()
+            raise ConnectionException(f"{self}: serial port lost") from None
+        self._rx_deadline = time.monotonic() + timeout
+        return len(request)
 
     def recv(self, size: int | None) -> bytes:
         sock = self.socket
@@ -69,18 +110,16 @@ class _SelectSerialClient(ModbusSerialClient):
             raise ConnectionException(str(self))
         try:
             fd = sock.fileno()
-        except (AttributeError, ValueError, OSError):  # a pyserial URL handler without a file descriptor
+        except (AttributeError, ValueError, OSError):
             return super().recv(size)
         try:
-            remaining = self._rx_deadline - time.monotonic()
-            if remaining <= 0:
-                return b""
+            remaining = max(self._rx_deadline - time.monotonic(), 0.0)
             ready, _, _ = select.select([fd], [], [], remaining)
             if not ready:
                 return b""
             # At least one byte is there (or the port hung up, which read() reports as an error).
             return bytes(sock.read(max(sock.in_waiting, 1)))
-        except OSError:  # serial.SerialException is an OSError: port gone (EIO), adapter unplugged
+        except OSError:
             self.close()
             raise ConnectionException(f"{self}: serial port lost") from None
 
@@ -187,7 +226,9 @@ class ModbusRtuTransport:
         try:
             ser = serial.serial_for_url(
                 self.port, baudrate=self.baudrate, bytesize=8, parity="N", stopbits=1,
-                timeout=self.timeout_s, write_timeout=self.timeout_s, exclusive=True,
+                # write_timeout only bounds pymodbus's stock send (receive_mode="pymodbus"); kept >= 1 s because pyserial
+                # reports a completed write as timed out when the process was descheduled that long (see above).
+                timeout=self.timeout_s, write_timeout=max(self.timeout_s, 1.0), exclusive=True,
             )
         except (serial.SerialException, ValueError) as exc:
             error_class = DeviceInitError if initial else DeviceOperationError
@@ -217,6 +258,12 @@ class ModbusRtuTransport:
 
     def read_registers(self, address: int, count: int, *, function: int = FC_READ_HOLDING) -> list[int]:
         """Read ``count`` registers at ``address`` with FC03 (holding) or FC04 (input)."""
+        return self.read_registers_stamped(address, count, function=function)[0]
+
+    def read_registers_stamped(self, address: int, count: int, *,
+                               function: int = FC_READ_HOLDING) -> tuple[list[int], float]:
+        """Like read_registers, plus the ``time.monotonic()`` at which the request that got the answer was sent: the
+        device sampled the registers after that instant (the reply's arrival can be much later on a loaded host)."""
         unit: dict[str, Any] = {_UNIT_KW: self.slave_id}
         if function == FC_READ_HOLDING:
             def call() -> ModbusPDU:
@@ -252,7 +299,8 @@ class ModbusRtuTransport:
 
         self._transact(f"write of {len(words)} registers at 0x{address:04X}", call, check)
 
-    def _transact(self, what: str, call: Callable[[], ModbusPDU], check: Callable[[ModbusPDU], T]) -> T:
+    def _transact(self, what: str, call: Callable[[], ModbusPDU], check: Callable[[ModbusPDU], T]) -> tuple[T, float]:
+        """Run ``call`` with bounded retries; returns ``check(reply)`` and the time the answered request was sent."""
         with self._lock:
             if not self._open:
                 raise NotConnectedError(f"{what}: the transport is closed", device=self.label, hint="call connect() first")
@@ -273,12 +321,17 @@ class ModbusRtuTransport:
                     self.stats.reconnects += 1
                     logger.info("%s: serial port %s reopened", self, self.port)
                 self._rx_bytes = 0
+                t_sent = time.monotonic()
                 try:
                     resp = call()
                 except ConnectionException as exc:
                     self._client.close()
                     reasons.append("link lost (port closed, or the USB adapter was unplugged)")
                     last_exc, only_timeouts = exc, False
+                    continue
+                except _WriteTimeout as exc:
+                    reasons.append(f"write incomplete: {exc}")
+                    last_exc, only_timeouts = exc, True
                     continue
                 except ModbusIOException as exc:
                     if self._rx_bytes:
@@ -313,7 +366,7 @@ class ModbusRtuTransport:
                 if attempt:
                     logger.debug("%s: %s succeeded after %d retries (%s)", self, what, attempt, "; ".join(reasons))
                 self.stats.transactions += 1
-                return result
+                return result, t_sent
             self.stats.failures += 1
             message = (f"{what} failed after {attempts} attempt(s) on {self.port} (slave {self.slave_id}, {self.baudrate} "
                        f"baud 8N1, {self.timeout_s:g} s per attempt): {_join_reasons(reasons)}")
@@ -333,7 +386,7 @@ def _join_reasons(reasons: list[str]) -> str:
         else:
             out.append(r)
             counts.append(1)
-    return "; ".join(r if n == 1 else f"{r} (x{n})" for r, n in zip(out, counts))
+    return "; ".join(r if n == 1 else f"{r} (x{n})" for r, n in zip(out, counts, strict=True))
 
 
 class _BadReply(Exception):

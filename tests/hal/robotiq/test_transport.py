@@ -14,6 +14,7 @@ from hal.robotiq.transport import ModbusRtuTransport
 
 STATUS, COMMAND = 0x07D0, 0x03E8
 RETRIES = 2
+TIMEOUT_S = 0.2
 
 
 @pytest.fixture
@@ -29,7 +30,8 @@ def make() -> Iterator[Callable[..., ModbusRtuTransport]]:
     made: list[ModbusRtuTransport] = []
 
     def factory(port: str, **kw: object) -> ModbusRtuTransport:
-        args: dict = {"slave_id": 9, "baudrate": 115200, "timeout_s": 0.05, "retries": RETRIES} | kw
+        # 0.2 s: generous for a shared, loaded test machine (attempts are counted exactly below); replies take < 1 ms
+        args: dict = {"slave_id": 9, "baudrate": 115200, "timeout_s": TIMEOUT_S, "retries": RETRIES} | kw
         t = ModbusRtuTransport(port=port, **args)
         t.open()
         made.append(t)
@@ -76,7 +78,7 @@ def test_silence_is_a_timeout_naming_the_port(emu: RobotiqEmulator, make: Callab
     assert emu.port
     t = make(emu.port)
     emu.go_silent()
-    with pytest.raises(DeviceTimeoutError, match="no reply within 0.05 s") as info:
+    with pytest.raises(DeviceTimeoutError, match="no reply within 0.2 s") as info:
         t.write_registers(COMMAND, [0x0100])
     assert emu.port in str(info.value) and "115200" in str(info.value) and info.value.hint
     assert emu.counters()["ignored_silent"] == RETRIES + 1
