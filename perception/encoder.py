@@ -52,9 +52,10 @@ ENCODER_CONFIG_VERSION = 1
 VIEWS = ("full", "crop")
 DEPTH_NORMALIZATIONS = ("none", "range", "median")
 
-# Where the pinch contact sits in the wrist frame (metres) for the crop centre: on the approach axis (+y) at the fingertip
-# contact of a mid-range pinch. Provisional until checked against perception.kinematics (see the planner's PINCH_PROFILE).
-DEFAULT_GRASP_CENTER_IN_WRIST_M = (0.0, 0.15, 0.0)
+# Where the pinch contact sits in the wrist frame (metres), the crop centre: on the approach axis (+y) where the distal pads
+# meet an object of mid-range width. From the URDF's pinch profile (perception.gripper_model): 0.144 to 0.158 m over all
+# widths, 0.156 m at 6 cm; tests/perception/test_gripper_model.py checks this value against it.
+DEFAULT_GRASP_CENTER_IN_WRIST_M = (0.0, 0.155, 0.0)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -159,7 +159,8 @@ class GraspPlanner(abc.ABC):
     @abc.abstractmethod
     def plan(self, frame: DepthFrame, *, n_candidates: int, seed: int) -> list[GraspCandidate]:
         """Up to ``n_candidates`` grasps for ``frame``, best first (highest score); the same list for the same frame and seed.
-        Fewer (possibly none) when the scene does not offer that many valid grasps."""
+        Fewer (possibly none) when the scene does not offer that many valid grasps. A frame without a valid depth pixel, or
+        with a K that is not 3x3, raises the encoder's input errors (PerceptionInputError / ConfigError)."""
 
 
 # ---------------------------------------------------------------------------------------------------------------- registry
@@ -400,9 +401,9 @@ class AntipodalPlanner(GraspPlanner):
 
     def _candidate(self, c: dict[str, NDArray[np.float64]], i: int) -> GraspCandidate:
         return GraspCandidate._trusted(
-            T_world_wrist=c["T"][i], score=float(np.clip(c["score"][i], 0.0, 1.0)), width_m=float(c["width"][i]),
-            contact_a_world=c["p_a"][i], contact_bc_world=c["p_bc"][i], approach_world=c["approach"][i],
-            closing_axis_world=c["axis"][i], grasp_center_world=c["center"][i], finger_count=float(c["count"][i]),
+            T_world_wrist=c["T"][i].copy(), score=float(np.clip(c["score"][i], 0.0, 1.0)), width_m=float(c["width"][i]),
+            contact_a_world=c["p_a"][i].copy(), contact_bc_world=c["p_bc"][i].copy(), approach_world=c["approach"][i].copy(),
+            closing_axis_world=c["axis"][i].copy(), grasp_center_world=c["center"][i].copy(), finger_count=float(c["count"][i]),
             quality={k[2:]: float(c[k][i]) for k in c if k.startswith("q_")}, planner=self.name,
         )
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -169,9 +170,9 @@ def _max_filter_sparse(
     return canvas
 
 
-def _merge_signed(dilated: NDArray[np.floating], planes: list[tuple[int, float]], c: int) -> NDArray[np.float32]:
+def _merge_signed(dilated: NDArray[Any], planes: list[tuple[int, float]], c: int) -> NDArray[Any]:
     """Back to C signed channels: where a channel has both parts, the larger magnitude wins, with its sign."""
-    out = np.empty((*dilated.shape[:2], c), dtype=np.float32)
+    out = np.empty((*dilated.shape[:2], c), dtype=dilated.dtype)
     j = 0
     for k in range(c):
         if j + 1 < len(planes) and planes[j + 1][0] == k:  # both parts
@@ -211,7 +212,7 @@ def render_tactile_map(
     y1 = min(h_img, -(-(int(px[:, 1].max()) + reach + 1) // ay) * ay)
     planes = _planes(vals)
     canvas = _max_filter_sparse(px, vals, planes, (y1 - y0, x1 - x0), x0, y0, kernel.radius_px)
-    out = _merge_signed(canvas, planes, c)
+    out = _merge_signed(canvas, planes, c).astype(np.float32, copy=False)
     if kernel.sigma_px > 0:
         k = 2 * kernel.gauss_radius_px + 1
         out = np.asarray(
@@ -229,13 +230,15 @@ def render_tactile_map_reference(
 
     px, vals = _check_contacts(pixels, values, image_size)
     c = vals.shape[1]
-    # straightforward on purpose: both signed parts of every channel, on the whole image, in float64
-    planes = [(k, sign) for k in range(c) for sign in (1.0, -1.0)]
-    seed = _seed(px, vals, planes, image_size, 0, 0).astype(np.float64) if len(px) else np.zeros((*image_size, 2 * c))
+    # straightforward on purpose: the whole image, float64, the library filters (the same signed planes as the fast path)
+    if len(px) == 0:
+        return np.zeros((*image_size, c))
+    planes = _planes(vals)
+    seed = _seed(px, vals, planes, image_size, 0, 0).astype(np.float64)
     if kernel.radius_px > 0:
         foot = disk_footprint(kernel.radius_px).astype(bool)[:, :, None]
         seed = ndimage.maximum_filter(seed, footprint=foot, mode="constant", cval=0.0)
-    out = np.where(seed[:, :, 0::2] >= seed[:, :, 1::2], seed[:, :, 0::2], -seed[:, :, 1::2])
+    out = _merge_signed(seed, planes, c).astype(np.float64)
     if kernel.sigma_px > 0:
         out = ndimage.gaussian_filter(
             out, sigma=kernel.sigma_px, radius=kernel.gauss_radius_px, mode="constant", cval=0.0, axes=(0, 1)

@@ -44,3 +44,11 @@ def test_collision_points_cover_every_link(geo):
     np.testing.assert_allclose(palm.min(axis=0), [-0.065, -0.04, -0.055], atol=1e-9)
     np.testing.assert_allclose(palm.max(axis=0), [0.065, 0.02, 0.055], atol=1e-9)
     assert geo.sweep_corners_m.shape[0] == len(geo.counts)
+
+
+def test_encoder_crop_centre_default_is_the_pinch_contact(geo):
+    from perception.encoder import DEFAULT_GRASP_CENTER_IN_WRIST_M
+
+    y = DEFAULT_GRASP_CENTER_IN_WRIST_M[1]
+    assert geo.contact_y_m.min() <= y <= geo.contact_y_m.max()
+    assert abs(y - float(geo.contact_y_for_width(0.06))) < 0.003
