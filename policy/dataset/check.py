@@ -66,8 +66,16 @@ def check_dataset(path: str | Path, *, quick: bool = False, lock_timeout_s: floa
         return report
     report.schema_version = version
     try:
+        conn.execute("BEGIN")  # one read snapshot: a writer running beside the check cannot make it see half a scene
         _check(conn, report, quick=quick)
+    except sqlite3.DatabaseError as exc:
+        report.add("database", None, "unreadable", f"{type(exc).__name__}: {exc}")
     finally:
+        try:
+            if conn.in_transaction:
+                conn.execute("COMMIT")
+        except sqlite3.DatabaseError as exc:  # ending the read snapshot of a damaged file can fail too; say so
+            report.add("database", None, "unreadable", f"closing the read snapshot: {exc}")
         conn.close()
     return report
 

@@ -574,7 +574,22 @@ class DatasetReader:
     # --- summary and integrity -----------------------------------------------------------------------------------------------
 
     def info(self) -> DatasetInfo:
-        """Counts, balance, tasks, objects and versions, from the index alone (no image is decoded)."""
+        """Counts, balance, tasks, objects and versions, from the index alone (no image is decoded).
+
+        Counts what the tables hold, damaged records included: run :meth:`check` for integrity.
+        """
+        db = self._db
+        try:
+            db.execute("BEGIN")  # one read snapshot for all the counts
+            try:
+                return self._info()
+            finally:
+                if db.in_transaction:
+                    db.execute("COMMIT")
+        except sqlite3.Error as exc:
+            raise translate(exc, self.path, "summarising") from exc
+
+    def _info(self) -> DatasetInfo:
         q = self._query
         meta = read_meta(self._db, schema.db_path(self.path))
         lab = dict(
