@@ -226,7 +226,8 @@ class AntipodalPlannerConfig:
     grid_resolution_m: float = 0.003  # height-map cell size
     cloud_stride_px: int = 2  # use every n-th pixel of the depth image in each direction
     collision_margin_m: float = 0.003  # a gripper point deeper than this behind the observed surface is in collision (depth noise)
-    approach_check_m: tuple[float, ...] = (0.0, 0.04, 0.08)  # also check the open gripper backed off this far along -approach
+    approach_check_m: tuple[float, ...] = (0.0, 0.05, 0.10)  # also check the open gripper backed off along -approach (the
+    # executor comes in straight from 0.10 m back)
     samples_per_candidate: int = 4  # seeds drawn per requested candidate in each round
     max_rounds: int = 3  # sampling rounds before returning fewer candidates than asked
     weight_friction: float = 0.4  # score weights (normalised to sum 1)

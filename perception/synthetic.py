@@ -9,7 +9,7 @@ Depth is the camera-frame z of the nearest hit, as :class:`hal.types.DepthFrame`
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -45,7 +45,6 @@ class Scene:
     objects: tuple[Box | Cylinder, ...] = ()
     table_z_m: float = 0.0
     table_half_extent_m: float = 1.0  # the table is a square of this half-size around the world origin
-    extra: dict[str, object] = field(default_factory=dict)
 
 
 def box_on_table(x: float, y: float, size: tuple[float, float, float], *, yaw_rad: float = 0.0, table_z_m: float = 0.0) -> Box:

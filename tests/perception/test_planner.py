@@ -10,6 +10,7 @@ import pytest
 
 from hal.errors import ConfigError
 from hal.types import DepthFrame
+from perception.errors import PerceptionInputError
 from perception.gripper_model import box_surface_points, pinch_geometry
 from perception.planner import (
     AntipodalPlanner,
@@ -117,7 +118,7 @@ def test_candidates_straddle_the_object_pass_the_friction_test_and_do_not_collid
         assert c.approach_world[2] < -0.5  # from top-down to angled, never from below
         assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
         # no collision of the open gripper with the object or the table, at the goal and on the way in
-        for back in (0.0, 0.04, 0.08):
+        for back in (0.0, 0.05, 0.10):
             pw = dense_gripper_points @ T[:3, :3].T + T[:3, 3] - back * c.approach_world
             assert not np.any(_inside(obj, pw)), (name, back, c.score)
             assert pw[:, 2].min() > scene.table_z_m
@@ -142,7 +143,7 @@ def test_collision_check_rejects_grasps_that_would_hit_a_neighbour(dense_gripper
     for c in on_target:
         assert abs(c.closing_axis_world[0]) < 0.5, c.closing_axis_world
     for c in cands[::4]:
-        for back in (0.0, 0.08):
+        for back in (0.0, 0.10):
             pw = dense_gripper_points @ c.T_world_wrist[:3, :3].T + c.T_world_wrist[:3, 3] - back * c.approach_world
             assert not any(np.any(_inside(o, pw)) for o in scene.objects)
 
@@ -154,6 +155,19 @@ def test_deterministic_for_a_seed(planner):
     c = planner.plan(frame, n_candidates=20, seed=8)
     assert [x.to_dict() for x in a] == [x.to_dict() for x in b]
     assert [x.to_dict() for x in a] != [x.to_dict() for x in c]
+
+
+def test_bad_frames_give_one_clear_error(planner):
+    frame = _frame(SCENES["box"])
+    empty = DepthFrame(depth_m=np.zeros_like(frame.depth_m), valid=np.zeros_like(frame.valid), timestamp_s=0.0, seq=0,
+                       intrinsics=frame.intrinsics, T_world_camera=frame.T_world_camera)
+    with pytest.raises(PerceptionInputError, match="no valid pixel"):
+        planner.plan(empty, n_candidates=5, seed=0)
+    bad = DepthFrame(depth_m=frame.depth_m, valid=frame.valid, timestamp_s=0.0, seq=0, intrinsics=frame.intrinsics,
+                     T_world_camera=np.eye(4))
+    object.__setattr__(bad, "T_world_camera", np.full((4, 4), np.nan))
+    with pytest.raises(ConfigError, match="T_world_camera"):
+        planner.plan(bad, n_candidates=5, seed=0)
 
 
 def test_empty_table_and_zero_candidates(planner):
