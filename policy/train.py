@@ -72,7 +72,9 @@ class TrainConfig:
     test_fraction: float = 0.15  # share of the samples (whole groups) held out for the final test; 0 = no test split
     task_loss_weight: float = 1.0  # weight of the task-success loss (on samples with a task label) next to the grasp loss
     evals_per_epoch: int = 1  # validation points per epoch, for the error-vs-steps curve
-    threads: int = 2  # torch intra-op threads while training (the machine has 2 cores)
+    # torch intra-op threads while training. 1 by default: on a shared 2-core machine, 2 OpenMP threads that spin-wait for
+    # each other ran the same training 6x slower than 1 thread whenever other processes were busy (and gave the same weights)
+    threads: int = 1
     threshold: float = 0.5  # decision threshold for error rates
     model: Mapping[str, Any] = field(default_factory=dict)  # ModelConfig overrides (widths, hidden, dropout, max_final_px)
     # train the task-success head; None = automatic: when the data has task labels and a task channel (without the channel

@@ -68,7 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                      ("--patience", {"type": int, "default": 4}), ("--batch-size", {"type": int, "default": 128}),
                      ("--lr", {"type": float, "default": 1e-3}), ("--evals-per-epoch", {"type": int, "default": 4}),
                      ("--val-fraction", {"type": float, "default": 0.1}), ("--test-fraction", {"type": float, "default": 0.2}),
-                     ("--threads", {"type": int, "default": 2}), ("--model", {"default": None})):
+                     ("--threads", {"type": int, "default": 1}), ("--model", {"default": None})):
         dex.add_argument(name, **kw)  # type: ignore[arg-type]
     dex.set_defaults(func=_dexnet)
 

@@ -49,7 +49,7 @@ def add_training_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--evals-per-epoch", type=int, default=1, help="validation points per epoch (error-vs-steps curve)")
     p.add_argument("--val-fraction", type=float, default=0.15)
     p.add_argument("--test-fraction", type=float, default=0.15)
-    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1: robust on a busy shared machine)")
     p.add_argument("--model", metavar="JSON", help='architecture overrides, e.g. \'{"widths": [16, 32], "hidden": 32}\'')
 
 

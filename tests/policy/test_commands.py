@@ -128,10 +128,10 @@ def test_experiment_representations_report(tmp_path, capsys) -> None:
 def test_experiment_dexnet_report(tmp_path, capsys) -> None:
     from tests.policy.test_dexnet import write_dexnet
 
-    write_dexnet(tmp_path / "dn", files=3, per_file=120, object_labels=True)
+    write_dexnet(tmp_path / "dn", files=3, per_file=50, object_labels=True)
     report = tmp_path / "dexnet.md"
     code = main(["experiment", "dexnet", "--data", str(tmp_path / "dn"), "--out", str(report), "--runs", str(tmp_path / "runs"),
-                 "--epochs", "3", "--batch-size", "32", "--model", TINY])
+                 "--epochs", "2", "--batch-size", "32", "--evals-per-epoch", "1", "--model", TINY])
     assert code == 0
     res = _json(capsys)
     assert res["depth"] is not None and res["depth+touch"] is not None

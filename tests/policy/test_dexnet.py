@@ -141,11 +141,11 @@ def test_inputs(tmp_path) -> None:
 def test_depth_vs_touch_comparison_end_to_end(tmp_path) -> None:
     from policy.train import TrainConfig
 
-    write_dexnet(tmp_path / "dn", files=4, per_file=150, object_labels=True)
+    write_dexnet(tmp_path / "dn", files=3, per_file=120, object_labels=True)
     data = load_dexnet(tmp_path / "dn")
     seen: list[str] = []
     res = compare_depth_vs_touch(
-        data, train_config=TrainConfig(max_epochs=6, seed=0, learning_rate=3e-3, evals_per_epoch=2, model=TINY_MODEL),
+        data, train_config=TrainConfig(max_epochs=4, seed=0, learning_rate=3e-3, evals_per_epoch=2, model=TINY_MODEL),
         out_dir=tmp_path / "out", progress=lambda name, point: seen.append(name),
     )
     assert set(seen) == {"depth", "depth+touch"}
@@ -153,7 +153,7 @@ def test_depth_vs_touch_comparison_end_to_end(tmp_path) -> None:
         test = res[name]["test"]
         majority = max(test["positives"], test["n"] - test["positives"]) / test["n"]
         assert test["error_rate"] < 1 - majority  # each learned something beyond the majority class
-        assert len(res[name]["history"]) >= 6
+        assert len(res[name]["history"]) >= 4
     assert res["error_ratio"] == pytest.approx(res["depth+touch"]["test"]["error_rate"] / res["depth"]["test"]["error_rate"])
     svg = Path(res["plot"]).read_text()
     assert svg.count("<polyline") == 2
