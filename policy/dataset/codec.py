@@ -149,23 +149,22 @@ def row_checksum(values: Sequence[object]) -> int:
     Values must already be normalised to what SQLite returns for the declared column type (see ``schema.normalise``):
     ``None``, ``int``, ``float``, ``str`` or ``bytes``. The checksum never covers row ids (they change when shards merge).
     """
-    crc = 0
-    for v in values:
+    parts: list[bytes] = []
+    add = parts.append
+    for v in values:  # one crc32 over the joined parts equals the chained crc32 of each part
         if v is None:
-            crc = zlib.crc32(b"N;", crc)
+            add(b"N;")
         elif isinstance(v, bytes):
-            crc = zlib.crc32(b"B%d;" % len(v), crc)
-            crc = zlib.crc32(v, crc)
+            add(b"B%d;" % len(v))
+            add(v)
         elif isinstance(v, str):
             b = v.encode("utf-8")
-            crc = zlib.crc32(b"S%d;" % len(b), crc)
-            crc = zlib.crc32(b, crc)
-        elif isinstance(v, bool):
-            crc = zlib.crc32(b"I%d;" % int(v), crc)
-        elif isinstance(v, int):
-            crc = zlib.crc32(b"I%d;" % v, crc)
+            add(b"S%d;" % len(b))
+            add(b)
+        elif isinstance(v, int):  # bool included: True is I1
+            add(b"I%d;" % v)
         elif isinstance(v, float):
-            crc = zlib.crc32(b"F" + v.hex().encode("ascii") + b";", crc)
+            add(b"F%s;" % v.hex().encode("ascii"))
         else:
             raise TypeError(f"cannot checksum a {type(v).__name__}")
-    return crc
+    return zlib.crc32(b"".join(parts))

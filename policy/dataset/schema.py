@@ -12,6 +12,7 @@ needs only the depth image reads and verifies the depth blob alone, never the he
 
 from __future__ import annotations
 
+import functools
 import math
 import sqlite3
 from dataclasses import dataclass
@@ -53,7 +54,7 @@ class Table:
     columns: tuple[Column, ...]  # without ``id`` and ``checksum``, which every table has
     unique: tuple[str, ...] = ()
 
-    @property
+    @functools.cached_property
     def names(self) -> tuple[str, ...]:
         return tuple(c.name for c in self.columns)
 
@@ -65,7 +66,7 @@ class Table:
         """The large blob columns, each verified by its own CRC column."""
         return tuple(c for c in self.columns if c.crc_column)
 
-    @property
+    @functools.cached_property
     def checksummed(self) -> tuple[int, ...]:
         """Positions (in ``columns``) of the columns the checksum covers."""
         return tuple(i for i, c in enumerate(self.columns) if c.checksummed)
