@@ -300,3 +300,40 @@ def _uids_in_child(q: Any) -> None:
     inherited = r._conn  # noqa: SLF001 - the test checks the reader replaced it
     uids = [a.uid for a in r.attempts()]
     q.put((uids, r._conn is not inherited and r._pid == os.getpid()))  # noqa: SLF001
+
+
+def test_two_writers_share_a_dataset_and_a_held_lock_times_out(tmp_path: Path, rng: np.random.Generator) -> None:
+    import threading
+
+    from policy.dataset import DatasetLockedError
+
+    with DatasetWriter(tmp_path) as w:
+        oid = w.add_observation(synthetic.observation(rng, scene_id="real-1", source="real"))
+    attempts = [synthetic.attempt(np.random.default_rng(i), oid) for i in range(2)]
+
+    def log(k: int) -> None:  # e.g. the daemon logging while a person relabels
+        with DatasetWriter(tmp_path) as w:
+            for _ in range(15):
+                aid = w.add_attempt(attempts[k])
+                w.relabel(aid, Labels(grasp_success=True, source="human"))
+
+    threads = [threading.Thread(target=log, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    with DatasetReader(tmp_path) as r:
+        assert len(r) == 30 and r.info().relabelled == 30
+        assert r.check().ok
+
+    holder = DatasetWriter(tmp_path)
+    waiter = DatasetWriter(tmp_path, WriterConfig(lock_timeout_s=0.2))
+    with holder.transaction():
+        holder.add_attempt(attempts[0])
+        with pytest.raises(DatasetLockedError, match="locked"):
+            waiter.add_attempt(attempts[1])
+    waiter.add_attempt(attempts[1])  # free again once the holder commits
+    holder.close()
+    waiter.close()
+    with DatasetReader(tmp_path) as r:
+        assert len(r) == 32
