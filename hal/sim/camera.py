@@ -14,7 +14,7 @@ Noise model ``"d435"`` (documented stand-in for an active-stereo camera; ``"none
 - stereo shadows: pixels next to a depth step of more than 2 cm drop out with probability 0.5;
 - random holes in 0.2 % of the pixels.
 
-The noise is seeded by (``noise_seed``, the world's seed, the frame's sequence number): a seed gives the same frames.
+The noise is seeded by (``noise_seed``, the world's seed, the frame's number since the reset): a seed gives the same frames.
 
 Ground truth that a real camera does not have (the stand-in for the paper's visual semantics predictor):
 :meth:`SimDepthCamera.task_map` renders, for the last captured frame, per pixel whether that surface is compatible with a
@@ -67,6 +67,7 @@ class SimDepthCamera(DepthCamera):
         self._camera: Any = None
         self._connected = False
         self._seq = 0
+        self._since_reset = 0
         self._shape_object = np.zeros(0, dtype=np.int32)
         self._shape_part = np.zeros(0, dtype=np.int32)
         self._entity_object = np.zeros(0, dtype=np.int32)
@@ -135,6 +136,7 @@ class SimDepthCamera(DepthCamera):
             for sid, part in o.render_part.items():
                 self._shape_object[sid] = o.index
                 self._shape_part[sid] = part
+        self._since_reset = 0
         self._labels = {t: [np.array([p.labels[t] for p in o.spec.parts], dtype=np.float32) for o in self.world.objects] for t in TASKS}
         self._last = None
 
@@ -174,13 +176,14 @@ class SimDepthCamera(DepthCamera):
         hit = (pos[..., 3] < 1.0) & (depth_true > 0.0)
         self._seq += 1
         seed = 0 if self.world.seed is None else self.world.seed
-        rng = np.random.default_rng([c.noise_seed, seed & 0xFFFFFFFF, self._seq])
+        self._since_reset += 1
+        rng = np.random.default_rng([c.noise_seed, seed & 0xFFFFFFFF, self._since_reset])
         depth = depth_true.copy()
         valid = hit & (depth_true >= c.min_depth_m) & (depth_true <= c.max_depth_m)
         if c.noise == "d435":
             depth, valid = _d435_noise(depth, valid, c.fx, rng)
         depth = np.where(valid, depth, 0.0).astype(np.float32)
-        T_wc = pose_to_matrix(cam.entity.pose) @ invert(T_CV_SAPIEN)
+        T_wc = pose_to_matrix(cam.get_global_pose()) @ invert(T_CV_SAPIEN)
         self._last = {
             "seq": self._seq, "shape": seg[..., 0].astype(np.int64), "entity": seg[..., 1].astype(np.int64),
             "depth_true": np.where(hit, depth_true, 0.0).astype(np.float32),

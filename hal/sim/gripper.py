@@ -61,7 +61,7 @@ from perception.kinematics import PINCH_MAX_COUNT, PINCH_SCISSOR_RAD, finger_ang
 
 log = logging.getLogger(__name__)
 
-MODEL = "3F"
+MODEL = "3f"  # as the real driver reports it (hal.robotiq.codec)
 AUTO_RELEASE_DONE = FaultInfo(0x0F, "automatic release completed", FaultSeverity.MAJOR, "reset and activate the gripper")
 _J2_UPPER_RAD = math.radians(90.0)
 _J3_UPPER_RAD = 0.0
@@ -311,6 +311,8 @@ class SimGripper(Gripper):
                     f.stalled = 0
                     step = self._rate_counts_per_s(255 if activating else f.speed) * dt
                     f.count = min(goal, old + step) if direction > 0 else max(goal, old - step)
+                    if abs(goal - f.count) < c.at_target_counts:
+                        f.count = goal  # the last fraction of a count: at the requested position
             if f.count != old:
                 n1, n2, n3 = free_angles(f.count)
                 theta2, theta3 = _wrap(n1, n2, n3, q1, q2, free_err)
@@ -465,8 +467,7 @@ class SimGripper(Gripper):
             current = int(round(255.0 * f.torque_nm / self._torque_limit(255, name)))
             fingers[name] = FingerStatus(requested=f.requested, position=int(round(f.count)), current_raw=min(255, max(0, current)),
                                          object=det)
-        hand = self.world.hand
-        sb = float(hand.qpos()[hand.qindex["finger_b_joint_scissor"]]) if hand is not None else 0.0
+        sb = self._scissor_sent if math.isfinite(self._scissor_sent) else self._scissor_to  # the palm joints' drive target
         s_pos = int(round(self._scissor.count)) if self._mode == GripperMode.SCISSOR else _scissor_count_for(sb)
         fingers[SCISSOR] = FingerStatus(requested=self._scissor.requested, position=s_pos, current_raw=0,
                                         object=ObjectDetection.AT_TARGET if not self._busy() else ObjectDetection.MOVING)

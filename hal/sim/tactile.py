@@ -199,11 +199,14 @@ class SimTactileArray(TactileArray):
         padc = np.asarray(mpl115a2.padc_for_pressure(kpa, tadc, self._coeff), dtype=np.uint16)
         return padc, tadc
 
-    def _sample(self) -> TactileFrame:
+    def _sample(self, forces_n: NDArray[np.float64] | None = None) -> TactileFrame:
         now = self.world.time_s
         dt = 0.0 if self._last_sample_t is None else max(0.0, now - self._last_sample_t)
         self._last_sample_t = now
-        forces, bodies = self.patch_forces()
+        if forces_n is None:
+            forces, bodies = self.patch_forces()
+        else:
+            forces, bodies = np.asarray(forces_n, dtype=np.float64), [set() for _ in range(self._layout.n_taxels)]
         self.last_forces_n, self.last_contact_bodies = forces, bodies
         padc, tadc = self._counts(forces, dt)
         self._seq += 1
@@ -211,6 +214,15 @@ class SimTactileArray(TactileArray):
                                        timestamp_s=now, seq=self._seq)
         self._last_frame = frame
         return frame
+
+    def sample_forces(self, forces_n: NDArray[np.float64]) -> TactileFrame:
+        """A frame as if ``forces_n`` (N, one per taxel in layout order) pressed the patches now, instead of the physics'
+        contacts: the rest of the chain (noise, drift, counts, array logic) is the same. For tests and sensor studies."""
+        self._require()
+        f = np.asarray(forces_n, dtype=np.float64)
+        if f.shape != (self._layout.n_taxels,) or not np.all(np.isfinite(f)) or np.any(f < 0):
+            raise ConfigError("forces_n", f"expected {self._layout.n_taxels} finite forces >= 0, got shape {f.shape}")
+        return self._sample(f)
 
     # --- TactileArray interface ------------------------------------------------------------------------------------------
 

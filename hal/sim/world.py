@@ -397,7 +397,12 @@ class SimWorld:
             wanted = list(fixed)
         placements: list[tuple[ObjectSpec, Pose]] = []
         kept: list[tuple[ObjectSpec | None, Pose | None]] = []
+        resampled = 0
         for spec, T in wanted:
+            if spec is not None and T is not None and self._intersects(spec, T, placements):
+                log.debug("seed %d: %s given intersecting an earlier object: re-sampled", seed, spec.name)
+                T = None
+                resampled += 1
             placed = self._place(rng, spec, T, placements)
             if placed is None:
                 log.debug("seed %d: no room for another object; the scene keeps %d", seed, len(placements))
@@ -408,7 +413,6 @@ class SimWorld:
             raise SceneSpawnError(f"seed {seed}: no object fits the spawn area", device=str(self),
                                   hint="enlarge spawn_half_extent_xy_m")
         wanted = kept
-        resampled = 0
         for attempt in range(1, c.max_spawn_attempts + 1):
             self._build(placements)
             bad = self._settle_and_check()
@@ -441,6 +445,19 @@ class SimWorld:
         for fn in list(self._reset_hooks):
             fn()
         return self.info
+
+    @staticmethod
+    def _intersects(spec: ObjectSpec, T: Pose, placed: Sequence[tuple[ObjectSpec, Pose]]) -> bool:
+        """Whether ``spec`` at ``T`` overlaps any placed object (footprint circles and height ranges)."""
+        z_low, centre, radius, height = spec.rested_extent(T[:3, :3])
+        z0 = T[2, 3] + z_low
+        for other, To in placed:
+            zl_o, c_o, r_o, h_o = other.rested_extent(To[:3, :3])
+            z0_o = To[2, 3] + zl_o
+            apart_z = z0 >= z0_o + h_o or z0_o >= z0 + height
+            if not apart_z and np.linalg.norm(T[:2, 3] + centre - To[:2, 3] - c_o) < radius + r_o:
+                return True
+        return False
 
     def _place(self, rng: np.random.Generator, spec: ObjectSpec | None, T: Pose | None,
                placed: Sequence[tuple[ObjectSpec, Pose]]) -> tuple[ObjectSpec, Pose] | None:
@@ -599,6 +616,8 @@ class SimWorld:
                     continue
                 out.append(GripperContact(link=link, other=other, point_world=np.asarray(pt.position, dtype=np.float64),
                                           force_on_link_n=f, normal_force_n=fn, separation_m=sep))
+        # PhysX orders contact pairs by memory address: sort, so that a seed gives the same list (and sums) every time
+        out.sort(key=lambda c: (c.link, c.other, *c.point_world.tolist(), c.normal_force_n))
         return out
 
     def taxel_poses(self) -> NDArray[np.float64]:
