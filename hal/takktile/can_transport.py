@@ -342,7 +342,7 @@ class CanTransport:
         self._stats["cycles"] += 1
         self._last_seq, self._last_t = end.seq, now
         cycle = RawCycle(padc=self._padc.copy(), tadc=self._tadc.copy(), present=self._present.copy(), timestamp_s=now,
-                         dropped_before=dropped, coefficient_updates=self._updates)
+                         dropped_before=dropped, link_seq=end.seq, coefficient_updates=self._updates)
         self._updates = {}
         self._present[:] = False
         self._frames_in_cycle = 0

@@ -19,7 +19,8 @@ Usable in-process by any test::
 Controls (thread-safe, take effect from the next cycle): ``press(cell, kpa)``, ``release(cell=None)``, ``set_noise(kpa)``,
 ``set_drift(kpa_per_s, walk_kpa_per_sqrt_s=0)``, ``set_temperature(c)``, ``kill_cell(cell, mode)`` (``"nack"``, ``"stuck"``,
 ``"zeros"``, ``"ones"``), ``revive_cell(cell)``, ``drop_cycles(n)`` (whole cycles never sent: a sequence gap),
-``drop_data_frames(n)`` (cells missing from a cycle), ``drop_cycle_ends(n)``, ``set_drop_probability(p)`` (every frame),
+``drop_data_frames(n)`` (cells missing from a cycle), ``drop_cycle_ends(n)`` (each returns the sequence number of the
+first cycle it affects), ``set_drop_probability(p)`` (every frame),
 ``stall(duration_s)`` (silent, no restart), ``restart(downtime_s)`` (power cycle: new boot id, sequence from 0, coefficients
 sent again). ``cells`` is a taxel index or name; ``bank`` is the :class:`~hal.takktile.emulator_cells.CellBank` itself.
 ``stats()`` counts what was sent and dropped; ``wait_cycles(n, timeout_s)`` waits until ``n`` more cycles went out.
@@ -314,17 +315,23 @@ class TakkTileBridgeEmulator:
     def revive_cell(self, cell: int | str) -> None:
         self.bank.revive(cell)
 
-    def drop_cycles(self, n: int = 1) -> None:
+    def drop_cycles(self, n: int = 1) -> int:
+        """Returns the sequence number of the first cycle it affects."""
         with self._lock:
             self._drop_cycles += n
+            return (self._seq + 1) & 0xFF
 
-    def drop_data_frames(self, n: int = 1) -> None:
+    def drop_data_frames(self, n: int = 1) -> int:
+        """Returns the sequence number of the first cycle it affects."""
         with self._lock:
             self._drop_data += n
+            return (self._seq + 1) & 0xFF
 
-    def drop_cycle_ends(self, n: int = 1) -> None:
+    def drop_cycle_ends(self, n: int = 1) -> int:
+        """Returns the sequence number of the first cycle it affects."""
         with self._lock:
             self._drop_ends += n
+            return (self._seq + 1) & 0xFF
 
     def set_drop_probability(self, p: float) -> None:
         with self._lock:

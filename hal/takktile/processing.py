@@ -132,7 +132,24 @@ class TaxelProcessor:
         self._coeff = mpl115a2.stack_coefficients(self._cells)
         self._r = self.config.measurement_noise_kpa**2
         self._q = self.config.drift_kpa_per_sqrt_s**2
+        self._kf: list[Any] | None = None  # filterpy filters of the per-cell implementation
         self.reset()
+        if self.config.implementation == "per_cell":
+            self._make_filters()  # import filterpy (and scipy) here, not in the first time-critical frame
+
+    def _make_filters(self) -> list[Any]:
+        from filterpy.kalman import KalmanFilter
+
+        if self._kf is None:
+            filters: list[Any] = []
+            for _ in range(self.layout.n_taxels):
+                kf = KalmanFilter(dim_x=1, dim_z=1)
+                kf.F[:] = 1.0
+                kf.H[:] = 1.0
+                kf.R[:] = self._r
+                filters.append(kf)
+            self._kf = filters
+        return self._kf
 
     # --- state ------------------------------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -151,7 +168,7 @@ class TaxelProcessor:
         self._last_t: float | None = None
         self.status: NDArray[Any] = np.full(n, CellStatus.MISSING, dtype=np.uint8)
         self.tared = False
-        self._kf: list[Any] | None = None
+        self._kf = None
 
     @property
     def baseline_kpa(self) -> NDArray[np.float64]:
@@ -313,19 +330,10 @@ class TaxelProcessor:
         self, pa: NDArray[np.uint16], ta: NDArray[np.uint16], pr: NDArray[np.bool_], dt: float,
         stale: NDArray[np.bool_] | None,
     ) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any], NDArray[np.bool_], NDArray[np.bool_]]:
-        from filterpy.kalman import KalmanFilter
-
         cfg = self.config
         cal = self.calibration
         n = self.layout.n_taxels
-        if self._kf is None:
-            self._kf = []
-            for _ in range(n):
-                kf = KalmanFilter(dim_x=1, dim_z=1)
-                kf.F[:] = 1.0
-                kf.H[:] = 1.0
-                kf.R[:] = self._r
-                self._kf.append(kf)
+        filters = self._make_filters()
         pressure = np.full(n, np.nan)
         delta = np.full(n, np.nan)
         temp_out = np.full(n, np.nan)
@@ -359,7 +367,7 @@ class TaxelProcessor:
             status[i] = st
             if present and not dead:
                 temp_out[i] = temp
-            kf = self._kf[i]
+            kf = filters[i]
             kf.x[0, 0] = self._baseline[i]
             kf.P[0, 0] = self._var[i]
             kf.Q[0, 0] = self._q * dt

@@ -20,6 +20,7 @@ class RawCycle:
     present: NDArray[np.bool_]
     timestamp_s: float  # time.monotonic() of the sample on this host
     dropped_before: int = 0  # cycles lost on the link just before this one
+    link_seq: int = -1  # the link's own sequence number of this cycle (CAN bridge: 8-bit seq), -1 where none
     # coefficients learnt (or withdrawn, None) since the previous cycle, by taxel index
     coefficient_updates: dict[int, Coefficients | None] = field(default_factory=dict)
 

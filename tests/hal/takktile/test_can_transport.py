@@ -18,8 +18,10 @@ from hal import registry
 from hal.errors import DeviceInitError, DeviceTimeoutError, StaleDataError
 from hal.layout import load_layout
 from hal.takktile.array import TakkTileArray
+from hal.takktile.can_transport import CanTransport
 from hal.takktile.config import TakkTileConfig
 from hal.takktile.emulator_can import TakkTileBridgeEmulator
+from hal.takktile.processing import TaxelProcessor
 from hal.types import TactileFrame
 from tests.hal.conformance import check_lifecycle, check_tactile, check_tactile_frame
 
@@ -99,16 +101,35 @@ def test_dropped_cycles_are_counted(array: TakkTileArray, bridge: TakkTileBridge
     assert array.health()["dropped_cycles"] == 3
 
 
-def test_lost_frames_make_missing_cells(array: TakkTileArray, bridge: TakkTileBridgeEmulator) -> None:
-    array.read(timeout_s=0.5)
-    bridge.drop_data_frames(1)  # the first DATA frame of the next cycle: cells 0 and 1
-    f = read_until(array, lambda f: not f.valid.all())
-    assert f.valid.sum() == LAYOUT.n_taxels - 2 and not f.valid[0] and not f.valid[1]
-    assert_never_zero(f)
-    assert array.health()["link"]["incomplete_cycles"] == 1
-    bridge.drop_cycle_ends(1)  # that cycle can not be told complete: dropped, and counted
-    f = read_until(array, lambda f: f.dropped_before > 0)
-    assert f.dropped_before == 1 and array.health()["link"]["lost_cycle_ends"] == 1
+def test_lost_frames_make_missing_cells(bridge: TakkTileBridgeEmulator) -> None:
+    # the transport itself, cycle by cycle (the array's read() may skip to the newest frame on a loaded machine)
+    tr = CanTransport(LAYOUT, interface="virtual", channel=bridge.channel, connect_timeout_s=1.0)
+    coefficients = tr.open()
+    try:
+        proc = TaxelProcessor(LAYOUT, coefficients)
+
+        def cycle_at(seq: int):
+            for _ in range(100):  # cycles already on the bus before the fault was injected come first
+                c = tr.next_cycle(1.0)
+                assert c is not None
+                if c.link_seq == seq:
+                    return c
+            raise AssertionError(f"cycle {seq} never came")
+
+        target = bridge.drop_data_frames(1)  # the first DATA frame of that cycle: cells 0 and 1
+        cycle = cycle_at(target)
+        assert cycle.present.sum() == LAYOUT.n_taxels - 2
+        assert not cycle.present[0] and not cycle.present[1] and cycle.dropped_before == 0
+        assert tr.stats()["incomplete_cycles"] == 1
+        f = proc.process(cycle.padc, cycle.tadc, cycle.present, timestamp_s=cycle.timestamp_s, seq=1)
+        assert_never_zero(f)
+        assert not f.valid[0] and not f.valid[1] and f.valid[2:].all()
+        target = bridge.drop_cycle_ends(1)  # that cycle can not be told complete: dropped, and counted
+        cycle = cycle_at((target + 1) & 0xFF)
+        assert cycle.dropped_before == 1 and cycle.present.all()
+        assert tr.stats()["lost_cycle_ends"] == 1 and tr.stats()["dropped_cycles"] == 1
+    finally:
+        tr.close()
 
 
 def test_bridge_restart_is_reported(array: TakkTileArray, bridge: TakkTileBridgeEmulator) -> None:
