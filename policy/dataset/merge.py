@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import sqlite3
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,7 +90,9 @@ def merge_into(writer: DatasetWriter, source: str | Path) -> MergeReport:
     return report
 
 
-def merge_datasets(dest: str | Path, sources: list[str | Path], *, config: WriterConfig | None = None) -> list[MergeReport]:
+def merge_datasets(
+    dest: str | Path, sources: Sequence[str | Path], *, config: WriterConfig | None = None
+) -> list[MergeReport]:
     """Merge each source dataset into ``dest`` (created when missing); one transaction per source."""
     with DatasetWriter(dest, config) as w:
         return [merge_into(w, s) for s in sources]
@@ -97,7 +100,7 @@ def merge_datasets(dest: str | Path, sources: list[str | Path], *, config: Write
 
 def merge_shards(root: str | Path, *, config: WriterConfig | None = None) -> list[MergeReport]:
     """Merge every shard under ``<root>/shards/`` into the dataset at ``root`` (safe to repeat: nothing is duplicated)."""
-    return merge_datasets(root, list(list_shards(root)), config=config)
+    return merge_datasets(root, list_shards(root), config=config)
 
 
 def _ids(conn: sqlite3.Connection, table: str) -> list[int]:

@@ -328,11 +328,24 @@ class DatasetReader:
         found = [int(r[0]) for r in self._query(sql, args)]
         return found if wanted is None or small else [i for i in found if i in wanted]
 
-    def attempts(self, **filters: Any) -> Iterator[AttemptRecord]:
+    def attempts(
+        self,
+        *,
+        ids: Iterable[int] | None = None,
+        scene_id: str | None = None,
+        observation_id: int | None = None,
+        task: str | None = None,
+        label_source: str | None = None,
+        layout_id: str | None = None,
+        labelled_only: bool = False,
+    ) -> Iterator[AttemptRecord]:
         """Iterate the matching attempts as typed records, in id order; corrupt ones are skipped. Filters: see attempt_ids."""
-        ids = self.attempt_ids(**filters)
-        for start in range(0, len(ids), _CHUNK):
-            chunk = ids[start : start + _CHUNK]
+        found = self.attempt_ids(
+            ids=ids, scene_id=scene_id, observation_id=observation_id, task=task, label_source=label_source, layout_id=layout_id,
+            labelled_only=labelled_only,
+        )
+        for start in range(0, len(found), _CHUNK):
+            chunk = found[start : start + _CHUNK]
             labels = self._labels_for(chunk)
             for aid, r in self._rows(schema.ATTEMPTS, chunk):
                 rec = self._decode_attempt(aid, r, labels)
@@ -360,7 +373,7 @@ class DatasetReader:
     def attempt(self, attempt_id: int) -> AttemptRecord:
         """One attempt by id. Raises KeyError if absent, CorruptRecordError if damaged."""
         before = len(self.skipped)
-        got = list(self.attempts(ids=[attempt_id]))
+        got = list(self.attempts(ids=[int(attempt_id)]))
         if got:
             return got[0]
         if len(self.skipped) > before or self._skipped_keys & {("attempts", attempt_id)}:
@@ -475,15 +488,28 @@ class DatasetReader:
 
     # --- fast columnar loading -----------------------------------------------------------------------------------------------
 
-    def arrays(self, **filters: Any) -> AttemptArrays:
+    def arrays(
+        self,
+        *,
+        ids: Iterable[int] | None = None,
+        scene_id: str | None = None,
+        observation_id: int | None = None,
+        task: str | None = None,
+        label_source: str | None = None,
+        layout_id: str | None = None,
+        labelled_only: bool = False,
+    ) -> AttemptArrays:
         """All matching attempts as columnar arrays, checksums verified, corrupt rows skipped. Filters: see attempt_ids.
 
         Needs one taxel layout and one joint count among the matches (filter by ``layout_id`` otherwise).
         """
-        ids = self.attempt_ids(**filters)
+        found = self.attempt_ids(
+            ids=ids, scene_id=scene_id, observation_id=observation_id, task=task, label_source=label_source, layout_id=layout_id,
+            labelled_only=labelled_only,
+        )
         good: list[tuple[int, tuple[Any, ...], tuple[Any, ...]]] = []
-        for start in range(0, len(ids), _CHUNK):
-            chunk = ids[start : start + _CHUNK]
+        for start in range(0, len(found), _CHUNK):
+            chunk = found[start : start + _CHUNK]
             labels = self._labels_for(chunk)
             for aid, r in self._rows(schema.ATTEMPTS, chunk):
                 if isinstance(r, str):
@@ -513,18 +539,27 @@ class DatasetReader:
         drop_last: bool = False,
         with_depth: bool = True,
         group_by_observation: bool = True,
-        **filters: Any,
+        ids: Iterable[int] | None = None,
+        scene_id: str | None = None,
+        observation_id: int | None = None,
+        task: str | None = None,
+        label_source: str | None = None,
+        layout_id: str | None = None,
+        labelled_only: bool = False,
     ) -> Iterator[TrainingBatch]:
         """Training batches over the matching attempts (one epoch).
 
         ``group_by_observation`` (with ``shuffle``) shuffles the order of the observations, then shuffles attempts inside
         windows of ``cache_observations // 2`` observations, so each depth image is decoded about once per epoch instead of
         once per batch; with it off, attempts are shuffled globally. Corrupt attempts and attempts whose observation is
-        corrupt are skipped (and reported in :attr:`skipped`).
+        corrupt are skipped (and reported in :attr:`skipped`). Filters: see attempt_ids.
         """
         if batch_size <= 0:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
-        arr = self.arrays(**filters)
+        arr = self.arrays(
+            ids=ids, scene_id=scene_id, observation_id=observation_id, task=task, label_source=label_source, layout_id=layout_id,
+            labelled_only=labelled_only,
+        )
         order = _batch_order(arr.observation_ids, shuffle=shuffle, seed=seed, window=max(1, self.cache_observations // 2),
                              grouped=group_by_observation)
         for start in range(0, len(order), batch_size):
