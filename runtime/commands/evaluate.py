@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", metavar="FILE.svg", default="error_vs_steps.svg", help="where to write the error-vs-steps plot")
     p.add_argument("--threshold", type=float, help="decision threshold (default: the model's, 0.5)")
     p.add_argument("--max-attempts", type=int, help="evaluate at most this many attempts")
-    p.add_argument("--threads", type=int, default=2, help="onnxruntime threads")
+    p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
     p.add_argument("--batch-size", type=int, default=256)
     p.set_defaults(func=_evaluate)
 
