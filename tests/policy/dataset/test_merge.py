@@ -8,6 +8,7 @@ from policy.dataset import (
     DatasetReader,
     DatasetWriter,
     Labels,
+    LabelSource,
     check_dataset,
     completed_scene_ids,
     list_shards,
@@ -30,7 +31,7 @@ def test_shards_merge_into_one_dataset_without_duplicates(tmp_path: Path) -> Non
     write_scenes(shard_path(root, "worker-00"), scenes=3, attempts=2, seed=1, prefix="a")
     write_scenes(shard_path(root, "worker-01"), scenes=4, attempts=3, seed=2, prefix="b")
     with DatasetWriter(shard_path(root, "worker-01")) as w:
-        w.relabel(1, Labels(grasp_success=False, source="human", note="checked by hand"))
+        w.relabel(1, Labels(grasp_success=False, source=LabelSource.HUMAN, note="checked by hand"))
         w.mark_scene_failed("b-crashed", "worker lost", seed=9)
     assert [p.name for p in list_shards(root)] == ["worker-00", "worker-01"]
     expected = {f"a{i:04d}" for i in range(3)} | {f"b{i:04d}" for i in range(4)}

@@ -52,7 +52,8 @@ def test_rows_round_trip_every_field(rng: np.random.Generator) -> None:
 def test_row_checksum_is_over_normalised_values(rng: np.random.Generator) -> None:
     att = dataclasses.replace(synthetic.attempt(rng, 1), wall_time_s=5)  # an int in a REAL column comes back as a float
     row = rows.attempt_row(att, uid="u", observation_uid="o", scene_id="s", software_version="v", encoder_config_hash=None)
-    back = tuple(float(v) if c.type == "REAL" and v is not None else v for v, c in zip(row[:-1], ATTEMPTS.columns, strict=True))
+    cols = zip(row[:-1], ATTEMPTS.columns, strict=True)
+    back = tuple(float(v) if c.type == "REAL" and isinstance(v, (int, float)) else v for v, c in cols)
     assert rows.row_checksum(ATTEMPTS, back) == row[-1]
     other = rows.attempt_row(att, uid="u2", observation_uid="o", scene_id="s", software_version="v", encoder_config_hash=None)
     assert other[-1] != row[-1]
@@ -65,18 +66,18 @@ def test_row_checksum_is_over_normalised_values(rng: np.random.Generator) -> Non
 
 
 def test_labels_validation() -> None:
-    assert Labels(grasp_success=True, source="human").source is LabelSource.HUMAN
+    assert Labels(grasp_success=True, source="human").source is LabelSource.HUMAN  # type: ignore[arg-type]
     assert Labels.unlabelled(task="pour").task == "pour"
     with pytest.raises(InvalidRecordError, match="labels.source"):
-        Labels(grasp_success=True, source="oracle")
+        Labels(grasp_success=True, source="oracle")  # type: ignore[arg-type]
     with pytest.raises(InvalidRecordError, match="unlabelled"):
         Labels(grasp_success=False, source=LabelSource.UNLABELLED)
     with pytest.raises(InvalidRecordError, match="task_success"):
-        Labels(grasp_success=True, source="sim_oracle", task_success=True)
+        Labels(grasp_success=True, source=LabelSource.SIM_ORACLE, task_success=True)
     with pytest.raises(InvalidRecordError, match="grasp_success"):
-        Labels(grasp_success=1, source="sim_oracle")  # type: ignore[arg-type]
+        Labels(grasp_success=1, source=LabelSource.SIM_ORACLE)  # type: ignore[arg-type]
     with pytest.raises(InvalidRecordError, match="task_success_all"):
-        Labels(grasp_success=True, source="sim_oracle", task_success_all={"pour": 1})  # type: ignore[dict-item]
+        Labels(grasp_success=True, source=LabelSource.SIM_ORACLE, task_success_all={"pour": 1})  # type: ignore[dict-item]
     with pytest.raises(InvalidRecordError, match="probability"):
         Prediction(model_version="m", grasp_success_prob=1.5)
 

@@ -105,9 +105,9 @@ def test_relabel_keeps_history_and_changes_the_current_label(tmp_path: Path, rng
         a = dataclasses.replace(synthetic.attempt(rng, oid), labels=Labels.unlabelled(task="pour"))
         aid = w.add_attempt(a)
         w.relabel(aid, Labels(grasp_success=True, source=LabelSource.GRIPPER_DETECTION, task="pour"))
-        w.relabel(aid, Labels(grasp_success=False, source="human", task="pour", task_success=False, note="dropped it"))
+        w.relabel(aid, Labels(grasp_success=False, source=LabelSource.HUMAN, task="pour", task_success=False, note="dropped it"))
         with pytest.raises(InvalidRecordError, match="no attempt"):
-            w.relabel(aid + 1, Labels(grasp_success=True, source="human"))
+            w.relabel(aid + 1, Labels(grasp_success=True, source=LabelSource.HUMAN))
     with DatasetReader(tmp_path) as r:
         hist = r.label_history(aid)
         assert [h.source for h in hist] == [LabelSource.UNLABELLED, LabelSource.GRIPPER_DETECTION, LabelSource.HUMAN]
@@ -117,7 +117,7 @@ def test_relabel_keeps_history_and_changes_the_current_label(tmp_path: Path, rng
         assert (info.positives, info.negatives, info.unlabelled, info.relabelled) == (0, 1, 0, 1)
         assert info.label_sources == {"human": 1}
         assert info.tasks == {"pour": {"attempts": 1, "task_success": 0, "task_failure": 1, "task_unknown": 0}}
-        assert r.arrays(label_source="human").grasp_success.tolist() == [0]
+        assert r.arrays(label_source=LabelSource.HUMAN).grasp_success.tolist() == [0]
         assert len(r.arrays(label_source="gripper_detection")) == 0
 
 
@@ -315,7 +315,7 @@ def test_two_writers_share_a_dataset_and_a_held_lock_times_out(tmp_path: Path, r
         with DatasetWriter(tmp_path) as w:
             for _ in range(15):
                 aid = w.add_attempt(attempts[k])
-                w.relabel(aid, Labels(grasp_success=True, source="human"))
+                w.relabel(aid, Labels(grasp_success=True, source=LabelSource.HUMAN))
 
     threads = [threading.Thread(target=log, args=(k,)) for k in range(2)]
     for t in threads:
