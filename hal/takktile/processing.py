@@ -129,6 +129,7 @@ class TaxelProcessor:
         if self.calibration.n_taxels != n:
             raise ConfigError("calibration", f"has {self.calibration.n_taxels} taxels, the layout {n}")
         self._cells = [c if c is not None else _NAN_COEFFICIENTS for c in coefficients]
+        self._known: list[mpl115a2.Coefficients | None] = list(coefficients)  # the last coefficients seen per taxel
         self._coeff = mpl115a2.stack_coefficients(self._cells)
         self._r = self.config.measurement_noise_kpa**2
         self._q = self.config.drift_kpa_per_sqrt_s**2
@@ -180,13 +181,20 @@ class TaxelProcessor:
         return [None if math.isnan(float(c.a0)) else c for c in self._cells]
 
     def set_coefficients(self, index: int, coefficients: mpl115a2.Coefficients | None) -> None:
-        """Give (or withdraw, with None) the coefficients of one taxel; its baseline and history restart."""
+        """Give (or withdraw, with None) the coefficients of one taxel.
+
+        Withdrawn, the taxel is invalid (NO_COEFFICIENTS) but keeps its baseline; given back unchanged (a bridge that
+        restarted), it goes on with the same baseline and tare. Different coefficients mean a different cell: its
+        baseline and history restart.
+        """
         self._cells[index] = coefficients if coefficients is not None else _NAN_COEFFICIENTS
         self._coeff = mpl115a2.stack_coefficients(self._cells)
-        self._initialised[index] = False
-        self._contact[index] = False
-        self._stuck[index] = 0
-        self._tref_set[index] = False
+        if coefficients is not None and coefficients != self._known[index]:
+            self._known[index] = coefficients
+            self._initialised[index] = False
+            self._contact[index] = False
+            self._stuck[index] = 0
+            self._tref_set[index] = False
 
     # --- tare -------------------------------------------------------------------------------------------------------
     def tare(self, frames: Sequence[TactileFrame]) -> NDArray[np.float64]:

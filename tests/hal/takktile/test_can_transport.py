@@ -133,7 +133,8 @@ def test_lost_frames_make_missing_cells(bridge: TakkTileBridgeEmulator) -> None:
 
 
 def test_bridge_restart_is_reported(array: TakkTileArray, bridge: TakkTileBridgeEmulator) -> None:
-    array.read(timeout_s=0.5)
+    array.tare(n_frames=10, timeout_s=2.0)
+    baseline = array.baseline_kpa
     bridge.restart(downtime_s=0.2)
     frames: list[TactileFrame] = []
     deadline = time.monotonic() + 2.0
@@ -148,6 +149,7 @@ def test_bridge_restart_is_reported(array: TakkTileArray, bridge: TakkTileBridge
         assert_never_zero(f)
     assert array.health()["link"]["bridge_restarts"] == 1
     assert frames[-1].valid.all()  # coefficients learnt again
+    assert np.allclose(array.baseline_kpa, baseline, atol=0.2)  # the same cells: the tare survives the restart
     assert sum(f.dropped_before for f in frames) >= 10  # about 0.2 s at 100 Hz
 
 

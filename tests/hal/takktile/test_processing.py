@@ -122,6 +122,20 @@ def test_no_coefficients_until_given() -> None:
     assert f.valid[6] and abs(f.pressure_kpa[6] - 101.3) < 0.1
 
 
+def test_withdrawn_coefficients_keep_the_tare() -> None:
+    p = TaxelProcessor(LAYOUT, COEFFS)
+    padc, tadc = counts(101.3)
+    frames = [p.process(padc, tadc, all_present(), timestamp_s=k * 0.01, seq=k) for k in range(10)]
+    base = p.tare(frames).copy()
+    p.set_coefficients(4, None)  # a bridge restarted: coefficients withdrawn until it sends them again
+    f = p.process(padc, tadc, all_present(), timestamp_s=0.2, seq=20)
+    assert not f.valid[4] and not math.isnan(p.baseline_kpa[4])
+    p.set_coefficients(4, COEFFS[4])  # the same cell again: same baseline
+    assert p.baseline_kpa[4] == base[4]
+    p.set_coefficients(4, COEFFS[5])  # another cell on that address: its baseline restarts
+    assert math.isnan(p.baseline_kpa[4])
+
+
 def test_tare_is_the_median() -> None:
     p = TaxelProcessor(LAYOUT, COEFFS)
     frames = []
