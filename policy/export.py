@@ -35,6 +35,7 @@ import numpy as np
 import onnx
 import torch
 
+from policy.metrics import json_safe
 from policy.model import INPUT_NAME, TASK_OUTPUT, GraspCNN, ModelConfig, ProbabilityWrapper, output_names
 from policy.predictor import FORMAT, FORMAT_VERSION, FORMAT_VERSION_KEY, METADATA_KEY, graph_sha256
 
@@ -95,7 +96,7 @@ def build_metadata(
         },
         "model_config": cfg.to_dict(),
         "threshold": float(threshold),
-        "training": json.loads(json.dumps(dict(training or {}), default=_json_default)),
+        "training": json_safe(json.loads(json.dumps(dict(training or {}), default=_json_default))),  # NaN -> null: strict JSON
         "versions": versions(),
         "lineage": list(lineage) if lineage is not None else [{"kind": "export", "created_utc": utc_now()}],
     }

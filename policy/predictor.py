@@ -259,7 +259,7 @@ class PredictorConfig:
 
 
 @dataclass(frozen=True)
-class Prediction:
+class PredictionBatch:
     """Scores of one batch: probabilities in [0, 1], one per candidate."""
 
     grasp_success: NDArray[np.float32]
@@ -403,12 +403,12 @@ class GraspPredictor:
             raise InputShapeError("input holds NaN or inf values", device=str(self), hint="check the encoder's inputs")
         return np.ascontiguousarray(x)
 
-    def predict(self, x: NDArray[np.floating[Any]]) -> Prediction:
+    def predict(self, x: NDArray[np.floating[Any]]) -> PredictionBatch:
         """Scores of a batch ``(B, C, H, W)`` (or one ``(C, H, W)`` input); B may be 0."""
         batch = self._validate(x)
         if batch.shape[0] == 0:
             empty = np.zeros(0, dtype=np.float32)
-            return Prediction(empty, empty.copy() if self.has_task_head else None)
+            return PredictionBatch(empty, empty.copy() if self.has_task_head else None)
         parts: list[list[NDArray[np.float32]]] = []
         for start in range(0, batch.shape[0], self.max_batch):
             chunk = batch[start : start + self.max_batch]
@@ -419,7 +419,7 @@ class GraspPredictor:
             parts.append([np.asarray(o, dtype=np.float32).reshape(-1) for o in outs])
         grasp = np.concatenate([p[0] for p in parts])
         task = np.concatenate([p[1] for p in parts]) if self.has_task_head else None
-        return Prediction(grasp, task)
+        return PredictionBatch(grasp, task)
 
     def score(self, x: NDArray[np.floating[Any]]) -> NDArray[np.float32]:
         """Grasp-success probabilities only, ``(B,)``."""
