@@ -190,7 +190,8 @@ class _Filter:
 class DatasetReader:
     """Read the dataset in directory ``path``.
 
-    ``cache_observations`` decoded observations are kept (LRU) because many attempts share one. An older schema is migrated
+    ``cache_observations`` decoded observations (and as many depth-only images) are kept (LRU) because many attempts share
+    one; make it at least the number of scenes to serve later epochs from memory. An older schema is migrated
     in place on open (``migrate=True``, a backup is kept); a newer one is refused with :class:`SchemaVersionError`.
     ``migrations`` overrides the migration steps (for tools and tests).
     """
@@ -204,6 +205,8 @@ class DatasetReader:
         migrations: Mapping[int, Migration] | None = None,
         lock_timeout_s: float = 30.0,
     ) -> None:
+        if isinstance(cache_observations, bool) or not isinstance(cache_observations, int) or cache_observations < 0:
+            raise ValueError(f"cache_observations must be an integer >= 0, got {cache_observations!r}")
         self.path = Path(path)
         self.lock_timeout_s = lock_timeout_s
         self.cache_observations = cache_observations
@@ -234,8 +237,12 @@ class DatasetReader:
         return self._conn
 
     def close(self) -> None:
-        if self._conn is not None and self._pid == os.getpid():
-            self._conn.close()
+        """Close the connection (idempotent); a later call on the reader opens a new one."""
+        if self._conn is not None:
+            if self._pid == os.getpid():
+                self._conn.close()
+            else:
+                _INHERITED.append(self._conn)  # the parent's, through fork: leave it alone
         self._conn = None
 
     def __enter__(self) -> DatasetReader:
