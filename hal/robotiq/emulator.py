@@ -26,6 +26,8 @@ API (both classes):
   the same across ``unplug()`` / ``replug()``. ``serve_serial(port, baudrate=115200)`` serves a real serial port instead
   (in-process class only).
 - ``close()``: stop serving, remove the link. Idempotent.
+- ``share_bus(other)``: serve another emulator (another slave id) on the same port, like two grippers on one RS-485 bus
+  (in-process class only).
 - Fault injection: ``corrupt_next_replies(n=1)`` (flip the CRC of the next n replies), ``truncate_next_replies(n=1)`` (send
   only the first half), ``exception_next_replies(n=1, code=6)`` (answer with a Modbus exception instead of executing),
   ``go_silent()`` / ``come_back()`` (ignore every request / answer again), ``set_fault(code)`` (report this gFLT byte;
@@ -74,9 +76,6 @@ __all__ = ["EmulatorConfig", "EmulatorProcess", "RobotiqEmulator"]
 
 logger = logging.getLogger(__name__)
 
-# An incomplete request older than this is dropped. RTU's inter-frame silence is 3.5 characters (0.3 ms at 115200), but USB
-# adapters and a loaded host can split a frame with longer gaps; a master waits far longer than this before it retries.
-_FRAGMENT_TIMEOUT_S = 0.05
 
 
 class RobotiqEmulator:
@@ -95,6 +94,7 @@ class RobotiqEmulator:
         self._truncate = 0
         self._exceptions: tuple[int, int] = (0, rtu.DEVICE_BUSY)
         self._silent = False
+        self._peers: list[RobotiqEmulator] = []  # other slaves on this bus (share_bus)
         # serving
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -156,6 +156,22 @@ class RobotiqEmulator:
                 reply = reply[:-2] + bytes((reply[-2] ^ 0xFF, reply[-1]))
             self._counters["replies"] += 1
             return reply
+
+    def share_bus(self, other: RobotiqEmulator) -> None:
+        """Put ``other`` (another slave id) on this emulator's bus: requests on this port reach both, and the addressed
+        one answers, as two grippers on one RS-485 line. ``other`` does not serve a port of its own."""
+        if other.slave_id == self.slave_id or other is self:
+            raise ValueError(f"slave id {other.slave_id} is already on this bus")
+        with self._lock:
+            self._peers.append(other)
+
+    def _dispatch(self, frame: bytes) -> bytes | None:
+        """One frame on the bus: every device sees it, the addressed one answers."""
+        reply = self.handle_frame(frame)
+        for peer in self._peers:
+            peer_reply = peer.handle_frame(frame)
+            reply = reply if reply is not None else peer_reply
+        return reply
 
     def _read_words(self, address: int, count: int) -> list[int] | None:
         for base, block in ((STATUS_ADDRESS, self._mech.status_block), (COMMAND_ADDRESS, lambda: bytes(self._mech.command))):
@@ -282,7 +298,7 @@ class RobotiqEmulator:
         buf = b""
         last_rx = 0.0
         while not self._stop.is_set():
-            timeout = _FRAGMENT_TIMEOUT_S if buf else None
+            timeout = self.config.frame_timeout_s if buf else None
             try:
                 ready, _, _ = select.select([fd, wake], [], [], timeout)
             except (OSError, ValueError):
@@ -306,7 +322,7 @@ class RobotiqEmulator:
                         break  # more bytes to come, or an unknown function code that ends at the silence
                     frames.append(buf[:n])
                     buf = buf[n:]
-            elif buf and now - last_rx >= _FRAGMENT_TIMEOUT_S:
+            elif buf and now - last_rx >= self.config.frame_timeout_s:
                 # The silence ends the frame: an unknown function code gets its exception reply, a fragment is dropped.
                 if rtu.request_length(buf) == rtu.UNKNOWN_LENGTH and rtu.check_crc(buf):
                     frames.append(buf)
@@ -321,7 +337,7 @@ class RobotiqEmulator:
                         self._counters["crc_errors"] += 1
                     buf = b""
                     break
-                reply = self.handle_frame(frame)
+                reply = self._dispatch(frame)
                 if reply is None:
                     continue
                 if self.config.reply_delay_s:

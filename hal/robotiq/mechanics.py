@@ -57,10 +57,14 @@ class EmulatorConfig:
     reply_delay_s: float = 0.0
     # A stuck finger is reported stopped on contact after this long without progress
     stall_time_s: float = 0.05
+    # Silence that ends a request frame: an incomplete request older than this is dropped, an unknown function code is
+    # answered. RTU says 3.5 characters (0.3 ms at 115200), but USB adapters and a loaded host split frames with longer
+    # gaps, and a master waits far longer than this before it retries.
+    frame_timeout_s: float = 0.05
 
     def __post_init__(self) -> None:
         for name in ("activation_time_s", "mode_change_time_s", "stroke_time_fast_s", "stroke_time_slow_s", "tick_s",
-                     "stall_time_s"):
+                     "stall_time_s", "frame_timeout_s"):
             check_positive(name, getattr(self, name))
         check_positive("reply_delay_s", self.reply_delay_s, allow_zero=True)
         if self.stroke_time_fast_s > self.stroke_time_slow_s:

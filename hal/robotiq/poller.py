@@ -93,10 +93,10 @@ class StatusPoller:
                     self._cond.notify_all()
                 next_t += self.period_s
                 delay = next_t - time.monotonic()
-                if delay < 0:  # fell behind (slow link): do not try to catch up with a burst
+                if delay < -self.period_s:  # more than a period behind (slow link, stalled host): no catch-up burst
                     next_t = time.monotonic()
-                    delay = 0.0
-                self._stop.wait(delay)
+                if delay > 0:  # less than a period late: the next poll comes at once and the schedule holds
+                    self._stop.wait(delay)
         except BaseException as exc:
             self._fatal = exc
             with self._cond:

@@ -11,6 +11,8 @@ This is the one place where pymodbus and pyserial are touched: their exceptions 
 - Exception responses 1-3 (illegal function / address / value) are not retried: the request itself is wrong.
 - A port that disappears (USB adapter unplugged) closes the client; the next transaction reopens it, so the driver
   reconnects without restarting the process. Reopening never touches the gripper's state.
+- Several slaves on one port (grippers on one RS-485 bus, distinct slave ids) share one port and client in a process
+  (reference-counted, transactions serialised). The port is locked exclusively, so another process gets "in use".
 - Receive: pymodbus's sync serial client polls the port every 1 ms and waits one more poll for the frame to settle, which
   costs 2-3 ms per transaction. ``receive_mode="select"`` (default) overrides only ``recv`` to block in ``select()`` until
   bytes arrive and hands pymodbus what is there; pymodbus's RTU framer already handles partial frames. pymodbus is pinned
@@ -36,7 +38,7 @@ from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOEx
 from pymodbus.framer import FramerType
 from pymodbus.pdu import ModbusPDU
 
-from hal.errors import DeviceInitError, DeviceOperationError, DeviceTimeoutError, NotConnectedError
+from hal.errors import ConfigError, DeviceInitError, DeviceOperationError, DeviceTimeoutError, NotConnectedError
 from hal.robotiq.registers import FC_READ_HOLDING, FC_READ_INPUT, FC_WRITE_MULTIPLE
 from hal.robotiq.rtu import EXCEPTION_NAMES, ILLEGAL_DATA_ADDRESS, ILLEGAL_DATA_VALUE, ILLEGAL_FUNCTION
 
@@ -157,8 +159,105 @@ def _latency_timer_ms(port: str) -> int | None:
         return None
 
 
+class _Bus:
+    """One serial port and its pymodbus client, shared by every transport (one per slave id) on it in this process.
+
+    RS-485 is a multi-drop bus: several grippers with distinct slave ids can hang on one adapter. The port is opened with
+    an exclusive lock (a second *process* gets "in use"), so drivers in one process share it through this object, which is
+    reference-counted and serialises their transactions.
+    """
+
+    def __init__(self, *, port: str, baudrate: int, receive_mode: str, low_latency: bool) -> None:
+        self.port = port
+        self.baudrate = baudrate
+        self.receive_mode = receive_mode
+        self.low_latency = low_latency
+        client_class = _SelectSerialClient if receive_mode == "select" else ModbusSerialClient
+        self.client = client_class(
+            port, framer=FramerType.RTU, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
+            timeout=1.0, retries=0, reconnect_delay=0, trace_packet=self._trace,
+        )
+        self.client.set_max_no_responses(1 << 30)  # failures are counted by the transports; pymodbus must not "close"
+        self.lock = threading.RLock()
+        self.users = 0
+        self.rx_bytes = 0
+
+    def _trace(self, sending: bool, data: bytes) -> bytes:
+        if not sending:
+            self.rx_bytes = max(self.rx_bytes, len(data))
+        return data
+
+    @property
+    def present(self) -> bool:
+        return self.client.socket is not None
+
+    def open_port(self, *, initial: bool, label: str) -> None:
+        try:
+            ser = serial.serial_for_url(
+                self.port, baudrate=self.baudrate, bytesize=8, parity="N", stopbits=1,
+                # These pyserial timeouts only bound pymodbus's stock receive and send (receive_mode="pymodbus"); the
+                # select() client uses the per-transaction timeout. >= 1 s because pyserial reports a completed write as
+                # timed out when the process was descheduled that long (see _SelectSerialClient).
+                timeout=1.0, write_timeout=1.0, exclusive=True,
+            )
+        except (serial.SerialException, ValueError) as exc:
+            error_class = DeviceInitError if initial else DeviceOperationError
+            hint = _open_hint(exc, self.port) if isinstance(exc, serial.SerialException) else "check the serial settings"
+            raise error_class(f"cannot open serial port {self.port}: {exc}", device=label, hint=hint) from exc
+        self.client.socket = ser
+        if self.low_latency:
+            self._tune_latency(ser, label)
+
+    def _tune_latency(self, ser: Any, label: str) -> None:
+        try:
+            ser.set_low_latency_mode(True)
+            logger.debug("%s: ASYNC_LOW_LATENCY set", label)
+        except (ValueError, NotImplementedError, OSError) as exc:
+            # Not a real UART (a pty, a USB CDC device): nothing to tune. Logged, not hidden.
+            logger.debug("%s: low-latency mode not available on %s (%s)", label, self.port, exc)
+        timer = _latency_timer_ms(self.port)
+        if timer is not None and timer > 1:
+            name = os.path.basename(os.path.realpath(self.port))
+            logger.warning(
+                "%s: the USB serial latency timer of %s is %d ms, which adds up to that much to every transaction; "
+                "set it to 1 ms: echo 1 | sudo tee /sys/bus/usb-serial/devices/%s/latency_timer (docs/robotiq.md)",
+                label, self.port, timer, name,
+            )
+
+
+_BUSES: dict[str, _Bus] = {}
+_BUSES_LOCK = threading.Lock()
+
+
+def _acquire_bus(*, port: str, baudrate: int, receive_mode: str, low_latency: bool, label: str) -> _Bus:
+    key = os.path.abspath(port)  # not realpath: a by-id or pty link keeps its name while its target changes on replug
+    with _BUSES_LOCK:
+        bus = _BUSES.get(key)
+        if bus is None:
+            bus = _Bus(port=port, baudrate=baudrate, receive_mode=receive_mode, low_latency=low_latency)
+            with bus.lock:
+                bus.open_port(initial=True, label=label)
+            _BUSES[key] = bus
+        elif (bus.baudrate, bus.receive_mode) != (baudrate, receive_mode):
+            raise ConfigError("baudrate", f"{port} is already open in this process at {bus.baudrate} baud "
+                                          f"(receive_mode {bus.receive_mode!r}); every slave on one bus must use the same")
+        bus.users += 1
+        return bus
+
+
+def _release_bus(bus: _Bus) -> None:
+    with _BUSES_LOCK:
+        bus.users -= 1
+        if bus.users > 0:
+            return
+        _BUSES.pop(os.path.abspath(bus.port), None)
+    with bus.lock:
+        bus.client.close()
+
+
 class ModbusRtuTransport:
-    """Register reads and writes to one Modbus RTU slave on one serial port. Thread-safe (one transaction at a time)."""
+    """Register reads and writes to one Modbus RTU slave on a serial port. Thread-safe; transports of several slaves on
+    one port (one RS-485 bus) share it and take turns."""
 
     def __init__(
         self,
@@ -178,83 +277,48 @@ class ModbusRtuTransport:
         self.timeout_s = timeout_s
         self.retries = retries
         self.low_latency = low_latency
+        self.receive_mode = receive_mode
         self.label = label or f"modbus-rtu({port}, slave {slave_id})"
         self.stats = TransportStats()
-        client_class = _SelectSerialClient if receive_mode == "select" else ModbusSerialClient
-        self._client = client_class(
-            port, framer=FramerType.RTU, baudrate=baudrate, bytesize=8, parity="N", stopbits=1,
-            timeout=timeout_s, retries=0, reconnect_delay=0, trace_packet=self._trace,
-        )
-        self._client.set_max_no_responses(1 << 30)  # we count failures ourselves; keep pymodbus from "closing" on its own
-        self._lock = threading.RLock()
-        self._open = False
-        self._rx_bytes = 0
+        self._bus: _Bus | None = None
+        self._lock = threading.Lock()  # open/close of this transport
 
     def __str__(self) -> str:
         return self.label
-
-    def _trace(self, sending: bool, data: bytes) -> bytes:
-        if not sending:
-            self._rx_bytes = max(self._rx_bytes, len(data))
-        return data
 
     # --- port ---------------------------------------------------------------------------------------------------------
 
     @property
     def is_open(self) -> bool:
         """True between open() and close() (the port itself may be temporarily lost; see ``port_present``)."""
-        return self._open
+        return self._bus is not None
 
     @property
     def port_present(self) -> bool:
-        return self._client.socket is not None
+        bus = self._bus
+        return bus is not None and bus.present
 
     def open(self) -> None:
-        """Open the serial port. Raises DeviceInitError with a hint (missing port, permissions, port in use)."""
+        """Open the serial port (or join this process's open bus on it). Raises DeviceInitError with a hint (missing port,
+        permissions, port in use by another process)."""
         with self._lock:
-            if self._open:
-                return
-            self._open_port(initial=True)
-            self._open = True
+            if self._bus is None:
+                self._bus = _acquire_bus(port=self.port, baudrate=self.baudrate, receive_mode=self.receive_mode,
+                                         low_latency=self.low_latency, label=self.label)
 
     def close(self) -> None:
         with self._lock:
-            self._open = False
-            self._client.close()
-
-    def _open_port(self, *, initial: bool) -> None:
-        try:
-            ser = serial.serial_for_url(
-                self.port, baudrate=self.baudrate, bytesize=8, parity="N", stopbits=1,
-                # write_timeout only bounds pymodbus's stock send (receive_mode="pymodbus"); kept >= 1 s because pyserial
-                # reports a completed write as timed out when the process was descheduled that long (see above).
-                timeout=self.timeout_s, write_timeout=max(self.timeout_s, 1.0), exclusive=True,
-            )
-        except (serial.SerialException, ValueError) as exc:
-            error_class = DeviceInitError if initial else DeviceOperationError
-            hint = _open_hint(exc, self.port) if isinstance(exc, serial.SerialException) else "check the serial settings"
-            raise error_class(f"cannot open serial port {self.port}: {exc}", device=self.label, hint=hint) from exc
-        self._client.socket = ser
-        if self.low_latency:
-            self._tune_latency(ser)
-
-    def _tune_latency(self, ser: Any) -> None:
-        try:
-            ser.set_low_latency_mode(True)
-            logger.debug("%s: ASYNC_LOW_LATENCY set", self)
-        except (ValueError, NotImplementedError, OSError) as exc:
-            # Not a real UART (a pty, a USB CDC device): nothing to tune. Logged, not hidden.
-            logger.debug("%s: low-latency mode not available on %s (%s)", self, self.port, exc)
-        timer = _latency_timer_ms(self.port)
-        if timer is not None and timer > 1:
-            name = os.path.basename(os.path.realpath(self.port))
-            logger.warning(
-                "%s: the USB serial latency timer of %s is %d ms, which adds up to that much to every transaction; "
-                "set it to 1 ms: echo 1 | sudo tee /sys/bus/usb-serial/devices/%s/latency_timer (docs/robotiq.md)",
-                self, self.port, timer, name,
-            )
+            bus, self._bus = self._bus, None
+            if bus is not None:
+                _release_bus(bus)
 
     # --- transactions -------------------------------------------------------------------------------------------------
+
+    def _client(self) -> ModbusSerialClient:
+        bus = self._bus
+        if bus is None:
+            raise NotConnectedError("the transport is closed", device=self.label, hint="call connect() first")
+        return bus.client
 
     def read_registers(self, address: int, count: int, *, function: int = FC_READ_HOLDING) -> list[int]:
         """Read ``count`` registers at ``address`` with FC03 (holding) or FC04 (input)."""
@@ -267,10 +331,10 @@ class ModbusRtuTransport:
         unit: dict[str, Any] = {_UNIT_KW: self.slave_id}
         if function == FC_READ_HOLDING:
             def call() -> ModbusPDU:
-                return self._client.read_holding_registers(address, count=count, **unit)
+                return self._client().read_holding_registers(address, count=count, **unit)
         elif function == FC_READ_INPUT:
             def call() -> ModbusPDU:
-                return self._client.read_input_registers(address, count=count, **unit)
+                return self._client().read_input_registers(address, count=count, **unit)
         else:
             raise ValueError(f"not a read function code: {function}")
 
@@ -289,7 +353,7 @@ class ModbusRtuTransport:
         words = [int(v) for v in values]
 
         def call() -> ModbusPDU:
-            return self._client.write_registers(address, words, **unit)
+            return self._client().write_registers(address, words, **unit)
 
         def check(resp: ModbusPDU) -> None:
             if (resp.function_code != FC_WRITE_MULTIPLE or getattr(resp, "address", None) != address
@@ -301,9 +365,12 @@ class ModbusRtuTransport:
 
     def _transact(self, what: str, call: Callable[[], ModbusPDU], check: Callable[[ModbusPDU], T]) -> tuple[T, float]:
         """Run ``call`` with bounded retries; returns ``check(reply)`` and the time the answered request was sent."""
-        with self._lock:
-            if not self._open:
-                raise NotConnectedError(f"{what}: the transport is closed", device=self.label, hint="call connect() first")
+        bus = self._bus
+        if bus is None:
+            raise NotConnectedError(f"{what}: the transport is closed", device=self.label, hint="call connect() first")
+        with bus.lock:
+            client = bus.client
+            client.comm_params.timeout_connect = self.timeout_s  # per slave: the reply timeout of this transaction
             reasons: list[str] = []
             last_exc: BaseException | None = None
             only_timeouts = True
@@ -311,21 +378,21 @@ class ModbusRtuTransport:
             for attempt in range(attempts):
                 if attempt:
                     self.stats.retries += 1
-                if self._client.socket is None:
+                if client.socket is None:
                     try:
-                        self._open_port(initial=False)
+                        bus.open_port(initial=False, label=self.label)
                     except DeviceOperationError as exc:
                         reasons.append(f"port unavailable ({exc.__cause__})")
                         last_exc, only_timeouts = exc, False
                         continue
                     self.stats.reconnects += 1
                     logger.info("%s: serial port %s reopened", self, self.port)
-                self._rx_bytes = 0
+                bus.rx_bytes = 0
                 t_sent = time.monotonic()
                 try:
                     resp = call()
                 except ConnectionException as exc:
-                    self._client.close()
+                    client.close()
                     reasons.append("link lost (port closed, or the USB adapter was unplugged)")
                     last_exc, only_timeouts = exc, False
                     continue
@@ -334,8 +401,8 @@ class ModbusRtuTransport:
                     last_exc, only_timeouts = exc, True
                     continue
                 except ModbusIOException as exc:
-                    if self._rx_bytes:
-                        reasons.append(f"{self._rx_bytes} bytes received but no valid reply frame (bad CRC or short frame)")
+                    if bus.rx_bytes:
+                        reasons.append(f"{bus.rx_bytes} bytes received but no valid reply frame (bad CRC or short frame)")
                     else:
                         reasons.append(f"no reply within {self.timeout_s:g} s")
                     last_exc = exc

@@ -403,3 +403,30 @@ def test_status_age_limit_with_polling(emu3f: EmulatorProcess, make_gripper: Mak
     with pytest.raises(StaleDataError, match="allowed 1 ms"):
         g.status(max_age_s=0.001)
     assert g.status(max_age_s=5.0).model == "3f"
+
+
+
+def test_two_grippers_on_one_bus() -> None:
+    from hal.robotiq.config import RobotiqConfig
+    from hal.robotiq.emulator import EmulatorConfig
+
+    left = RobotiqEmulator("3f", slave_id=9, config=EmulatorConfig.fast())
+    right = RobotiqEmulator("2f", slave_id=10, config=EmulatorConfig.fast())
+    port = left.serve_pty()
+    left.share_bus(right)  # one RS-485 adapter, two grippers
+    a = RobotiqGripper(RobotiqConfig(port=port, model="3f", slave_id=9, poll_hz=100, timeout_s=0.1, name="left"))
+    b = RobotiqGripper(RobotiqConfig(port=port, model="2f", slave_id=10, poll_hz=100, timeout_s=0.1, name="right"))
+    try:
+        with a, b:
+            assert str(a) == f"robotiq-3f(left: {port}, slave 9)" and str(b) == f"robotiq-2f(right: {port}, slave 10)"
+            a.activate(timeout_s=2.0)
+            b.activate(timeout_s=2.0)
+            right.place_object(150)
+            sa = a.move(60, timeout_s=2.0)
+            sb = b.grasp(timeout_s=2.0)
+            assert sa.model == "3f" and sa.counts()[:3] == (60, 60, 60) and not sa.object_detected
+            assert sb.model == "2f" and sb.object_detected and sb.counts()[0] == 150
+            assert left.activation_count() == right.activation_count() == 1
+            assert a.poller is not None and b.poller is not None and a.poller.errors == b.poller.errors == 0
+    finally:
+        left.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import select
 import struct
@@ -113,8 +114,18 @@ def test_bad_crc_other_slaves_and_broadcast_get_no_reply(emu: RobotiqEmulator, w
     assert wire.status().g_act  # the broadcast write was applied  # type: ignore[union-attr]
 
 
-def test_fragmented_request_and_other_function_codes(wire: Wire) -> None:
-    assert wire.request(ACTIVATE, chunks=3) == WRITE_REPLY
+def test_fragmented_request_and_other_function_codes() -> None:
+    emu = RobotiqEmulator("3f", config=dataclasses.replace(EmulatorConfig.fast(), frame_timeout_s=2.0))
+    wire = Wire(emu.serve_pty())
+    try:
+        _fragmented_request_and_other_function_codes(wire)
+    finally:
+        wire.close()
+        emu.close()
+
+
+def _fragmented_request_and_other_function_codes(wire: Wire) -> None:
+    assert wire.request(ACTIVATE, chunks=3) == WRITE_REPLY  # three writes with pauses: reassembled
     reply = wire.request(rtu.write_single_request(9, 0x03E8, 0x0900))
     assert reply == rtu.write_single_request(9, 0x03E8, 0x0900)  # FC06 replies with an echo
     reply = wire.request(rtu.read_write_request(9, 0x03E8, 3, 0x03E9, [0x00C8, 0xFF00]))

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 from collections.abc import Callable, Iterator
 
 import pytest
 
-from hal.errors import DeviceInitError, DeviceOperationError, DeviceTimeoutError, NotConnectedError
+from hal.errors import ConfigError, DeviceInitError, DeviceOperationError, DeviceTimeoutError, NotConnectedError
 from hal.robotiq import rtu, transport
 from hal.robotiq.emulator import EmulatorConfig, RobotiqEmulator
 from hal.robotiq.transport import ModbusRtuTransport
@@ -117,9 +118,14 @@ def test_open_errors_say_what_to_do(emu: RobotiqEmulator, make: Callable[..., Mo
         make(missing)
     assert missing in str(info.value)
     assert emu.port
+    holder = os.open(emu.port, os.O_RDWR | os.O_NOCTTY)  # another opener holding the lock, as another process would
+    try:
+        fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(DeviceInitError, match="in use"):
+            make(emu.port)
+    finally:
+        os.close(holder)
     make(emu.port)
-    with pytest.raises(DeviceInitError, match="in use"):  # the first transport holds the exclusive lock
-        make(emu.port)
     if os.geteuid() != 0:
         locked = tmp_path / "ttyS9"
         locked.write_bytes(b"")
@@ -153,3 +159,23 @@ def test_unplug_fails_clearly_and_replug_reconnects(emu: RobotiqEmulator, make: 
     emu.replug()
     assert len(t.read_registers(STATUS, 8)) == 8
     assert t.stats.reconnects == 1 and t.port_present and t.is_open
+
+
+def test_slaves_on_one_bus_share_the_port(make: Callable[..., ModbusRtuTransport]) -> None:
+    first = RobotiqEmulator("3f", slave_id=9, config=EmulatorConfig.fast())
+    second = RobotiqEmulator("2f", slave_id=10, config=EmulatorConfig.fast())
+    port = first.serve_pty()
+    first.share_bus(second)  # a 2F as slave 10 on the same RS-485 bus
+    try:
+        a, b = make(port, slave_id=9), make(port, slave_id=10, timeout_s=0.1)
+        b.write_registers(COMMAND, [0x0100, 0, 0])
+        assert a.read_registers(COMMAND, 3) == [0, 0, 0] and b.read_registers(COMMAND, 3) == [0x0100, 0, 0]
+        assert second.counters()["replies"] == 2 and first.counters()["replies"] == 1
+        with pytest.raises(ConfigError, match="same"):
+            make(port, slave_id=11, baudrate=9600)
+        a.close()
+        assert b.read_registers(COMMAND, 3) == [0x0100, 0, 0]  # the port stays open for the other slave
+        b.close()
+        assert not b.is_open and not b.port_present
+    finally:
+        first.close()
