@@ -6,10 +6,11 @@
   The gap shrinks monotonically from the fully open gripper (count 0) to 0 (the pads meet); past that the free-motion
   mapping lets the fingers cross, so the profile stops there. ``count_for_width(w)`` is the count at which the free fingers
   would touch an object of width w; ``contact_y_for_width(w)`` is where the pads touch it.
-- The *collision points*: points on the surfaces of every collision box of the URDF (palm and all phalanges), in the wrist
-  frame, with the gripper open in pinch mode (count 0, how the executor approaches), and the boxes' corners, open and for the
-  distal and medial phalanges at every count of the profile (the closing sweep). Corners suffice against a plane (the
-  table): the lowest point of a box in any direction is one of its corners.
+- The *collision points*: points on the surfaces of every collision box of the URDF (palm and all phalanges; ``finger_spacing_m``
+  apart on the distal and medial phalanges, twice that on the finger bases and proximal phalanges, ``palm_spacing_m`` on the
+  palm), in the wrist frame, with the gripper open in pinch mode (count 0, how the executor approaches); and the boxes'
+  corners, open and for the distal and medial phalanges at every count of the profile (the closing sweep). Corners suffice
+  against a plane (the table): the lowest point of a box in any direction is one of its corners.
 """
 
 from __future__ import annotations
@@ -132,7 +133,8 @@ def pinch_geometry(urdf_path: str | None = None, *, palm_spacing_m: float = 0.01
     sweep_links = [n for n in link_names if n.endswith("_link_2") or n.endswith("_link_3")]
     for li, link in enumerate(link_names):
         T = kin.link_pose(link, q[0])[0]
-        spacing = palm_spacing_m if link == "palm" else finger_spacing_m
+        # the distal and medial phalanges come closest to the object: finest; the finger bases and proximal phalanges: twice that
+        spacing = palm_spacing_m if link == "palm" else finger_spacing_m if link in sweep_links else 2.0 * finger_spacing_m
         for T_lb, size in boxes[link]:
             p = box_surface_points(size, spacing)
             Tb = T @ T_lb

@@ -234,7 +234,7 @@ class AntipodalPlannerConfig:
     weight_centering: float = 0.25
     weight_width: float = 0.15
     weight_approach: float = 0.2
-    gripper_point_spacing_m: float = 0.006  # spacing of the collision points on the fingers (palm: twice this)
+    gripper_point_spacing_m: float = 0.006  # collision points on the distal/medial phalanges (proximal: 2x, palm: 3x this)
 
     def __post_init__(self) -> None:
         check_range("friction_coefficient", self.friction_coefficient, 0.01, 5.0)
@@ -298,7 +298,7 @@ class AntipodalPlanner(GraspPlanner):
     def __init__(self, config: AntipodalPlannerConfig | None = None) -> None:
         super().__init__(config if config is not None else AntipodalPlannerConfig())
         sp = self.config.gripper_point_spacing_m
-        self.geometry: PinchGeometry = pinch_geometry(self.config.urdf_path, palm_spacing_m=2 * sp, finger_spacing_m=sp)
+        self.geometry: PinchGeometry = pinch_geometry(self.config.urdf_path, palm_spacing_m=3 * sp, finger_spacing_m=sp)
         self.max_width_m = self.geometry.max_opening_m - 2.0 * self.config.finger_clearance_m
         if self.max_width_m <= self.config.min_width_m:
             raise ConfigError("finger_clearance_m", f"leaves no usable opening (max opening {self.geometry.max_opening_m:.3f} m)")
@@ -315,7 +315,8 @@ class AntipodalPlanner(GraspPlanner):
         T_wc = as_pose(frame.T_world_camera, name="T_world_camera")
         s = cfg.cloud_stride_px
         pts_c = backproject(d, frame.intrinsics, stride=s)[valid[::s, ::s]]
-        pts_w = pts_c @ T_wc[:3, :3].T + T_wc[:3, 3]
+        # einsum, not @: a (P, 3) x (3, 3) product through OpenBLAS costs 10-20x more on a loaded machine (thread contention)
+        pts_w = np.einsum("ij,pj->pi", T_wc[:3, :3], pts_c) + T_wc[:3, 3]
         table_z = cfg.table_z_m if cfg.table_z_m is not None else self._estimate_table(pts_w[:, 2])
         rel = pts_w[:, 2] - table_z
         obj = pts_w[(rel > cfg.object_min_height_m) & (rel < cfg.max_object_height_m)]
@@ -346,7 +347,8 @@ class AntipodalPlanner(GraspPlanner):
         radii = np.sqrt(counts * res * res / math.pi)
         filled, _ = inpaint_depth(d, valid, rescale_factor=0.25)
         hh, ww = (filled.shape[0] // 2) * 2, (filled.shape[1] // 2) * 2
-        lookup = filled[:hh, :ww].reshape(hh // 2, 2, ww // 2, 2).min(axis=(1, 3))
+        f2 = filled[:hh, :ww]
+        lookup = np.minimum(np.minimum(f2[0::2, 0::2], f2[0::2, 1::2]), np.minimum(f2[1::2, 0::2], f2[1::2, 1::2]))
         return SceneModel(
             table_z_m=float(table_z), object_points_world=obj, origin_xy=lo, resolution_m=res, height=height,
             grad=np.stack([gx, gy], axis=-1), labels=labels.astype(np.int32), centroids_xy=centroids, radii_m=radii,
@@ -596,16 +598,17 @@ class AntipodalPlanner(GraspPlanner):
             # pixel-homogeneous coordinates of every point in every pose with one matrix product (float32: pixel accuracy is
             # all that is needed): hom = K (R_cw R_wi p + R_cw o_i + t_cw); its z is the camera depth
             M = np.einsum("ij,jk,mkl->mil", K, T_cw[:3, :3], Ti[:, :3, :3])  # (mi, 3, 3)
-            t = ((oi @ T_cw[:3, :3].T + T_cw[:3, 3]) @ K.T).astype(np.float32)  # (mi, 3)
-            hom = (pts @ M.transpose(2, 1, 0).reshape(3, -1).astype(np.float32)).reshape(len(pts), 3, len(idx))
+            t = np.einsum("ij,mj->mi", K, np.einsum("ij,mj->mi", T_cw[:3, :3], oi) + T_cw[:3, 3]).astype(np.float32)  # (mi, 3)
+            X = M.transpose(2, 1, 0).reshape(3, -1).astype(np.float32)
+            hom = np.einsum("kj,jn->kn", pts, X).reshape(len(pts), 3, len(idx))  # einsum, not @: no BLAS threads
             hom += t.T[None]
             z = hom[:, 2]
             zr = 1.0 / np.maximum(z, 1e-3)
             u = hom[:, 0] * zr
             v = hom[:, 1] * zr
             inimg = (z > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-            flat = v.astype(np.int32) * w + u.astype(np.int32)  # garbage where not inimg; masked below
-            obs = np.take(depth_flat, flat, mode="clip")
+            flat = v.astype(np.int32) * w + u.astype(np.int32)  # garbage where not inimg: clipped, then masked
+            obs = np.take(depth_flat, np.clip(flat, 0, h * w - 1, out=flat))  # (take's own mode="clip" is ~6x slower)
             bad = np.any(inimg & (z > obs + cfg.collision_margin_m), axis=0)
             ok[idx[bad]] = False
         return ok

@@ -76,14 +76,14 @@ def _rays(intr: CameraIntrinsics) -> NDArray[np.float64]:
     Kinv = np.linalg.inv(intr.K)
     u, v = np.meshgrid(np.arange(intr.width, dtype=np.float64), np.arange(intr.height, dtype=np.float64))
     pix = np.stack([u, v, np.ones_like(u)], axis=-1)
-    return pix @ Kinv.T
+    return np.einsum("ij,hwj->hwi", Kinv, pix)  # einsum: no BLAS threads for a 3x3 product
 
 
 def _hit_box(o: NDArray[np.float64], d: NDArray[np.float64], box: Box) -> NDArray[np.float64]:
     c, s = np.cos(box.yaw_rad), np.sin(box.yaw_rad)
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     ol = (o - np.asarray(box.center_m)) @ R  # into the box frame (R^T x)
-    dl = d @ R
+    dl = np.einsum("hwj,jk->hwk", d, R)
     half = np.asarray(box.size_m) / 2.0
     with np.errstate(divide="ignore", invalid="ignore"):
         t1 = (-half - ol) / dl
@@ -123,7 +123,7 @@ def render_depth(
     """(depth_m float32, valid bool, object index int32: -1 nothing, 0 table, i + 1 object i)."""
     rays_c = _rays(intrinsics)
     R, o = T_world_camera[:3, :3], T_world_camera[:3, 3]
-    d = rays_c @ R.T  # world directions; the ray parameter t is the camera depth because rays_c has z = 1
+    d = np.einsum("ij,hwj->hwi", R, rays_c)  # world directions; the ray parameter t is the camera depth because rays_c has z = 1
     best = np.full(d.shape[:-1], np.inf)
     ids = np.full(d.shape[:-1], -1, dtype=np.int32)
     with np.errstate(divide="ignore", invalid="ignore"):
