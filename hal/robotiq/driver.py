@@ -15,8 +15,14 @@ Where it differs from, or adds to, the interface's docstrings:
   for gMOD to match and gIMC = 3. On the 2F only BASIC exists (other modes: ConfigError).
 - ``stop()`` rewrites the last goal with rGTO cleared and the fingers' present positions as goal, keeping rACT as the
   gripper reports it (so stopping a reset gripper never activates it).
+- ``command()`` never activates implicitly: every command carries rACT = 1, so a goal sent to a reset gripper would
+  activate it (and sweep the fingers). Such a goal raises DeviceFaultError 0x07 ("activate first") before anything is
+  sent; so do ``set_mode()`` and ``auto_release()`` on a reset gripper. A command with rACT = 1 and no goal is an explicit
+  activation request and is sent.
 - ``status()`` without a poller is a bus round trip; with one it is the newest sample (``max_age_s`` checks its age,
-  and a poll failure newer than the sample raises StaleDataError).
+  and a poll failure newer than the sample raises StaleDataError). ``timestamp_s`` is when the request that read the
+  status was sent: the gripper sampled it after that instant (the reply may arrive later on a loaded host).
+- Several grippers on one RS-485 bus (distinct ``slave_id``, same ``port``) share the port within a process.
 """
 
 from __future__ import annotations
@@ -315,7 +321,7 @@ class RobotiqGripper(Gripper):
 
     def _activation_asked(self) -> bool:
         """The gripper is (being) activated: it says so, or this driver already sent rACT = 1."""
-        st = self._poller.latest() if self._poller is not None else self._last_status
+        st = self._last_status  # the poller keeps it current; without one it is the last status read
         return (st is not None and st.activated) or (self._last_sent is not None and self._last_sent.activate)
 
     def command(self, cmd: GripperCommand) -> GripperCommand:
@@ -350,7 +356,8 @@ class RobotiqGripper(Gripper):
 
     def stop(self) -> None:
         self._require_connected()
-        st = self._poller.latest() if self._poller is not None else self._read_status()
+        # With a poller, its newest sample even if the link is flaky: a stop must still try its write.
+        st = self._last_status if self._poller is not None and self._last_status is not None else self._read_status()
         last = self._last_sent
 
         def hold(name: str, pos: int, prev: FingerCommand | None) -> FingerCommand:
