@@ -20,14 +20,16 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.config import check_positive, check_range
-from hal.errors import ConfigError
+from hal.config import check_choice, check_positive, check_range
+from hal.errors import ConfigError, DeviceTimeoutError
 from hal.geometry import Pose, as_pose, invert
 from hal.interfaces import Arm, DepthCamera, Gripper, TactileArray
 from hal.types import DepthFrame, FingerCommand, GripperCommand, GripperMode, GripperStatus, TactileFrame
 from perception.kinematics import APPROACH_AXIS_WRIST, GripperKinematics, counts_to_joint_angles
 
 log = logging.getLogger(__name__)
+
+HELD_RULES = ("either", "both", "detection", "taxels")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -45,18 +47,37 @@ class ExecutorConfig:
     move_timeout_s: float = 15.0
     tactile_timeout_s: float = 0.2
     settle_frames: int = 2  # tactile frames read after closing; the last is used (the first may straddle the stall)
-    min_contacts_held: int = 1  # after the lift: object detected and at least this many taxels in contact = held
+    min_contacts_held: int = 1  # after the lift: at least this many taxels in contact count as the taxels feeling the object
+    # how the hold after the lift is judged from the gripper's object detection and the taxels:
+    # "either" (default): detection or taxel contacts. The 3F in pinch mode stops at count 177 and then reports "at target",
+    # not "object detected", for thin objects it pinches, and a drift-tracked taxel baseline can absorb a steady hold, so
+    # each signal alone misses real holds; "both": detection and contacts; "detection" or "taxels": one signal only.
+    held_rule: str = "either"
+    # an approach that times out this close to the goal (the wrist stopped on first contact with the object, as the
+    # simulated arm reports it) closes the fingers where the wrist is; further away, the timeout is raised. 0 = always raise
+    blocked_approach_tolerance_m: float = 0.01
 
     def __post_init__(self) -> None:
         for name in ("approach_speed_m_s", "lift_speed_m_s", "gripper_timeout_s", "move_timeout_s", "tactile_timeout_s"):
             check_positive(name, getattr(self, name))
-        for name in ("pregrasp_offset_m", "retreat_height_m", "lift_height_m"):
+        for name in ("pregrasp_offset_m", "retreat_height_m", "lift_height_m", "blocked_approach_tolerance_m"):
             check_positive(name, getattr(self, name), allow_zero=True)
         check_range("lift_height_m", self.lift_height_m, 0.0, 2.0)
         for name in ("close_position", "close_speed", "close_force"):
             check_range(name, getattr(self, name), 0, 255)
         if self.settle_frames < 1:
             raise ConfigError("settle_frames", "must be >= 1")
+        check_choice("held_rule", self.held_rule, HELD_RULES)
+
+    def judge_held(self, status: GripperStatus, tactile: TactileFrame) -> bool:
+        """Whether the object is held after the lift, by ``held_rule``."""
+        detected = status.object_detected
+        felt = int(tactile.contact.sum()) >= self.min_contacts_held
+        if self.held_rule == "either":
+            return detected or felt
+        if self.held_rule == "both":
+            return detected and felt
+        return detected if self.held_rule == "detection" else felt
 
 
 @dataclass
@@ -163,7 +184,15 @@ class AttemptExecutor:
         pre[:3, 3] -= cfg.pregrasp_offset_m * (goal[:3, :3] @ APPROACH_AXIS_WRIST)
         t0 = time.perf_counter()
         arm.move_to(pre, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s)
-        reached = arm.move_to(goal, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s)
+        try:
+            reached = arm.move_to(goal, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s)
+        except DeviceTimeoutError:
+            reached = as_pose(arm.wrist_pose(), name="wrist_pose")
+            gap = float(np.linalg.norm(reached[:3, 3] - goal[:3, 3]))
+            if gap > cfg.blocked_approach_tolerance_m:
+                raise
+            log.info("approach stopped %.1f mm short of the goal (contact); closing there", 1e3 * gap)
+            timings["approach_blocked_m"] = gap
         timings["approach_s"] = time.perf_counter() - t0
         before = g.status()
         t0 = time.perf_counter()
@@ -174,8 +203,11 @@ class AttemptExecutor:
         timings["close_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         tactile = self._read_settled()
+        t_frame = time.perf_counter()
         q, pos, nrm, T_cw = self.taxels_in_camera(after, reached, frame.T_world_camera)
-        timings["sense_s"] = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        timings["sense_s"] = t1 - t0
+        timings["kinematics_s"] = t1 - t_frame  # tactile frame in -> taxel poses: the first part of the decision latency
         return GraspObservation(
             frame=frame, T_world_wrist_goal=goal, T_world_wrist=reached, command=sent, gripper_before=before,
             gripper_after=after, tactile=tactile, joint_angles=q, taxel_positions_cam=pos, taxel_normals_cam=nrm,
@@ -189,8 +221,7 @@ class AttemptExecutor:
         timings["lift_s"] = time.perf_counter() - t0
         status = self.hal.gripper.status()
         tactile = self._read_settled()
-        held = status.object_detected and int(tactile.contact.sum()) >= cfg.min_contacts_held
-        return held, status, tactile
+        return cfg.judge_held(status, tactile), status, tactile
 
     def release(self, timings: dict[str, float]) -> None:
         cfg = self.config

@@ -1,0 +1,579 @@
+"""The grasp-selection loop: one depth frame in, grasps tried until touch confirms one, a structured result out.
+
+One loop for sim and robot; only the HAL (and the optional sim ground truth) behind it differs::
+
+    depth frame -> planner candidates -> (task heat map) -> rank -> for the best candidates, in order:
+        move to the wrist pose, close in pinch mode, read the taxels, taxel poses from the kinematics (the executor)
+        -> encode -> predict grasp success (and task success) with the ONNX model
+        -> prediction clears the threshold: commit, lift, judge the hold (gripper object detection and taxels; in sim also
+           the oracle) and stop;
+           otherwise: open, retreat and try the next candidate, up to ``max_attempts`` closed grasps.
+
+Strategies: ``"touch"`` (the above) and ``"vision"`` (the baseline: commit the top vision candidate without asking the
+model; the model, when there is one, still scores it so the log has its prediction).
+
+Ranking: the planner's geometric score, blended with the task heat map when there is one (``task_weight``): the map's value
+at the two contact points, projected into the frame. Candidates within ``retry_separation_m`` of a rejected one are skipped
+(the model has just said no to that grasp).
+
+Approach failures (the arm stops short of a goal and the executor refuses to close there, or a goal is outside the arm's
+workspace) skip the candidate: the fingers are opened, the wrist retreats, the next one is tried. Every other device error
+propagates to the caller, which decides what is safe (the daemon: stop the arm, keep the fingers as they are).
+
+The caller gets every attempt as it happens (``on_attempt``), so it can log it in the dataset format before the next one
+starts: a crash loses at most the attempt in flight.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hal.config import check_choice, check_positive, check_range
+from hal.errors import ConfigError, DeviceTimeoutError, HalError
+from hal.geometry import invert
+from hal.types import DepthFrame
+from perception.encoder import EncoderConfig, VisuotactileEncoder
+from perception.planner import GraspCandidate, GraspPlanner
+from perception.projection import project_points
+from policy.executor import AttemptExecutor, AttemptOutcome, Decision, GraspObservation
+
+log = logging.getLogger(__name__)
+
+STRATEGIES = ("touch", "vision")
+TASKS = ("carry", "pour", "handover", "open")  # the paper's tasks (hal.sim.config.TASKS, without importing the simulator)
+OUTCOMES = ("success", "failure", "aborted", "error")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SelectionConfig:
+    """How candidates are ranked and when a closed grasp is committed (daemon config section ``selection``)."""
+
+    strategy: str = "touch"  # "touch": the model verifies each closed grasp; "vision": commit the top candidate (baseline)
+    n_candidates: int = 16  # candidates asked of the planner per frame
+    max_attempts: int = 3  # closed grasps tried per request before giving up (touch strategy)
+    threshold: float | None = None  # commit when P(success) >= this; None = the threshold stored in the model
+    task_threshold: float = 0.5  # with a task-head model and a task: also P(task success) >= this
+    task_weight: float = 0.5  # ranking = (1 - w) * planner score + w * task-map score, when a task map is available
+    task_map_window_px: int = 4  # the task map is read as its maximum within this many pixels of each projected contact
+    retry_separation_m: float = 0.015  # skip candidates whose grasp centre is this close to a rejected one's (0: never)
+    max_skipped_candidates: int = 8  # approach failures (unreachable, blocked) tolerated per request before giving up
+
+    def __post_init__(self) -> None:
+        check_choice("strategy", self.strategy, STRATEGIES)
+        for name, low in (("n_candidates", 1), ("max_attempts", 1), ("task_map_window_px", 0), ("max_skipped_candidates", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ConfigError(name, f"must be an integer >= {low}, got {v!r}")
+        if self.threshold is not None:
+            check_range("threshold", self.threshold, 0.0, 1.0)
+        check_range("task_threshold", self.task_threshold, 0.0, 1.0)
+        check_range("task_weight", self.task_weight, 0.0, 1.0)
+        check_positive("retry_separation_m", self.retry_separation_m, allow_zero=True)
+
+
+# ------------------------------------------------------------------------------------------------------------------------------
+# What the loop needs besides the executor and the planner
+
+
+class Predictor(Protocol):
+    """What the loop uses of :class:`policy.predictor.GraspPredictor` (so a loop can be built without onnxruntime)."""
+
+    @property
+    def threshold(self) -> float: ...
+
+    @property
+    def has_task_head(self) -> bool: ...
+
+    @property
+    def encoder_config(self) -> dict[str, Any] | None: ...
+
+    def predict(self, x: NDArray[np.floating[Any]]) -> Any: ...
+
+
+class TaskMapSource(Protocol):
+    """Per-pixel task compatibility of the frame just captured (the paper's visual semantics; sim: ground truth)."""
+
+    def task_map(self, frame: DepthFrame, task: str) -> NDArray[np.float32] | None: ...
+
+
+@dataclass(frozen=True)
+class GroundTruthVerdict:
+    """The simulator's verdict on a lifted grasp."""
+
+    success: bool
+    task_success: bool | None
+    object_index: int | None
+    detail: Mapping[str, Any] = field(default_factory=dict)
+
+
+class GroundTruth(Protocol):
+    """Sim only: the oracle that checks a lift. ``closed()`` is called once the fingers closed (before the decision),
+    ``lifted()`` after a committed lift."""
+
+    def closed(self) -> None: ...
+
+    def lifted(self, *, task: str | None, lift_m: float) -> GroundTruthVerdict: ...
+
+
+class ModelScorer:
+    """Encode a closed grasp and score it with the predictor. Checks once, here, that the model fits the encoder."""
+
+    def __init__(self, predictor: Predictor, encoder: VisuotactileEncoder | None = None) -> None:
+        from policy.predictor import ModelMismatchError, encoder_config_differences
+
+        if encoder is None:
+            cfg = predictor.encoder_config
+            if cfg is None:
+                raise ConfigError("model", "the model carries no encoder config; it cannot be used on the robot")
+            encoder = VisuotactileEncoder(EncoderConfig.from_dict(cfg))
+        diffs = encoder_config_differences(predictor.encoder_config, encoder.config)
+        if diffs:
+            raise ModelMismatchError("encoder_config", "; ".join(diffs), differences=diffs)
+        self.predictor = predictor
+        self.encoder = encoder
+
+    @property
+    def needs_task_map(self) -> bool:
+        return self.encoder.config.task_channel
+
+    def encode(self, obs: GraspObservation, task_map: NDArray[np.float32] | None) -> NDArray[np.float32]:
+        return self.encoder.encode(obs.frame, obs.taxel_positions_cam, obs.taxel_normals_cam, obs.contact,
+                                   task_map=task_map if self.needs_task_map else None, T_camera_wrist=obs.T_camera_wrist)
+
+    def score(self, obs: GraspObservation, task_map: NDArray[np.float32] | None) -> tuple[float, float | None]:
+        """(P(grasp success), P(task success) or None)."""
+        if self.needs_task_map and task_map is None:
+            raise ConfigError("task_map", "the model has a task channel but no task heat map is available for this grasp")
+        out = self.predictor.predict(self.encode(obs, task_map))
+        p = float(out.grasp_success[0])
+        t = None if out.task_success is None else float(out.task_success[0])
+        return p, t
+
+
+# ------------------------------------------------------------------------------------------------------------------------------
+# Results
+
+
+@dataclass
+class RankedCandidate:
+    rank: int  # position in the ranking, 0 = best
+    candidate: GraspCandidate
+    planner_rank: int  # position in the planner's order
+    task_score: float | None  # the task map at the contacts, in [0, 1]
+    rank_score: float
+
+    def to_dict(self) -> dict[str, Any]:
+        c = self.candidate
+        return {
+            "rank": self.rank, "planner_rank": self.planner_rank, "planner_score": round(c.score, 4),
+            "task_score": None if self.task_score is None else round(self.task_score, 4), "rank_score": round(self.rank_score, 4),
+            "width_m": round(float(c.width_m), 4), "T_world_wrist": np.round(c.T_world_wrist, 6).tolist(),
+            "grasp_center_world": None if c.grasp_center_world is None else np.round(c.grasp_center_world, 5).tolist(),
+        }
+
+
+@dataclass
+class AttemptResult:
+    """One candidate tried: closed and decided (``outcome`` set), or skipped before closing (``skipped`` says why)."""
+
+    index: int  # 0.. within the request
+    candidate: RankedCandidate
+    success_probability: float | None = None
+    task_probability: float | None = None
+    committed: bool = False
+    lifted: bool = False
+    held: bool | None = None  # the robot's judgement after the lift (gripper detection / taxels)
+    oracle_success: bool | None = None  # sim ground truth (None on the robot)
+    oracle_task_success: bool | None = None
+    n_contacts: int = 0  # taxels in contact when closed
+    object_detected: bool | None = None  # gripper's object detection when closed
+    skipped: str | None = None  # why the candidate was given up before a decision (unreachable, blocked)
+    decision_s: float = 0.0  # tactile frame in -> decision out: kinematics + encode + predict
+    timings_s: dict[str, float] = field(default_factory=dict)
+    outcome: AttemptOutcome | None = None  # the executor's full record (not serialised)
+    logged_attempt_id: int | None = None  # set by the caller once the attempt is in the dataset
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "index": self.index, "candidate": self.candidate.to_dict(),
+            "success_probability": _r(self.success_probability), "task_probability": _r(self.task_probability),
+            "committed": self.committed, "lifted": self.lifted, "held": self.held, "oracle_success": self.oracle_success,
+            "oracle_task_success": self.oracle_task_success, "n_contacts": self.n_contacts,
+            "object_detected": self.object_detected, "skipped": self.skipped, "decision_ms": round(1e3 * self.decision_s, 3),
+            "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()}, "logged_attempt_id": self.logged_attempt_id,
+        }
+
+
+def _r(x: float | None, n: int = 4) -> float | None:
+    return None if x is None else round(float(x), n)
+
+
+@dataclass
+class SelectionResult:
+    """What one request did. ``outcome``: "success" (the committed lift holds, by the robot's judgement), "failure" (it did
+    not, or nothing was committed), "aborted" (asked to stop) or "error" (a device or the model failed; ``reason``)."""
+
+    task: str | None
+    strategy: str
+    outcome: str = "failure"
+    reason: str | None = None
+    attempts: list[AttemptResult] = field(default_factory=list)
+    chosen: AttemptResult | None = None  # the committed attempt
+    n_candidates: int = 0
+    candidates: list[RankedCandidate] = field(default_factory=list)
+    frame: DepthFrame | None = None
+    task_map: NDArray[np.float32] | None = None
+    timings_s: dict[str, float] = field(default_factory=dict)
+    holding: bool = False  # the gripper is left holding the lifted object
+
+    @property
+    def committed(self) -> bool:
+        return self.chosen is not None
+
+    @property
+    def oracle_success(self) -> bool | None:
+        return None if self.chosen is None else self.chosen.oracle_success
+
+    @property
+    def oracle_task_success(self) -> bool | None:
+        return None if self.chosen is None else self.chosen.oracle_task_success
+
+    @property
+    def task_success(self) -> bool | None:
+        """Sim: the oracle's task verdict on the committed grasp; robot: unknown (None) until a person labels it."""
+        if self.chosen is None:
+            return False if self.task is not None and self.outcome == "failure" else None
+        return self.chosen.oracle_task_success
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "task": self.task, "strategy": self.strategy, "outcome": self.outcome, "reason": self.reason,
+            "attempts": [a.to_dict() for a in self.attempts],
+            "chosen": None if self.chosen is None else self.chosen.index,
+            "committed": self.committed, "holding": self.holding,
+            "oracle_success": self.oracle_success, "task_success": self.task_success, "n_candidates": self.n_candidates,
+            "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
+        }
+
+
+class SelectionAborted(Exception):
+    """Raised inside the loop when ``should_abort`` turns true at a safe point (never escapes :meth:`GraspSelector.run`)."""
+
+
+# ------------------------------------------------------------------------------------------------------------------------------
+# Ranking
+
+
+def task_scores(candidates: list[GraspCandidate], frame: DepthFrame, task_map: NDArray[np.float32], *,
+                window_px: int = 4) -> NDArray[np.float64]:
+    """The task map's maximum within ``window_px`` of both projected contacts, averaged over the two, per candidate.
+    A contact outside the image scores 0."""
+    if not candidates:
+        return np.zeros(0)
+    tm = np.asarray(task_map, dtype=np.float32)
+    h, w = tm.shape
+    T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
+    pts = np.concatenate([np.stack([c.contact_a_world, c.contact_bc_world]) for c in candidates])
+    proj = project_points(pts @ T_cw[:3, :3].T + T_cw[:3, 3], frame.intrinsics)
+    vals = np.zeros(len(pts))
+    r = int(window_px)
+    for i, ((u, v), ok) in enumerate(zip(proj.pixel, proj.in_image, strict=True)):
+        if not ok:
+            continue
+        patch = tm[max(0, int(v) - r): min(h, int(v) + r + 1), max(0, int(u) - r): min(w, int(u) + r + 1)]
+        vals[i] = float(patch.max()) if patch.size else 0.0
+    return np.clip(vals.reshape(-1, 2).mean(axis=1), 0.0, 1.0)
+
+
+def rank_candidates(candidates: list[GraspCandidate], frame: DepthFrame, task_map: NDArray[np.float32] | None,
+                    config: SelectionConfig) -> list[RankedCandidate]:
+    """Candidates best first: planner score, blended with the task-map score when there is a map."""
+    if task_map is None:
+        return [RankedCandidate(rank=i, candidate=c, planner_rank=i, task_score=None, rank_score=c.score)
+                for i, c in enumerate(candidates)]
+    ts = task_scores(candidates, frame, task_map, window_px=config.task_map_window_px)
+    w = config.task_weight
+    scores = [(1.0 - w) * c.score + w * float(t) for c, t in zip(candidates, ts, strict=True)]
+    order = sorted(range(len(candidates)), key=lambda i: (-scores[i], i))
+    return [RankedCandidate(rank=k, candidate=candidates[i], planner_rank=i, task_score=float(ts[i]), rank_score=scores[i])
+            for k, i in enumerate(order)]
+
+
+# ------------------------------------------------------------------------------------------------------------------------------
+# The loop
+
+
+class GraspSelector:
+    """Runs requests: ``run(task, seed=...) -> SelectionResult``. Not thread-safe: one request at a time, on the thread that
+    owns the devices."""
+
+    def __init__(
+        self,
+        executor: AttemptExecutor,
+        planner: GraspPlanner,
+        scorer: ModelScorer | None,
+        config: SelectionConfig | None = None,
+        *,
+        task_maps: TaskMapSource | None = None,
+        ground_truth: GroundTruth | None = None,
+    ) -> None:
+        self.executor = executor
+        self.planner = planner
+        self.scorer = scorer
+        self.config = config if config is not None else SelectionConfig()
+        self.task_maps = task_maps
+        self.ground_truth = ground_truth
+        if self.config.strategy == "touch" and scorer is None:
+            raise ConfigError("selection.strategy", "the touch strategy needs a model", hint="give a model, or use strategy 'vision'")
+        if scorer is not None and scorer.needs_task_map and task_maps is None:
+            raise ConfigError("model", "the model has a task channel, but this robot has no task heat map source",
+                              hint="use a model without a task channel (encoder_config.task_channel false)")
+
+    def threshold(self) -> float:
+        if self.config.threshold is not None:
+            return self.config.threshold
+        return self.scorer.predictor.threshold if self.scorer is not None else 0.5
+
+    def run(
+        self,
+        task: str | None,
+        *,
+        seed: int = 0,
+        should_abort: Callable[[], bool] = lambda: False,
+        on_observation: Callable[[DepthFrame, NDArray[np.float32] | None], None] | None = None,
+        on_attempt: Callable[[AttemptResult], None] | None = None,
+        max_attempts: int | None = None,
+    ) -> SelectionResult:
+        """One request: observe, plan, rank, try candidates. Device and model errors propagate (the caller makes the
+        robot safe and reports them); an abort ends the request at the next safe point with outcome "aborted"."""
+        if task is not None and task not in TASKS:
+            raise ConfigError("task", f"must be one of {list(TASKS)}, got {task!r}")
+        cfg = self.config
+        limit = cfg.max_attempts if max_attempts is None else int(max_attempts)
+        if cfg.strategy == "vision":
+            limit = 1
+        result = SelectionResult(task=task, strategy=cfg.strategy)
+        timings = result.timings_s
+        t_all = time.perf_counter()
+
+        def lap(name: str, t0: float) -> float:
+            now = time.perf_counter()
+            timings[name] = now - t0
+            return now
+
+        try:
+            if should_abort():
+                raise SelectionAborted
+            t = time.perf_counter()
+            self.executor.prepare()
+            t = lap("prepare_s", t)
+            frame = self.executor.observe()
+            result.frame = frame
+            t = lap("observe_s", t)
+            task_map = None
+            if task is not None and self.task_maps is not None:
+                task_map = self.task_maps.task_map(frame, task)
+                t = lap("task_map_s", t)
+            result.task_map = task_map
+            if on_observation is not None:
+                on_observation(frame, task_map)
+            candidates = self.planner.plan(frame, n_candidates=cfg.n_candidates, seed=seed)
+            t = lap("plan_s", t)
+            ranked = rank_candidates(candidates, frame, task_map, cfg)
+            result.n_candidates = len(ranked)
+            result.candidates = ranked
+            lap("rank_s", t)
+            if not ranked:
+                result.outcome, result.reason = "failure", "the planner found no grasp candidate"
+                return result
+            self._try_candidates(result, ranked, task, task_map, limit, should_abort, on_attempt)
+        except SelectionAborted:
+            result.outcome, result.reason = "aborted", "stopped on request"
+        finally:
+            timings["total_s"] = time.perf_counter() - t_all
+        return result
+
+    def _try_candidates(self, result: SelectionResult, ranked: list[RankedCandidate], task: str | None,
+                        task_map: NDArray[np.float32] | None, limit: int, should_abort: Callable[[], bool],
+                        on_attempt: Callable[[AttemptResult], None] | None) -> None:
+        cfg = self.config
+        thr = self.threshold()
+        rejected_centres: list[NDArray[np.float64]] = []
+        skipped = 0
+        closed = 0
+        for rc in ranked:
+            if closed >= limit:
+                result.reason = f"no grasp cleared the threshold {thr:.2f} in {closed} attempts"
+                return
+            if should_abort():
+                raise SelectionAborted
+            centre = rc.candidate.grasp_center_world
+            assert centre is not None
+            if cfg.retry_separation_m > 0 and any(float(np.linalg.norm(centre - c)) < cfg.retry_separation_m
+                                                   for c in rejected_centres):
+                continue
+            attempt = AttemptResult(index=len(result.attempts), candidate=rc)
+            aborted_here = False
+            decided = False
+
+            def decide(obs: GraspObservation, attempt: AttemptResult = attempt) -> Decision:
+                nonlocal aborted_here, decided
+                decided = True
+                if self.ground_truth is not None:
+                    self.ground_truth.closed()
+                attempt.n_contacts = obs.n_contacts
+                attempt.object_detected = obs.gripper_after.object_detected
+                p = t_p = None
+                if self.scorer is not None:
+                    p, t_p = self.scorer.score(obs, task_map)
+                attempt.success_probability, attempt.task_probability = p, t_p
+                if should_abort():
+                    aborted_here = True  # not lifted: the object still rests on the table, opening is safe
+                    return Decision(commit=False, success_probability=p, task_probability=t_p)
+                if cfg.strategy == "vision":
+                    commit = True
+                else:
+                    assert p is not None
+                    commit = p >= thr
+                    if commit and t_p is not None and task is not None and task_map is not None:
+                        commit = t_p >= cfg.task_threshold
+                return Decision(commit=commit, success_probability=p, task_probability=t_p)
+
+            try:
+                out = self.executor.run(result.frame, rc.candidate.T_world_wrist, decide, release_after_lift=False)  # type: ignore[arg-type]
+            except (ConfigError, DeviceTimeoutError) as exc:
+                if decided or not self._approach_failed(exc):
+                    raise
+                skipped += 1
+                attempt.skipped = f"approach failed: {exc}"
+                log.info("candidate %d skipped: %s", rc.rank, exc)
+                self._recover_after_approach(moved=isinstance(exc, DeviceTimeoutError))
+                result.attempts.append(attempt)
+                if on_attempt is not None:
+                    on_attempt(attempt)
+                if skipped > cfg.max_skipped_candidates:
+                    result.reason = f"{skipped} candidates could not be reached"
+                    return
+                continue
+            closed += 1
+            attempt.outcome = out
+            attempt.timings_s = dict(out.timings_s)
+            # tactile frame in -> decision out: the kinematics after the frame, then the decide() call itself
+            attempt.decision_s = out.timings_s.get("kinematics_s", 0.0) + out.decision.decision_s
+            attempt.committed = out.decision.commit
+            attempt.lifted = out.lifted
+            attempt.held = out.held
+            if out.lifted and self.ground_truth is not None:
+                verdict = self.ground_truth.lifted(task=task, lift_m=self.executor.config.lift_height_m)
+                attempt.oracle_success, attempt.oracle_task_success = verdict.success, verdict.task_success
+            result.attempts.append(attempt)
+            if on_attempt is not None:
+                on_attempt(attempt)
+            if aborted_here:
+                raise SelectionAborted
+            if out.lifted:
+                result.chosen = attempt
+                result.holding = bool(out.held)
+                result.outcome = "success" if out.held else "failure"
+                result.reason = None if out.held else "the object was not held after the lift"
+                return
+            rejected_centres.append(centre)
+        result.reason = (f"no grasp cleared the threshold {thr:.2f}" if closed else "no candidate could be reached")
+
+    def _approach_failed(self, exc: HalError) -> bool:
+        """An error of the arm before the fingers closed: a goal outside its workspace, or a move that stopped short."""
+        arm = str(self.executor.hal.arm)
+        return isinstance(exc, ConfigError) or (isinstance(exc, DeviceTimeoutError) and exc.device == arm)
+
+    def _recover_after_approach(self, *, moved: bool) -> None:
+        """Open the fingers (nothing is held: they never closed) and, when the arm moved toward the object, back off."""
+        cfg = self.executor.config
+        self.executor.hal.gripper.open(speed=cfg.close_speed, force=cfg.close_force, timeout_s=cfg.gripper_timeout_s)
+        if moved and cfg.retreat_height_m > 0:
+            self.executor.hal.arm.lift(cfg.retreat_height_m, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s)
+
+
+# ------------------------------------------------------------------------------------------------------------------------------
+# Sim: ground truth and task maps from the simulator (duck-typed: importing this module never imports SAPIEN)
+
+
+class SimGroundTruth:
+    """Task maps from the simulated camera's ground truth and the oracle's lift verdict, for the loop in sim.
+
+    ``world``: :class:`hal.sim.world.SimWorld`; ``camera``: :class:`hal.sim.camera.SimDepthCamera`; ``oracle``:
+    :class:`hal.sim.oracle.Oracle`, or None for task maps only (a simulated camera beside real or emulated hands).
+    ``hold_s``: simulated seconds the object must stay in the hand after the lift.
+    """
+
+    def __init__(self, world: Any, camera: Any, oracle: Any, *, hold_s: float = 0.3) -> None:
+        self.world, self.camera, self.oracle = world, camera, oracle
+        self.hold_s = float(hold_s)
+        self._contacts: list[Any] = []
+        self._grasped: int | None = None
+        self._z: list[float] = []
+
+    def task_map(self, frame: DepthFrame, task: str) -> NDArray[np.float32] | None:
+        if self.camera is None or not hasattr(self.camera, "task_map"):
+            return None
+        return np.asarray(self.camera.task_map(task), dtype=np.float32)
+
+    @property
+    def last_object_id(self) -> str | None:
+        """The object the fingers closed on at the last ``closed()`` (by the oracle's contacts), or None."""
+        return None if self._grasped is None else str(self.world.objects[self._grasped].spec.name)
+
+    def closed(self) -> None:
+        if self.oracle is None:
+            return
+        self._contacts = list(self.oracle.contacts())
+        self._grasped = self.oracle.grasped_object(self._contacts)
+        self._z = [float(o.pose()[2, 3]) for o in self.world.objects]
+
+    def lifted(self, *, task: str | None, lift_m: float) -> GroundTruthVerdict:
+        if self.oracle is None:
+            raise ConfigError("ground_truth", "no oracle: the sim ground truth was built for task maps only")
+        if self.hold_s > 0:
+            self.world.step_for(self.hold_s)
+        k = self._grasped
+        success = k is not None and bool(self.oracle.grasp_success(k, z_before_m=self._z[k], lift_m=lift_m))
+        task_success = self.oracle.task_success(task, self._contacts, k) if task is not None else None
+        detail = {"object": None if k is None else self.world.objects[k].spec.name}
+        return GroundTruthVerdict(success=success, task_success=None if task_success is None else bool(task_success),
+                                  object_index=k, detail=detail)
+
+    def oracle_labels(self) -> dict[str, Any]:
+        """Every task's success for the grasp at the last ``closed()`` (for the dataset's ``task_success_all``)."""
+        out: dict[str, bool] = {}
+        if self.oracle is None:
+            return out
+        for t in TASKS:
+            v = self.oracle.task_success(t, self._contacts, self._grasped)
+            if v is not None:
+                out[t] = bool(v)
+        return out
+
+
+__all__ = [
+    "OUTCOMES",
+    "STRATEGIES",
+    "TASKS",
+    "AttemptResult",
+    "GraspSelector",
+    "GroundTruth",
+    "GroundTruthVerdict",
+    "ModelScorer",
+    "RankedCandidate",
+    "SelectionConfig",
+    "SelectionResult",
+    "SimGroundTruth",
+    "TaskMapSource",
+    "rank_candidates",
+    "task_scores",
+]

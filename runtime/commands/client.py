@@ -1,0 +1,111 @@
+"""`vtgrasp grasp --task T [--url URL] [--token T]` and `vtgrasp status [--url URL]`: clients of the daemon's HTTP API.
+
+``grasp`` starts a grasp, waits for its result and prints one JSON object (the job: ``outcome`` "success", "failure",
+"aborted" or "error", ``attempts``, ``task``, ...). A refused request (busy, fault, wrong token) or an unreachable daemon
+prints the same shape with outcome "error", the reason and the HTTP status. Exit code: 0 success, 1 failure or aborted,
+2 refused or unreachable, 3 error (a device or the model failed).
+
+``status`` prints the daemon's status as one JSON object (exit 0), or ``{"state": "unreachable", ...}`` (exit 2).
+URL and token default to $VTGRASP_URL (else http://127.0.0.1:8080) and $VTGRASP_TOKEN.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from typing import Any
+
+TASKS = ("carry", "pour", "handover", "open")
+DEFAULT_URL = "http://127.0.0.1:8080"
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--url", default=os.environ.get("VTGRASP_URL", DEFAULT_URL), help="daemon URL (default $VTGRASP_URL)")
+    p.add_argument("--token", default=os.environ.get("VTGRASP_TOKEN"), help="bearer token (default $VTGRASP_TOKEN)")
+    p.add_argument("--request-timeout-s", type=float, default=10.0, help="timeout of each HTTP request")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    g = sub.add_parser("grasp", help="ask the daemon for a grasp and wait for the result (prints JSON)")
+    g.add_argument("--task", required=True, choices=TASKS)
+    g.add_argument("--seed", type=int, default=None, help="sim daemons: the scene's seed")
+    g.add_argument("--max-attempts", type=int, default=None, help="closed grasps to try (default: the daemon's)")
+    g.add_argument("--timeout-s", type=float, default=300.0, help="give up waiting for the result after this long")
+    _common(g)
+    g.set_defaults(func=grasp)
+    s = sub.add_parser("status", help="the daemon's status (prints JSON)")
+    _common(s)
+    s.set_defaults(func=status)
+
+
+def _headers(token: str | None) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"} if token else {}
+
+
+def _detail(resp: Any) -> str:
+    try:
+        return str(resp.json().get("detail", resp.text))
+    except ValueError:
+        return str(resp.text)
+
+
+def grasp(args: argparse.Namespace) -> int:
+    import httpx
+
+    body: dict[str, Any] = {"task": args.task}
+    if args.seed is not None:
+        body["seed"] = args.seed
+    if args.max_attempts is not None:
+        body["max_attempts"] = args.max_attempts
+    base = args.url.rstrip("/")
+
+    def refused(reason: str, http_status: int | None) -> int:
+        print(json.dumps({"outcome": "error", "task": args.task, "attempts": [], "reason": reason, "http_status": http_status,
+                          "url": base}))
+        return 2
+
+    try:
+        with httpx.Client(headers=_headers(args.token), timeout=args.request_timeout_s) as client:
+            r = client.post(f"{base}/grasps", json=body)
+            if r.status_code != 202:
+                return refused(_detail(r), r.status_code)
+            job = r.json()
+            deadline = time.monotonic() + args.timeout_s
+            while job["state"] != "done":
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return refused(f"no result within {args.timeout_s} s (job {job['id']} still {job['state']})", None)
+                wait = min(10.0, left)
+                r = client.get(f"{base}/grasps/{job['id']}", params={"wait_s": wait}, timeout=wait + args.request_timeout_s)
+                if r.status_code != 200:
+                    return refused(_detail(r), r.status_code)
+                job = r.json()
+                if job["state"] != "done" and r.status_code == 200 and _stopping(client, base):
+                    return refused("the daemon is shutting down", 503)
+    except httpx.HTTPError as exc:
+        return refused(f"cannot reach the daemon at {base}: {exc}", None)
+    print(json.dumps(job))
+    return {"success": 0, "failure": 1, "aborted": 1}.get(job.get("outcome") or "error", 3)
+
+
+def _stopping(client: Any, base: str) -> bool:
+    r = client.get(f"{base}/status")
+    return r.status_code == 200 and r.json().get("state") in ("stopping", "stopped")
+
+
+def status(args: argparse.Namespace) -> int:
+    import httpx
+
+    base = args.url.rstrip("/")
+    try:
+        r = httpx.get(f"{base}/status", headers=_headers(args.token), timeout=args.request_timeout_s)
+    except httpx.HTTPError as exc:
+        print(json.dumps({"state": "unreachable", "reason": f"cannot reach the daemon at {base}: {exc}", "url": base}))
+        return 2
+    if r.status_code != 200:
+        print(json.dumps({"state": "unreachable", "reason": _detail(r), "http_status": r.status_code, "url": base}))
+        return 2
+    print(json.dumps(r.json()))
+    return 0

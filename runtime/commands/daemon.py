@@ -1,0 +1,58 @@
+"""`vtgrasp daemon --config FILE` | `vtgrasp daemon --sim`: the robot-side service (HTTP API) until SIGTERM.
+
+- ``--config FILE``: the YAML config (docs/deploy.md), validated at start with errors that name the field.
+- ``--sim``: every device simulated, the shipped default model, held-out scenes: works out of the box once the default model
+  exists (``--model`` gives another one).
+- ``--bind HOST:PORT`` (default 127.0.0.1:8080), ``--token T`` (required off loopback), ``--model PATH``, ``--log-dir DIR``
+  override the config.
+
+Serves until SIGTERM or SIGINT, then finishes or aborts the job in flight safely, closes the devices and the log, exits 0.
+A missing or invalid model, or an invalid config, exits 2 before anything is opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("daemon", help="run the robot-side grasping service (HTTP API) until SIGTERM")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--config", help="YAML config file (see docs/deploy.md)")
+    src.add_argument("--sim", action="store_true", help="simulated devices with the shipped default model")
+    p.add_argument("--bind", default=None, help="HOST:PORT to listen on (default from the config: 127.0.0.1:8080)")
+    p.add_argument("--token", default=None, help="bearer token clients must send (required when binding off loopback)")
+    p.add_argument("--model", default=None, help="ONNX model to use instead of the config's")
+    p.add_argument("--log-dir", default=None, help="dataset directory for the attempt log instead of the config's")
+    p.add_argument("--seed", type=int, default=None, help="--sim: seed of the first scene")
+    p.set_defaults(func=daemon)
+
+
+def build_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    """The validated config: --sim or --config, with the command line's overrides merged in before validation."""
+    import os
+
+    from runtime.daemon.config import load_config, sim_config
+
+    overrides: dict[str, dict] = {}
+    if args.bind is not None:
+        overrides.setdefault("api", {})["bind"] = args.bind
+    if args.token is not None:
+        overrides.setdefault("api", {}).update(token=args.token, token_file=None)
+    if args.model is not None:
+        overrides["model"] = {"path": os.path.abspath(args.model)}
+    if args.log_dir is not None:
+        overrides["log"] = {"dir": os.path.abspath(args.log_dir)}
+    if args.seed is not None:
+        overrides["sim"] = {"seed": args.seed}
+    return sim_config(overrides) if args.sim else load_config(args.config, overrides=overrides)
+
+
+def daemon(args: argparse.Namespace) -> int:
+    from runtime.daemon.server import serve
+
+    cfg = build_config(args)
+    logging.getLogger("runtime.daemon").setLevel(logging.INFO)
+    logging.getLogger(__name__).info("vtgrasp daemon on %s (%s)", cfg.api.bind, "sim" if cfg.uses_sim else "robot")
+    return serve(cfg)

@@ -1,0 +1,225 @@
+"""The daemon's HTTP API (FastAPI; the OpenAPI schema is at ``/openapi.json``, the docs at ``/docs``).
+
+    GET  /status                 state (starting, ready, busy, degraded, fault, stopping), its reason, the job in flight
+    GET  /health                 every device: level, reason, staleness, fault code; tactile frames dropped
+    POST /grasps                 {"task": "pour", "seed": 3, "max_attempts": 3} -> 202 the job; 409 busy or holding; 503 fault
+    GET  /grasps                 the recent jobs, newest first
+    GET  /grasps/{id}?wait_s=10  one job; waits up to wait_s for it to finish
+    POST /abort                  stop the job in flight at its next safe point
+    POST /release                open the fingers (the held object is put down or taken): 202 the job
+    POST /recover                reconnect faulted devices; reset and re-activate a gripper after a major fault: 202
+    GET  /model                  the model: path, sha256, metadata summary, encoder config, threshold
+    PUT  /model                  {"path": "..."}: load, validate, swap for the next grasp; a bad model is refused (422)
+    GET  /metrics                Prometheus text format
+
+With a token configured (always when bound off loopback), every request needs ``Authorization: Bearer <token>``; without
+it the answer is 401. Refusals carry ``{"detail": "<why>"}``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any, Literal
+
+from fastapi import Depends, FastAPI, HTTPException, Path, Query, Request, Response
+from fastapi.responses import JSONResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import BaseModel, ConfigDict, Field
+
+from runtime.daemon.service import DaemonService, ServiceError
+
+TaskName = Literal["carry", "pour", "handover", "open"]
+API_VERSION = "1"
+
+
+class GraspRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    task: TaskName = Field(description="what the object is grasped for; decides the task map and the task-success check")
+    seed: int | None = Field(default=None, ge=0, le=2**31 - 1, description="sim only: the scene's seed (default: the next one)")
+    max_attempts: int | None = Field(default=None, ge=1, le=20, description="closed grasps to try (default: the config's)")
+
+
+class ModelSwapRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    path: str = Field(min_length=1, max_length=4096, description="an exported vtgrasp ONNX model file on the robot computer")
+
+
+class ErrorView(BaseModel):
+    detail: str
+
+
+class JobView(BaseModel):
+    id: str
+    kind: Literal["grasp", "release", "recover"]
+    state: Literal["queued", "running", "done"]
+    task: str | None
+    seed: int | None
+    outcome: Literal["success", "failure", "aborted", "error"] | None
+    reason: str | None
+    attempts: list[dict[str, Any]]
+    logged_attempt_ids: list[int]
+    observation_id: int | None
+    committed: bool | None
+    holding: bool | None
+    oracle_success: bool | None
+    task_success: bool | None
+    n_candidates: int | None
+    timings_s: dict[str, float]
+    abort_requested: bool
+    created_wall_s: float
+    started_wall_s: float | None
+    finished_wall_s: float | None
+
+
+class AbortView(BaseModel):
+    aborting: bool
+    job: JobView | None
+
+
+class StatusView(BaseModel):
+    state: Literal["starting", "ready", "busy", "degraded", "fault", "stopping", "stopped"]
+    reason: str | None
+    health: Literal["ok", "degraded", "fault"]
+    health_reasons: list[str]
+    job: dict[str, Any] | None
+    holding: bool | None
+    mode: Literal["sim", "robot"]
+    model: str
+    strategy: str
+    jobs: int
+    session: str
+    uptime_s: float
+    start_error: str | None
+
+
+class HealthView(BaseModel):
+    level: Literal["ok", "degraded", "fault"]
+    reasons: list[str]
+    devices: dict[str, dict[str, Any]]
+    tactile_dropped_fraction: float
+
+
+class ModelView(BaseModel):
+    path: str
+    sha256: str
+    version: str
+    loaded_wall_s: float
+    format_version: int | None
+    created_utc: str | None
+    threshold: float
+    has_task_head: bool
+    input_shape: list[int]
+    channel_names: list[str]
+    encoder_config: dict[str, Any]
+    training: dict[str, Any]
+    lineage: list[dict[str, Any]]
+
+
+def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    texts = {401: "missing or wrong bearer token", 404: "no such job", 409: "busy (one job at a time) or holding an object",
+             422: "invalid request, or the model was refused", 503: "starting, shutting down, or a device fault"}
+    return {c: {"model": ErrorView, "description": texts[c]} for c in codes}
+
+
+def create_app(service: DaemonService, *, token: str | None = None, manage_service: bool = True) -> FastAPI:
+    """The API in front of ``service``. With ``manage_service`` the app's lifespan starts and shuts the service down."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if manage_service:
+            service.start()
+        try:
+            yield
+        finally:
+            if manage_service:
+                await asyncio.to_thread(service.shutdown)
+
+    bearer = HTTPBearer(auto_error=False, description="the daemon's token (api.token / --token)")
+
+    def authorize(creds: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
+        if token is None:
+            return
+        if creds is None or creds.scheme.lower() != "bearer" or not hmac.compare_digest(creds.credentials.encode(), token.encode()):
+            raise HTTPException(status_code=401, detail="missing or wrong bearer token", headers={"WWW-Authenticate": "Bearer"})
+
+    app = FastAPI(title="vtgrasp daemon", version=API_VERSION, lifespan=lifespan, dependencies=[Depends(authorize)],
+                  description="Task-aware tactile-visual grasping on the robot: request grasps, watch devices, swap models.")
+    app.state.service = service
+
+    @app.exception_handler(ServiceError)
+    async def service_error(request: Request, exc: ServiceError) -> JSONResponse:
+        return JSONResponse(status_code=exc.http_status, content={"detail": exc.message})
+
+    common = _errors(401)
+
+    @app.get("/status", response_model=StatusView, responses=common, summary="daemon state")
+    async def status() -> dict[str, Any]:
+        return service.status()
+
+    @app.get("/health", response_model=HealthView, responses=common, summary="device health")
+    async def health() -> dict[str, Any]:
+        return service.health.to_dict()
+
+    @app.post("/grasps", response_model=JobView, status_code=202, responses=_errors(401, 409, 422, 503),
+              summary="start a grasp for a task")
+    async def start_grasp(req: GraspRequest) -> dict[str, Any]:
+        try:
+            job = service.submit_grasp(req.task, seed=req.seed, max_attempts=req.max_attempts)
+        except ServiceError as exc:
+            if type(exc) is ServiceError:
+                raise HTTPException(status_code=422, detail=exc.message) from exc
+            raise
+        return job.to_dict()
+
+    @app.get("/grasps", response_model=list[JobView], responses=common, summary="recent jobs, newest first")
+    async def list_jobs(limit: int = Query(default=20, ge=1, le=200)) -> list[dict[str, Any]]:
+        return [j.to_dict() for j in service.jobs(limit=limit)]
+
+    @app.get("/grasps/{job_id}", response_model=JobView, responses=_errors(401, 404, 422), summary="one job (optionally wait)")
+    async def get_job(
+        job_id: str = Path(min_length=1, max_length=64),
+        wait_s: float = Query(default=0.0, ge=0.0, le=service.config.api.max_wait_s,
+                              description="wait up to this long for the job to finish"),
+    ) -> dict[str, Any]:
+        job = service.job(job_id)
+        deadline = time.monotonic() + wait_s
+        while not job.done.is_set() and not service.stopping and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        return job.to_dict()
+
+    @app.post("/abort", response_model=AbortView, responses=common, summary="abort the job in flight")
+    async def abort() -> dict[str, Any]:
+        job = service.abort()
+        return {"aborting": job is not None, "job": None if job is None else job.to_dict()}
+
+    @app.post("/release", response_model=JobView, status_code=202, responses=_errors(401, 409, 503),
+              summary="open the fingers (put down / hand over the held object)")
+    async def release() -> dict[str, Any]:
+        return service.submit_release().to_dict()
+
+    @app.post("/recover", response_model=JobView, status_code=202, responses=_errors(401, 409, 503),
+              summary="reconnect faulted devices; reset a gripper after a major fault")
+    async def recover() -> dict[str, Any]:
+        return service.submit_recover().to_dict()
+
+    @app.get("/model", response_model=ModelView, responses=common, summary="the model in use")
+    async def model() -> dict[str, Any]:
+        return service.model_info()
+
+    @app.put("/model", response_model=ModelView, responses=_errors(401, 422), summary="load, validate and swap the model")
+    async def swap_model(req: ModelSwapRequest) -> dict[str, Any]:
+        return await asyncio.to_thread(service.swap_model, req.path)
+
+    @app.get("/metrics", responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text format"}, **common},
+             response_class=Response, summary="Prometheus metrics")
+    async def metrics() -> Response:
+        return Response(content=service.metrics.render(), media_type=service.metrics.content_type)
+
+    return app
+
+
+__all__ = ["create_app"]

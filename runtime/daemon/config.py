@@ -1,0 +1,391 @@
+"""The daemon's YAML config: validated keyword-only dataclasses, every error naming its field (``devices.gripper.port``).
+
+    api:        {bind: "127.0.0.1:8080", token: null, token_file: null, model_dir: null}
+    devices:    {gripper: {type: robotiq, port: ...}, tactile: {type: takktile, bus: ...}, camera: {type: realsense, ...},
+                 arm: {type: ur, host: ...}}             # backends by type string (hal.registry); the rest is their config
+    camera:     {T_world_camera: null, intrinsics: null} # overrides of the camera's own extrinsics / intrinsics
+    model:      {path: models/vtgrasp-default.onnx, intra_op_threads: 1, warmup_runs: 2}
+    planner:    {type: antipodal, ...}                    # perception.planner
+    selection:  {strategy: touch, threshold: null, max_attempts: 3, ...}   # policy.selection.SelectionConfig
+    executor:   {lift_height_m: 0.5, ...}                 # policy.executor.ExecutorConfig
+    health:     {probe_period_s: 0.5, ...}                # watchdogs (runtime.daemon.health)
+    log:        {dir: /var/lib/vtgrasp/grasps, durable: true}
+    sim:        {world: {split: test, ...}, seed: 0, hold_s: 0.3}          # used when a device has type "sim"
+
+:func:`load_config` reads a file; :func:`sim_config` is the built-in ``vtgrasp daemon --sim`` config. Relative paths in a file
+are relative to the file's directory. Every backend section is checked against its backend's own config class at load time
+(importing the backend, so a missing vendor package is reported here, with its install hint), but no device is opened.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hal.config import check_positive, config_from_dict
+from hal.errors import ConfigError
+from hal.geometry import as_pose
+from hal.registry import BACKENDS, resolve
+from policy.executor import ExecutorConfig
+from policy.selection import SelectionConfig
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_MODEL_PATH = REPO_ROOT / "models" / "vtgrasp-default.onnx"  # the shipped default model
+DEFAULT_PORT = 8080
+CATEGORIES = ("gripper", "tactile", "camera", "arm")
+
+
+def parse_bind(bind: str, *, field_name: str = "api.bind") -> tuple[str, int]:
+    """``"HOST:PORT"`` (``"[::1]:8080"`` for IPv6) -> (host, port). Port 0 asks the OS for a free port."""
+    if not isinstance(bind, str) or not bind:
+        raise ConfigError(field_name, f"must be 'HOST:PORT', got {bind!r}")
+    if bind.startswith("["):
+        host, sep, rest = bind[1:].partition("]")
+        port_s = rest[1:] if rest.startswith(":") else ""
+        if not sep:
+            raise ConfigError(field_name, f"unclosed '[' in {bind!r}")
+    else:
+        host, sep, port_s = bind.rpartition(":")
+        if not sep:
+            host, port_s = bind, str(DEFAULT_PORT)
+    if not host:
+        raise ConfigError(field_name, f"no host in {bind!r}", hint="e.g. 127.0.0.1:8080")
+    if not port_s.isdigit() or not 0 <= int(port_s) <= 65535:
+        raise ConfigError(field_name, f"port must be 0..65535, got {port_s!r}")
+    return host, int(port_s)
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name other than localhost: treat as reachable from outside
+
+
+@dataclass(frozen=True, kw_only=True)
+class ApiConfig:
+    # where the HTTP API listens. Loopback by default: the robot computer's own clients only
+    bind: str = f"127.0.0.1:{DEFAULT_PORT}"
+    # bearer token every request must carry (Authorization: Bearer <token>); required when bind is off loopback
+    token: str | None = None
+    # read the token from this file instead (keeps it out of the config; chmod 600)
+    token_file: str | None = None
+    # PUT /model may only load model files inside this directory (None: any path the daemon can read)
+    model_dir: str | None = None
+    # how long GET /grasps/{id}?wait_s=... may hold a request open waiting for the result
+    max_wait_s: float = 30.0
+    # seconds uvicorn waits for open requests to finish on SIGTERM before cancelling them
+    graceful_shutdown_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        host, _ = parse_bind(self.bind, field_name="bind")
+        if self.token is not None and (not isinstance(self.token, str) or len(self.token) < 8):
+            raise ConfigError("token", "must be a string of at least 8 characters")
+        if self.token is not None and self.token_file is not None:
+            raise ConfigError("token_file", "give token or token_file, not both")
+        check_positive("max_wait_s", self.max_wait_s)
+        check_positive("graceful_shutdown_s", self.graceful_shutdown_s)
+
+    @property
+    def host(self) -> str:
+        return parse_bind(self.bind)[0]
+
+    @property
+    def port(self) -> int:
+        return parse_bind(self.bind)[1]
+
+    def resolved_token(self) -> str | None:
+        """The token (read from ``token_file`` when given)."""
+        if self.token_file is None:
+            return self.token
+        try:
+            token = Path(self.token_file).read_text(encoding="utf-8").strip()
+        except OSError as exc:
+            raise ConfigError("api.token_file", f"cannot read {self.token_file}: {exc}") from exc
+        if len(token) < 8:
+            raise ConfigError("api.token_file", "the token in the file must be at least 8 characters")
+        return token
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraCalibration:
+    # the camera's pose in the world (robot base) frame, 4x4 row-major; None: what the camera backend reports
+    # (its own config's T_world_camera, from `vtgrasp calibrate hand-eye`)
+    T_world_camera: tuple[tuple[float, ...], ...] | None = None
+    # {width, height, K (3x3), dist (k1 k2 p1 p2 k3)}; None: the intrinsics the camera reports (factory calibration)
+    intrinsics: Mapping[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        if self.T_world_camera is not None:
+            try:
+                as_pose(np.asarray(self.T_world_camera, dtype=np.float64), name="T_world_camera")
+            except (TypeError, ValueError) as exc:
+                raise ConfigError("T_world_camera", f"must be a 4x4 pose: {exc}") from exc
+        if self.intrinsics is not None:
+            from hal.types import CameraIntrinsics
+
+            if not isinstance(self.intrinsics, Mapping):
+                raise ConfigError("intrinsics", "must be a mapping {width, height, K, dist}")
+            missing = [k for k in ("width", "height", "K") if k not in self.intrinsics]
+            if missing:
+                raise ConfigError(f"intrinsics.{missing[0]}", "is required")
+            try:
+                CameraIntrinsics.from_dict(dict(self.intrinsics))
+            except ConfigError as exc:
+                raise ConfigError(f"intrinsics.{exc.field}", str(exc).split(": ", 1)[-1]) from exc
+            except (TypeError, ValueError) as exc:
+                raise ConfigError("intrinsics", str(exc)) from exc
+
+    def pose(self) -> Any:
+        return None if self.T_world_camera is None else as_pose(np.asarray(self.T_world_camera, dtype=np.float64))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelConfig:
+    # the exported ONNX model (policy/export.py); the daemon refuses to start without a valid one
+    path: str = str(DEFAULT_MODEL_PATH)
+    # onnxruntime threads per inference; 1 leaves the other cores to the device threads
+    intra_op_threads: int = 1
+    # inferences at load, so the first grasp pays no allocation cost
+    warmup_runs: int = 2
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.path, str) or not self.path:
+            raise ConfigError("path", "is required")
+        for name in ("intra_op_threads", "warmup_runs"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "intra_op_threads" else 0):
+                raise ConfigError(name, f"must be an integer >= {1 if name == 'intra_op_threads' else 0}, got {v!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class HealthConfig:
+    # idle devices are probed this often (gripper status, a tactile frame); the worker that owns the devices does it
+    probe_period_s: float = 0.5
+    # the camera is probed less often (a capture costs a frame, in sim a render)
+    camera_probe_period_s: float = 5.0
+    # a device with no successful probe or operation for this long is reported stale (degraded) by the watchdog thread,
+    # which also catches a worker stuck inside a device call
+    stale_after_s: float = 3.0
+    # longest wait for one tactile frame in a probe; none in time = stale tactile frames (fault)
+    tactile_timeout_s: float = 0.3
+    # longest wait for a camera frame in a probe
+    camera_timeout_s: float = 3.0
+    # tactile frames lost on the link (sequence gaps) above this fraction of the recent frames: degraded
+    max_dropped_fraction: float = 0.05
+    # how many recent tactile frames the dropped fraction is computed over
+    drop_window_frames: int = 200
+    # a device that failed (disconnected, timed out) is closed and reconnected at most this often
+    reconnect_period_s: float = 2.0
+    # the watchdog thread's period
+    watchdog_period_s: float = 0.25
+
+    def __post_init__(self) -> None:
+        for name in ("probe_period_s", "camera_probe_period_s", "stale_after_s", "tactile_timeout_s", "camera_timeout_s",
+                     "reconnect_period_s", "watchdog_period_s"):
+            check_positive(name, getattr(self, name))
+        if not 0.0 <= self.max_dropped_fraction <= 1.0 or math.isnan(self.max_dropped_fraction):
+            raise ConfigError("max_dropped_fraction", f"must be in [0, 1], got {self.max_dropped_fraction!r}")
+        if isinstance(self.drop_window_frames, bool) or not isinstance(self.drop_window_frames, int) or self.drop_window_frames < 1:
+            raise ConfigError("drop_window_frames", f"must be an integer >= 1, got {self.drop_window_frames!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LogConfig:
+    # the dataset directory every attempt is logged into (policy.dataset format; created when missing)
+    dir: str = "runs/daemon"
+    # fsync every commit: a power cut loses nothing committed (one attempt per few seconds: the fsync is free)
+    durable: bool = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.dir, str) or not self.dir:
+            raise ConfigError("dir", "is required")
+        if not isinstance(self.durable, bool):
+            raise ConfigError("durable", f"must be true or false, got {self.durable!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimConfig:
+    # hal.sim.config.SimWorldConfig fields (the scene distribution); "test" draws held-out objects only
+    world: Mapping[str, Any] = field(default_factory=lambda: {"split": "test"})
+    # scene seed of the first grasp request that names none; later ones count up
+    seed: int = 0
+    # simulated seconds the object must stay in the hand after the lift for the oracle to call it held
+    hold_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError("seed", f"must be an integer >= 0, got {self.seed!r}")
+        check_positive("hold_s", self.hold_s, allow_zero=True)
+        if not isinstance(self.world, Mapping):
+            raise ConfigError("world", "must be a mapping of SimWorldConfig fields")
+
+    def world_config(self) -> Any:
+        from hal.sim.config import SimWorldConfig
+
+        return config_from_dict(SimWorldConfig, dict(self.world), path="sim.world")
+
+
+@dataclass(frozen=True, kw_only=True)
+class DaemonConfig:
+    devices: Mapping[str, Mapping[str, Any]]
+    api: ApiConfig = field(default_factory=ApiConfig)
+    camera: CameraCalibration = field(default_factory=CameraCalibration)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    planner: Mapping[str, Any] = field(default_factory=lambda: {"type": "antipodal"})
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
+    health: HealthConfig = field(default_factory=HealthConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.devices, Mapping):
+            raise ConfigError("devices", "must map gripper, tactile, camera and arm to backend configs")
+        for cat in self.devices:
+            if cat not in CATEGORIES:
+                raise ConfigError(f"devices.{cat}", "unknown device", hint=f"the daemon needs exactly {list(CATEGORIES)}")
+        for cat in CATEGORIES:
+            if cat not in self.devices:
+                raise ConfigError(f"devices.{cat}", "is required", hint=f"one of types {sorted(BACKENDS[cat])}")
+            self.validate_device(cat)
+        if not isinstance(self.planner, Mapping) or "type" not in self.planner:
+            raise ConfigError("planner.type", "is required", hint="e.g. antipodal")
+        if self.uses_sim:
+            self.sim.world_config()
+        host = self.api.host
+        if not is_loopback(host) and self.api.token is None and self.api.token_file is None:
+            raise ConfigError("api.token", f"binding to {host} (off loopback) requires a token",
+                              hint="set api.token_file (or pass --token), or bind 127.0.0.1")
+
+    def validate_device(self, category: str) -> Any:
+        """The backend's validated config object (imports the backend module, opens nothing)."""
+        section = self.devices[category]
+        if not isinstance(section, Mapping):
+            raise ConfigError(f"devices.{category}", f"must be a mapping with a 'type', got {type(section).__name__}")
+        if "type" not in section:
+            raise ConfigError(f"devices.{category}.type", "is required", hint=f"one of {sorted(BACKENDS[category])}")
+        fields = dict(section)
+        type_name = str(fields.pop("type"))
+        try:
+            cls = resolve(category, type_name)
+        except ConfigError as exc:
+            raise ConfigError(f"devices.{exc.field}", str(exc).split(": ", 1)[-1], hint=exc.hint) from exc
+        return config_from_dict(cls.config_class, fields, path=f"devices.{category}")
+
+    def device_type(self, category: str) -> str:
+        return str(self.devices[category]["type"])
+
+    @property
+    def uses_sim(self) -> bool:
+        return any(self.device_type(c) == "sim" for c in CATEGORIES)
+
+    @property
+    def all_sim(self) -> bool:
+        return all(self.device_type(c) == "sim" for c in CATEGORIES)
+
+    @property
+    def source(self) -> str:
+        """The dataset's observation source: "sim" when the camera is simulated, else "real"."""
+        return "sim" if self.device_type("camera") == "sim" else "real"
+
+
+def _resolve_paths(data: dict[str, Any], base: Path) -> dict[str, Any]:
+    """Relative file paths of a config file are relative to the file's directory."""
+    out = dict(data)
+
+    def fix(section: str, key: str) -> None:
+        sec = out.get(section)
+        if isinstance(sec, Mapping) and isinstance(sec.get(key), str) and sec[key] and not os.path.isabs(sec[key]):
+            out[section] = {**sec, key: str(base / sec[key])}
+
+    fix("model", "path")
+    fix("log", "dir")
+    fix("api", "token_file")
+    fix("api", "model_dir")
+    return out
+
+
+def config_from_mapping(data: Mapping[str, Any], *, base_dir: Path | None = None) -> DaemonConfig:
+    """Validate a parsed config document (YAML or JSON)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError("config", f"the top level must be a mapping, got {type(data).__name__}")
+    doc = dict(data)
+    if base_dir is not None:
+        doc = _resolve_paths(doc, base_dir)
+    return config_from_dict(DaemonConfig, doc)
+
+
+def load_config(path: str | Path, *, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> DaemonConfig:
+    """Read and validate a YAML config file. ``overrides`` ({section: {field: value}}, e.g. from the command line, with
+    paths relative to the working directory) are merged into the file's sections before validation."""
+    data, base = read_config_file(path)
+    return config_from_mapping(merge_overrides(_resolve_paths(data, base), overrides))
+
+
+def merge_overrides(data: Mapping[str, Any], overrides: Mapping[str, Mapping[str, Any]] | None) -> dict[str, Any]:
+    out = dict(data)
+    for section, values in (overrides or {}).items():
+        base = out.get(section) or {}
+        if not isinstance(base, Mapping):
+            raise ConfigError(section, f"must be a mapping, got {type(base).__name__}")
+        out[section] = {**base, **values}
+    return out
+
+
+def read_config_file(path: str | Path) -> tuple[dict[str, Any], Path]:
+    """The parsed YAML document of ``path`` and the directory its relative paths are relative to."""
+    import yaml
+
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError("--config", f"cannot read {p}: {exc}") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError("--config", f"{p} is not valid YAML: {exc}") from exc
+    if data is None:
+        raise ConfigError("devices", f"{p} is empty", hint="see docs/deploy.md for a complete example")
+    if not isinstance(data, Mapping):
+        raise ConfigError("config", f"the top level of {p} must be a mapping, got {type(data).__name__}")
+    return dict(data), p.resolve().parent
+
+
+SIM_DEVICES: dict[str, dict[str, Any]] = {c: {"type": "sim"} for c in CATEGORIES}
+
+
+def sim_config(overrides: Mapping[str, Mapping[str, Any]] | None = None) -> DaemonConfig:
+    """The built-in ``vtgrasp daemon --sim`` config: every device simulated, the shipped default model, held-out scenes.
+    ``overrides``: {section: {field: value}} merged in before validation (``{"model": {"path": ...}}``)."""
+    return config_from_mapping(merge_overrides({"devices": SIM_DEVICES}, overrides))
+
+
+__all__ = [
+    "CATEGORIES",
+    "DEFAULT_MODEL_PATH",
+    "ApiConfig",
+    "CameraCalibration",
+    "DaemonConfig",
+    "HealthConfig",
+    "LogConfig",
+    "ModelConfig",
+    "SimConfig",
+    "config_from_mapping",
+    "is_loopback",
+    "load_config",
+    "merge_overrides",
+    "parse_bind",
+    "read_config_file",
+    "sim_config",
+]

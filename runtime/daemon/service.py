@@ -1,0 +1,804 @@
+"""The daemon's state machine and its one worker thread, which owns every device, the model's use and the attempt log.
+
+States (``status()["state"]``)::
+
+    starting -> ready <-> busy            (a job runs: grasp, release, recover)
+                ready <-> degraded        (a device is degraded: grasps still accepted)
+                ready <-> fault           (a device is in fault, or the log failed: grasps refused with the reason)
+    any -> stopping -> stopped            (shutdown: the job in flight is aborted at its next safe point)
+
+One job at a time: a request while a job is queued or running is refused (:class:`Busy`, HTTP 409), as is a grasp while the
+gripper holds the object of the last one on the robot (release it first). In sim each grasp request builds a fresh seeded
+scene, so nothing is held across requests.
+
+Safety rules the worker keeps:
+
+- the fingers are never opened while they hold a lifted object: not on abort, not on errors, not on shutdown. An abort
+  before the lift releases the object where it rests (on the table); after the lift the object stays held;
+- on a device error mid-grasp the arm is stopped and the fingers are left as they are; the job ends with outcome "error"
+  and the device's health says why; probes keep running, and the device recovers when it answers again;
+- on shutdown the devices are closed (closing never moves the fingers) and the log is closed after its last commit.
+
+Health: the worker probes the idle devices every ``health.probe_period_s`` (gripper status with its fault code, a tactile
+frame and its sequence gaps, the arm's pose, a camera frame every ``camera_probe_period_s``) and reports every operation's
+success or error to the :class:`~runtime.daemon.health.HealthMonitor`; a watchdog thread marks silent devices stale.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import queue
+import threading
+import time
+import uuid
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hal.errors import ConfigError, DeviceFaultError, DeviceInitError, FaultSeverity, HalError, NotConnectedError
+from hal.interfaces import Arm, DepthCamera, Gripper, TactileArray
+from perception.encoder import EncoderConfig, VisuotactileEncoder
+from perception.planner import create_planner
+from policy.dataset.errors import DatasetError
+from policy.executor import AttemptExecutor
+from policy.selection import AttemptResult, GraspSelector, ModelScorer, SelectionResult, SimGroundTruth
+from runtime.daemon.attempt_log import AttemptLog
+from runtime.daemon.config import CATEGORIES, DaemonConfig
+from runtime.daemon.devices import DaemonHal
+from runtime.daemon.health import HealthMonitor, Level, Watchdog
+from runtime.daemon.metrics import DaemonMetrics
+
+log = logging.getLogger(__name__)
+
+LOG_DEVICE = "log"
+JOB_HISTORY = 200
+JOB_KINDS = ("grasp", "release", "recover")
+
+
+# --------------------------------------------------------------------------------------------------------------------- errors
+
+
+class ServiceError(Exception):
+    """A request the service refuses; ``http_status`` is what the API answers."""
+
+    http_status = 400
+
+    def __init__(self, message: str) -> None:
+        self.message = message
+        super().__init__(message)
+
+
+class Busy(ServiceError):
+    http_status = 409
+
+
+class NotReady(ServiceError):
+    http_status = 503
+
+
+class UnknownJob(ServiceError):
+    http_status = 404
+
+
+class ModelRejected(ServiceError):
+    http_status = 422
+
+
+# --------------------------------------------------------------------------------------------------------------------- model
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+@dataclass
+class LoadedModel:
+    """An opened, validated model with the encoder its metadata asks for."""
+
+    path: Path
+    sha256: str
+    predictor: Any  # policy.predictor.GraspPredictor
+    scorer: ModelScorer
+    loaded_wall_s: float
+
+    @property
+    def version(self) -> str:
+        return f"{self.path.name}@{self.sha256[:12]}"
+
+    def info(self) -> dict[str, Any]:
+        meta = self.predictor.metadata
+        training = meta.get("training") or {}
+        return {
+            "path": str(self.path), "sha256": self.sha256, "version": self.version, "loaded_wall_s": self.loaded_wall_s,
+            "format_version": meta.get("format_version"), "created_utc": meta.get("created_utc"),
+            "threshold": float(self.predictor.threshold), "has_task_head": bool(self.predictor.has_task_head),
+            "input_shape": list(self.predictor.input_shape), "channel_names": list(self.predictor.channel_names),
+            "encoder_config": self.scorer.encoder.config.to_dict(),
+            "training": {k: training[k] for k in ("n_train", "n_val", "n_test", "best_epoch", "test_metrics", "source")
+                         if k in training},
+            "lineage": [{k: v for k, v in e.items() if isinstance(v, (str, int, float, bool))} for e in meta.get("lineage", [])],
+        }
+
+
+def load_model(path: str | Path, *, intra_op_threads: int = 1, warmup_runs: int = 2, task_maps_available: bool) -> LoadedModel:
+    """Open and validate a model for this robot: a complete, checksummed vtgrasp ONNX file whose encoder config the
+    encoder accepts, whose input shape the encoder builds, and whose task channel (if any) this robot can feed.
+    Raises :class:`~hal.errors.ConfigError` (field ``model.path``) or a :class:`~policy.predictor.PredictorError`."""
+    from policy.predictor import GraspPredictor
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError("model.path", f"no model file at {p}",
+                          hint="export one with policy/export.py (the shipped default needs collected sim data), or pass --model")
+    pred = GraspPredictor(p, intra_op_threads=intra_op_threads, warmup_runs=0)
+    enc_dict = pred.encoder_config
+    if enc_dict is None:
+        raise ConfigError("model.path", f"{p.name} carries no encoder config in its metadata; it cannot run on the robot")
+    encoder = VisuotactileEncoder(EncoderConfig.from_dict(enc_dict))
+    if tuple(encoder.input_shape) != tuple(pred.input_shape):
+        raise ConfigError("model.path", f"{p.name} takes {pred.input_shape}, its encoder config builds {encoder.input_shape}")
+    if encoder.config.task_channel and not task_maps_available:
+        raise ConfigError("model.path", f"{p.name} has a task channel, but this robot has no task heat map source",
+                          hint="use a model trained without the task channel")
+    scorer = ModelScorer(pred, encoder)
+    for _ in range(int(warmup_runs)):
+        pred.predict(np.zeros((1, *pred.input_shape), dtype=np.float32))
+    return LoadedModel(path=p.resolve(), sha256=_sha256(p), predictor=pred, scorer=scorer, loaded_wall_s=time.time())
+
+
+# --------------------------------------------------------------------------------------------------------------------- jobs
+
+
+@dataclass
+class Job:
+    id: str
+    kind: str
+    task: str | None = None
+    seed: int | None = None
+    max_attempts: int | None = None
+    state: str = "queued"  # queued -> running -> done
+    outcome: str | None = None  # grasp: success | failure | aborted | error; release/recover: success | error | aborted
+    reason: str | None = None
+    attempts: list[dict[str, Any]] = field(default_factory=list)
+    logged_attempt_ids: list[int] = field(default_factory=list)
+    observation_id: int | None = None
+    result: dict[str, Any] | None = None
+    scene: dict[str, Any] | None = None
+    created_wall_s: float = field(default_factory=time.time)
+    started_wall_s: float | None = None
+    finished_wall_s: float | None = None
+    abort: threading.Event = field(default_factory=threading.Event)
+    done: threading.Event = field(default_factory=threading.Event)
+
+    def to_dict(self) -> dict[str, Any]:
+        r = self.result or {}
+        return {
+            "id": self.id, "kind": self.kind, "state": self.state, "task": self.task, "seed": self.seed,
+            "outcome": self.outcome, "reason": self.reason, "attempts": list(self.attempts),
+            "logged_attempt_ids": list(self.logged_attempt_ids), "observation_id": self.observation_id,
+            "committed": r.get("committed"), "holding": r.get("holding"), "oracle_success": r.get("oracle_success"),
+            "task_success": r.get("task_success"), "n_candidates": r.get("n_candidates"), "timings_s": r.get("timings_s", {}),
+            "abort_requested": self.abort.is_set(), "created_wall_s": self.created_wall_s,
+            "started_wall_s": self.started_wall_s, "finished_wall_s": self.finished_wall_s,
+        }
+
+
+# --------------------------------------------------------------------------------------------------------------------- service
+
+
+class DaemonService:
+    """See the module docstring. ``start()`` launches the worker; ``shutdown()`` stops it safely. Every public method is
+    thread-safe and cheap (the API calls them from its event loop)."""
+
+    def __init__(self, config: DaemonConfig, *, hal: DaemonHal | None = None) -> None:
+        self.config = config
+        self.task_maps_available = config.device_type("camera") == "sim"
+        m = config.model
+        self.model = load_model(m.path, intra_op_threads=m.intra_op_threads, warmup_runs=m.warmup_runs,
+                                task_maps_available=self.task_maps_available)
+        self.planner = create_planner(dict(config.planner))
+        self.hal = hal if hal is not None else DaemonHal(config)
+        h = config.health
+        self.devices = (*CATEGORIES, LOG_DEVICE)
+        self.metrics = DaemonMetrics(self.devices)
+        self.health = HealthMonitor(self.devices, stale_after_s=h.stale_after_s, max_dropped_fraction=h.max_dropped_fraction,
+                                    drop_window_frames=h.drop_window_frames)
+        self.health.suspended.add(LOG_DEVICE)
+        self.watchdog = Watchdog(self.health, period_s=h.watchdog_period_s, tick=self._refresh_metrics)
+        self._lock = threading.RLock()
+        self._queue: queue.Queue[Job | None] = queue.Queue()
+        self._jobs: OrderedDict[str, Job] = OrderedDict()
+        self._current: Job | None = None
+        self._phase = "created"  # created | starting | running | stopping | stopped
+        self._start_error: str | None = None
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._worker: threading.Thread | None = None
+        self._holding: bool | None = False  # the gripper holds a lifted object (None: unknown after an error)
+        self._next_seed = config.sim.seed
+        self._attempt_log: AttemptLog | None = None
+        self._last_probe: dict[str, float] = {}
+        self._last_reconnect: dict[str, float] = {}
+        self._failures: dict[str, int] = {c: 0 for c in CATEGORIES}
+        self.started_wall_s = time.time()
+        self.session = uuid.uuid4().hex[:12]
+        self._executor: AttemptExecutor | None = None
+        self._ground_truth: SimGroundTruth | None = None
+        self._task_maps: SimGroundTruth | None = None
+
+    # ----------------------------------------------------------------------------------------------------------- lifecycle
+
+    def start(self) -> DaemonService:
+        """Start the worker (it builds and connects the devices). Idempotent."""
+        with self._lock:
+            if self._phase != "created":
+                return self
+            self._phase = "starting"
+        self.metrics.set_state("starting")
+        self._worker = threading.Thread(target=self._run, name="vtgrasp-worker", daemon=True)
+        self._worker.start()
+        self.watchdog.start()
+        return self
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        """Wait until the worker finished starting (devices connected or their faults recorded)."""
+        return self._ready.wait(timeout_s)
+
+    def begin_shutdown(self) -> None:
+        """Refuse new jobs and abort the one in flight at its next safe point (returns at once)."""
+        with self._lock:
+            if self._phase in ("stopping", "stopped"):
+                return
+            self._phase = "stopping"
+            if self._current is not None:
+                self._current.abort.set()
+        self._stop.set()
+        self._queue.put(None)
+        self.metrics.set_state("stopping")
+        log.info("shutdown requested")
+
+    def shutdown(self, *, timeout_s: float = 8.0) -> bool:
+        """Stop safely: abort the job in flight, keep a held object held, close the devices and the log. Returns True when
+        the worker finished within ``timeout_s``."""
+        self.begin_shutdown()
+        finished = True
+        if self._worker is not None:
+            self._worker.join(timeout=timeout_s)
+            finished = not self._worker.is_alive()
+            if not finished:
+                log.error("the worker did not stop within %.1f s", timeout_s)
+        self.watchdog.stop()
+        with self._lock:
+            self._phase = "stopped"
+        self.metrics.set_state("stopped")
+        return finished
+
+    @property
+    def stopping(self) -> bool:
+        return self._phase in ("stopping", "stopped")
+
+    # ----------------------------------------------------------------------------------------------------------- state
+
+    def state(self) -> tuple[str, str | None]:
+        with self._lock:
+            phase, current = self._phase, self._current
+        if phase in ("created", "starting"):
+            return "starting", None
+        if phase in ("stopping", "stopped"):
+            return phase, None
+        if current is not None and current.state == "running":
+            return "busy", f"{current.kind} job {current.id}"
+        level, reasons = self.health.overall()
+        if level == Level.FAULT:
+            return "fault", "; ".join(reasons)
+        if level == Level.DEGRADED:
+            return "degraded", "; ".join(reasons)
+        return "ready", None
+
+    def status(self) -> dict[str, Any]:
+        state, reason = self.state()
+        level, reasons = self.health.overall()
+        with self._lock:
+            current = None if self._current is None else {"id": self._current.id, "kind": self._current.kind,
+                                                          "state": self._current.state, "task": self._current.task}
+            holding = self._holding
+            n_jobs = len(self._jobs)
+        return {
+            "state": state, "reason": reason, "health": level.label, "health_reasons": reasons, "job": current,
+            "holding": holding, "mode": "sim" if self.config.uses_sim else "robot", "model": self.model.version,
+            "strategy": self.config.selection.strategy, "jobs": n_jobs, "session": self.session,
+            "uptime_s": round(time.time() - self.started_wall_s, 3), "start_error": self._start_error,
+        }
+
+    # ----------------------------------------------------------------------------------------------------------- requests
+
+    def _submit(self, kind: str, **fields: Any) -> Job:
+        with self._lock:
+            if self._phase in ("stopping", "stopped"):
+                raise NotReady("the daemon is shutting down")
+            if self._phase != "running":
+                raise NotReady("the daemon is still starting")
+            cur = self._current
+            if cur is not None and cur.state != "done":
+                raise Busy(f"busy with {cur.kind} job {cur.id} ({cur.state}); one job at a time")
+            if kind == "grasp":
+                level, reasons = self.health.overall()
+                if level == Level.FAULT:
+                    raise NotReady("device fault: " + "; ".join(reasons))
+                if self._holding is not False and not self.config.uses_sim:
+                    what = "holds the object of the last grasp" if self._holding else "may hold an object (after an error)"
+                    raise Busy(f"the gripper {what}: POST /release first")
+            job = Job(id=uuid.uuid4().hex[:12], kind=kind, **fields)
+            self._current = job
+            self._jobs[job.id] = job
+            while len(self._jobs) > JOB_HISTORY:
+                self._jobs.popitem(last=False)
+            self._queue.put(job)
+        return job
+
+    def submit_grasp(self, task: str, *, seed: int | None = None, max_attempts: int | None = None) -> Job:
+        from policy.selection import TASKS
+
+        if task not in TASKS:
+            raise ServiceError(f"task must be one of {list(TASKS)}, got {task!r}")
+        if seed is not None and not self.config.uses_sim:
+            raise ServiceError("seed selects a simulated scene; the robot grasps what is in front of it")
+        return self._submit("grasp", task=task, seed=seed, max_attempts=max_attempts)
+
+    def submit_release(self) -> Job:
+        return self._submit("release")
+
+    def submit_recover(self) -> Job:
+        return self._submit("recover")
+
+    def abort(self) -> Job | None:
+        """Ask the job in flight to stop at its next safe point. Returns it (None when idle)."""
+        with self._lock:
+            job = self._current
+            if job is None or job.state == "done":
+                return None
+            job.abort.set()
+            return job
+
+    def job(self, job_id: str) -> Job:
+        with self._lock:
+            job = self._jobs.get(job_id)
+        if job is None:
+            raise UnknownJob(f"no job {job_id!r} (the daemon keeps the last {JOB_HISTORY})")
+        return job
+
+    def jobs(self, *, limit: int = 20) -> list[Job]:
+        with self._lock:
+            return list(self._jobs.values())[-limit:][::-1]
+
+    def model_info(self) -> dict[str, Any]:
+        return self.model.info()
+
+    def swap_model(self, path: str) -> dict[str, Any]:
+        """Load and validate ``path``; on success it replaces the model for the next grasp, otherwise the current one
+        stays and :class:`ModelRejected` says why."""
+        p = Path(path)
+        allowed = self.config.api.model_dir
+        if allowed is not None:
+            root = Path(allowed).resolve()
+            try:
+                p.resolve().relative_to(root)
+            except ValueError:
+                raise ModelRejected(f"models may only be loaded from {root}") from None
+        m = self.config.model
+        try:
+            new = load_model(p, intra_op_threads=m.intra_op_threads, warmup_runs=m.warmup_runs,
+                             task_maps_available=self.task_maps_available)
+        except (HalError, OSError, ValueError) as exc:
+            log.warning("model %s refused: %s", p, exc)
+            raise ModelRejected(f"model refused, the current one ({self.model.version}) stays: {exc}") from exc
+        with self._lock:
+            old, self.model = self.model, new
+        log.info("model swapped: %s -> %s", old.version, new.version)
+        return new.info()
+
+    # ----------------------------------------------------------------------------------------------------------- worker
+
+    def _run(self) -> None:
+        try:
+            self._startup()
+        except Exception as exc:  # any startup failure is reported through the API (fault state), never a dead thread
+            log.exception("startup failed")
+            self._start_error = f"{type(exc).__name__}: {exc}"
+            for c in CATEGORIES:
+                if not self.hal.is_connected(c):
+                    self.health.report_disconnected(c, self._start_error)
+        with self._lock:
+            if self._phase == "starting":
+                self._phase = "running"
+        self._ready.set()
+        self._refresh_metrics()
+        try:
+            while not self._stop.is_set():
+                try:
+                    job = self._queue.get(timeout=self.config.health.probe_period_s)
+                except queue.Empty:
+                    job = None
+                if job is not None:
+                    self._run_job(job)
+                elif not self._stop.is_set():
+                    self._idle()
+        finally:
+            self._teardown()
+
+    def _startup(self) -> None:
+        self.health.suspended.update(CATEGORIES)  # connecting (and the sim's one-time shader compile) is not silence
+        try:
+            self._startup_devices()
+        finally:
+            self.health.suspended.difference_update(CATEGORIES)
+            for c in CATEGORIES:
+                if self.hal.is_connected(c) and self.health.get(c).level == Level.OK:
+                    self.health.report_ok(c)
+
+    def _startup_devices(self) -> None:
+        self.hal.build()
+        for c in CATEGORIES:
+            self.health.set_identity(c, self.hal.identity(c))
+            self._connect(c)
+        try:
+            self._attempt_log = AttemptLog(self.config.log.dir, source=self.config.source, durable=self.config.log.durable,
+                                           session=self.session)
+            self.health.report_ok(LOG_DEVICE, path=str(self.config.log.dir))
+        except (DatasetError, OSError) as exc:
+            self.health.report_error(LOG_DEVICE, exc)
+        if self.hal.all_connected:
+            self._make_executor()
+            try:
+                cam = self.hal.devices["camera"]
+                assert isinstance(cam, DepthCamera)
+                cam.capture(timeout_s=max(self.config.health.camera_timeout_s, 60.0))  # sim: the one-time shader compile
+                self.health.report_ok("camera")
+                self._last_probe["camera"] = time.monotonic()
+            except HalError as exc:
+                self.health.report_error("camera", exc)
+            self._initial_holding()
+
+    def _make_executor(self) -> None:
+        if self._executor is None and self.hal.all_connected:
+            self._executor = AttemptExecutor(self.hal.bundle(), config=self.config.executor)
+            gt = self.hal.ground_truth()
+            self._task_maps = gt
+            self._ground_truth = gt if (gt is not None and self.config.all_sim) else None
+
+    def _initial_holding(self) -> None:
+        """A restarted daemon on the robot must not drop what the gripper holds: an object detected = holding."""
+        if self.config.uses_sim:
+            self._holding = False
+            return
+        g = self.hal.devices["gripper"]
+        assert isinstance(g, Gripper)
+        try:
+            st = g.status()
+            self._holding = bool(st.activated and st.object_detected)
+            if self._holding:
+                log.warning("the gripper reports an object at start: holding it until POST /release")
+        except HalError as exc:
+            self.health.report_error("gripper", exc)
+            self._holding = None
+
+    def _connect(self, name: str) -> bool:
+        self._last_reconnect[name] = time.monotonic()
+        try:
+            self.hal.connect(name)
+        except (HalError, OSError) as exc:
+            self.health.report_error(name, exc)
+            return False
+        self._failures[name] = 0
+        self.health.report_ok(name)
+        self._make_executor()
+        return True
+
+    def _teardown(self) -> None:
+        with self._lock:
+            holding = self._holding
+        if holding:
+            log.warning("stopping while holding an object: the fingers stay closed")
+        self.hal.close_all()
+        if self._attempt_log is not None:
+            try:
+                self._attempt_log.close()
+            except DatasetError:
+                log.exception("closing the attempt log failed")
+        log.info("worker stopped (%d attempts logged this session)", 0 if self._attempt_log is None else self._attempt_log.logged)
+
+    # ----------------------------------------------------------------------------------------------------------- probes
+
+    def _idle(self) -> None:
+        h = self.config.health
+        now = time.monotonic()
+        for name in CATEGORIES:
+            if not self.hal.devices:
+                return
+            if not self.hal.is_connected(name):
+                if now - self._last_reconnect.get(name, 0.0) >= h.reconnect_period_s:
+                    self._connect(name)
+                continue
+            if name == "camera" and now - self._last_probe.get("camera", 0.0) < h.camera_probe_period_s:
+                continue
+            self._last_probe[name] = now
+            try:
+                self._probe(name)
+                self._failures[name] = 0
+            except (HalError, OSError) as exc:
+                self.health.report_error(name, exc)
+                self._failures[name] += 1
+                if isinstance(exc, NotConnectedError | DeviceInitError) or self._failures[name] >= 5:
+                    if now - self._last_reconnect.get(name, 0.0) >= h.reconnect_period_s:
+                        self._reconnect(name)
+        self._refresh_metrics()
+
+    def _reconnect(self, name: str) -> None:
+        self._last_reconnect[name] = time.monotonic()
+        if name == "tactile":
+            self.health.reset_tactile_sequence()
+        try:
+            self.hal.reconnect(name)
+        except (HalError, OSError) as exc:
+            self.health.report_error(name, exc)
+            return
+        self._failures[name] = 0
+        self.health.report_ok(name)
+
+    def _probe(self, name: str) -> None:
+        dev = self.hal.devices[name]
+        h = self.config.health
+        if name == "gripper":
+            assert isinstance(dev, Gripper)
+            st = dev.status()
+            with self._lock:
+                if self._holding is not False and st.activated and not st.object_detected:
+                    if self._holding:
+                        log.warning("the held object is gone (no object detected any more)")
+                    self._holding = False
+                elif self._holding is None and st.activated and st.object_detected:
+                    log.warning("after an error the gripper reports an object: holding it until POST /release")
+                    self._holding = True
+            self.health.report_ok(name, fault=st.fault if st.fault.is_fault else None, activated=st.activated,
+                                  object_detected=st.object_detected)
+        elif name == "tactile":
+            assert isinstance(dev, TactileArray)
+            frame = dev.read(timeout_s=h.tactile_timeout_s)
+            self.health.record_tactile_frame(frame.seq, frame.dropped_before)
+            self.health.report_ok(name, valid_cells=int(frame.valid.sum()), contacts=int(frame.contact.sum()), seq=frame.seq)
+        elif name == "camera":
+            assert isinstance(dev, DepthCamera)
+            depth = dev.capture(timeout_s=h.camera_timeout_s)
+            self.health.report_ok(name, seq=depth.seq, valid_fraction=round(float(depth.valid.mean()), 4))
+        elif name == "arm":
+            assert isinstance(dev, Arm)
+            dev.wrist_pose()
+            self.health.report_ok(name)
+
+    # ----------------------------------------------------------------------------------------------------------- jobs
+
+    def _run_job(self, job: Job) -> None:
+        job.state = "running"
+        job.started_wall_s = time.time()
+        self.metrics.set_state("busy")
+        self.health.suspended.update(CATEGORIES)  # devices report through the job; a long motion is not silence
+        try:
+            if job.abort.is_set() or self._stop.is_set():
+                job.outcome, job.reason = "aborted", "stopped before it started"
+            elif job.kind != "recover" and (not self.hal.all_connected or self._executor is None):
+                job.outcome, job.reason = "error", "devices not connected: " + "; ".join(self.health.overall()[1])
+            elif job.kind == "grasp":
+                self._grasp(job)
+            elif job.kind == "release":
+                self._release(job)
+            else:
+                self._recover(job)
+        except Exception as exc:  # a bug must not kill the worker that owns the devices; logged with its traceback
+            log.exception("job %s failed", job.id)
+            job.outcome, job.reason = "error", f"{type(exc).__name__}: {exc}"
+            self._make_safe()
+        finally:
+            self.health.suspended.difference_update(CATEGORIES)
+            for c in CATEGORIES:
+                self._last_probe[c] = 0.0  # probe everything right after a job
+            job.state = "done"
+            job.finished_wall_s = time.time()
+            if job.kind == "grasp":
+                self.metrics.grasp_finished(job.task, job.outcome or "error")
+            job.done.set()
+            self._refresh_metrics()
+            log.info("job %s (%s) done: %s%s", job.id, job.kind, job.outcome, f" ({job.reason})" if job.reason else "")
+
+    def _selector(self) -> GraspSelector:
+        assert self._executor is not None
+        with self._lock:
+            model = self.model
+        return GraspSelector(self._executor, self.planner, model.scorer, self.config.selection,
+                             task_maps=self._task_maps, ground_truth=self._ground_truth)
+
+    def _grasp(self, job: Job) -> None:
+        seed = job.seed
+        if self.config.uses_sim:
+            if seed is None:
+                seed = self._next_seed
+                self._next_seed += 1
+            job.seed = seed
+            job.scene = self.hal.new_scene(seed)
+            self.health.reset_tactile_sequence()
+            with self._lock:
+                self._holding = False
+        with self._lock:
+            model = self.model
+        selector = self._selector()
+        alog = self._attempt_log
+        objects = self.hal.scene_objects()
+
+        def on_observation(frame: Any, task_map: Any) -> None:
+            if alog is None:
+                return
+            try:
+                job.observation_id = alog.log_observation(
+                    job.id, frame, task=job.task, task_map=task_map, seed=seed, objects=objects,
+                    meta={"model": model.version, "strategy": self.config.selection.strategy})
+                self.health.report_ok(LOG_DEVICE)
+            except (DatasetError, OSError) as exc:
+                self.health.report_error(LOG_DEVICE, exc)
+                raise
+
+        def on_attempt(a: AttemptResult) -> None:
+            if a.outcome is not None:
+                tf = a.outcome.observation.tactile
+                self.health.record_tactile_frame(tf.seq, tf.dropped_before)
+                self.metrics.attempt(committed=a.committed, held=a.held, decision_s=a.decision_s,
+                                     attempt_s=sum(v for k, v in a.timings_s.items() if not k.startswith("approach_blocked")))
+            if alog is not None and job.observation_id is not None and a.outcome is not None:
+                oracle_all = self._ground_truth.oracle_labels() if self._ground_truth is not None and a.lifted else None
+                meta: dict[str, Any] = {"strategy": self.config.selection.strategy}
+                if self._ground_truth is not None and self._ground_truth.last_object_id is not None:
+                    meta["object_id"] = self._ground_truth.last_object_id
+                try:
+                    aid = alog.log_attempt(job.id, job.observation_id, a, task=job.task, model_version=model.version,
+                                           encoder_config=model.scorer.encoder.config.to_dict(), oracle_all=oracle_all,
+                                           meta=meta)
+                except (DatasetError, OSError) as exc:
+                    self.health.report_error(LOG_DEVICE, exc)
+                    raise
+                self.health.report_ok(LOG_DEVICE)
+                if aid is not None:
+                    a.logged_attempt_id = aid
+                    job.logged_attempt_ids.append(aid)
+                    self.metrics.logged.inc()
+            for c in CATEGORIES:
+                self.health.report_ok(c)
+            job.attempts.append(a.to_dict())
+
+        t0 = time.perf_counter()
+        try:
+            result = selector.run(job.task, seed=seed or 0, should_abort=lambda: job.abort.is_set() or self._stop.is_set(),
+                                  on_observation=on_observation, on_attempt=on_attempt, max_attempts=job.max_attempts)
+        except (HalError, DatasetError, OSError) as exc:
+            self._device_error(job, exc)
+            return
+        finally:
+            self.metrics.request_s.observe(time.perf_counter() - t0)
+        self._finish_grasp(job, result)
+
+    def _finish_grasp(self, job: Job, result: SelectionResult) -> None:
+        if "plan_s" in result.timings_s:
+            self.metrics.plan_s.observe(result.timings_s["plan_s"])
+        job.result = result.to_dict()
+        job.outcome, job.reason = result.outcome, result.reason
+        with self._lock:
+            self._holding = result.holding
+        for c in CATEGORIES:
+            self.health.report_ok(c)
+
+    def _device_error(self, job: Job, exc: BaseException) -> None:
+        """A device, the model or the log failed mid-job: report it, make the robot safe, end the job with "error"."""
+        job.outcome = "error"
+        device = self.hal.device_name_of(getattr(exc, "device", None))
+        if isinstance(exc, DatasetError | OSError):
+            device = LOG_DEVICE
+        job.reason = f"{device or 'error'}: {exc}"
+        log.error("job %s: %s", job.id, job.reason)
+        if device is not None and device != LOG_DEVICE:
+            self.health.report_error(device, exc)
+            self._failures[device] = self._failures.get(device, 0) + 1
+        self._make_safe()
+        if self.config.uses_sim and device is None:
+            # the simulation itself failed (diverged): a fresh scene gives the devices a sane world again
+            try:
+                self.hal.new_scene(self._next_seed)
+            except HalError:
+                log.exception("could not rebuild the sim scene after an error")
+
+    def _make_safe(self) -> None:
+        """Stop the arm; leave the fingers as they are (they may hold an object)."""
+        arm = self.hal.devices.get("arm")
+        if isinstance(arm, Arm) and arm.is_connected:
+            try:
+                arm.stop()
+            except HalError as exc:
+                log.error("could not stop the arm: %s", exc)
+        with self._lock:
+            if not self.config.uses_sim:
+                self._holding = None  # unknown until the gripper says (probes) or a person releases
+
+    def _release(self, job: Job) -> None:
+        g = self.hal.devices["gripper"]
+        assert isinstance(g, Gripper)
+        cfg = self.config.executor
+        try:
+            g.open(speed=cfg.close_speed, force=cfg.close_force, timeout_s=cfg.gripper_timeout_s)
+        except HalError as exc:
+            self._device_error(job, exc)
+            return
+        with self._lock:
+            self._holding = False
+        self.health.report_ok("gripper")
+        job.outcome = "success"
+
+    def _recover(self, job: Job) -> None:
+        """Reconnect devices in fault; after a major gripper fault, reset and re-activate it (never while holding)."""
+        done: list[str] = []
+        for name in CATEGORIES:
+            if self.health.get(name).level != Level.FAULT:
+                continue
+            if name == "gripper" and self.hal.is_connected(name):
+                g = self.hal.devices[name]
+                assert isinstance(g, Gripper)
+                with self._lock:
+                    holding = self._holding
+                if holding is not False:
+                    job.outcome, job.reason = "error", "the gripper may hold an object: release it (POST /release) first"
+                    return
+                try:
+                    st = g.status()
+                    if st.fault.is_fault and st.fault.severity == FaultSeverity.MAJOR:
+                        g.reset(timeout_s=self.config.executor.gripper_timeout_s)
+                    g.activate(force=True, timeout_s=2 * self.config.executor.gripper_timeout_s)
+                    self.health.report_ok(name)
+                    done.append(name)
+                except (DeviceFaultError, HalError) as exc:
+                    self.health.report_error(name, exc)
+                continue
+            self._reconnect(name)
+            if self.health.get(name).level != Level.FAULT:
+                done.append(name)
+        job.outcome = "success" if self.health.overall()[0] != Level.FAULT else "error"
+        job.reason = f"recovered {done}" if done else ("nothing to recover" if job.outcome == "success" else
+                                                       "; ".join(self.health.overall()[1]))
+        if self.hal.all_connected:
+            self._make_executor()
+
+    # ----------------------------------------------------------------------------------------------------------- metrics
+
+    def _refresh_metrics(self) -> None:
+        for name, st in self.health.staleness().items():
+            self.metrics.staleness.labels(device=name).set(float("nan") if st is None else st)
+            self.metrics.device_health.labels(device=name).set(int(self.health.get(name).level))
+        self.metrics.dropped.set(self.health.dropped_fraction())
+        self.metrics.set_state(self.state()[0])
+
+
+def run_until(predicate: Callable[[], bool], *, timeout_s: float, poll_s: float = 0.05) -> bool:
+    """Poll ``predicate`` until true or ``timeout_s``; True when it became true (for callers waiting on the service)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return predicate()
+
+
+__all__ = ["Busy", "DaemonService", "Job", "LoadedModel", "ModelRejected", "NotReady", "ServiceError", "UnknownJob",
+           "load_model"]
