@@ -1,0 +1,114 @@
+"""`vtgrasp collect`: grasp collection in simulation (runtime.collect), local worker processes or a Ray cluster.
+
+    vtgrasp collect --out DIR --scenes N [--grasps-per-scene K] [--workers W] [--seed S] [--objects FAMILIES] [--resume]
+                    [--ray ADDRESS|auto]
+
+A progress bar (scenes, grasps, positive share, rate, ETA) on stderr; at the end one human summary line on stderr and one JSON
+object on stdout (:class:`runtime.collect.driver.CollectReport`). Ctrl-C stops cleanly: in-flight scenes finish (a second
+Ctrl-C stops at once), everything completed is merged, and ``--resume`` continues without duplicates. See docs/collect.md.
+
+Exit codes: 0 every scene complete; 1 some scenes recorded as failed; 2 bad usage, a resume mismatch, or no worker could
+start; 130 interrupted (resume it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import TextIO
+
+from runtime.collect.progress import ProgressState, format_bar  # light: no simulator, no Ray
+
+EXIT_OK = 0
+EXIT_SCENES_FAILED = 1
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("collect", help="collect labelled grasps in simulation (local workers or a Ray cluster)")
+    p.add_argument("--out", required=True, metavar="DIR", help="dataset directory (created; shards live under DIR/shards)")
+    p.add_argument("--scenes", required=True, type=int, metavar="N", help="scenes 0..N-1 (a resumed run may ask for more)")
+    p.add_argument("--grasps-per-scene", type=int, default=4, metavar="K", help="labelled grasps per scene (default 4)")
+    p.add_argument("--workers", type=int, default=None, metavar="W",
+                   help="local worker processes (default: one per CPU core); 0 runs in this process")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="run seed; scene seeds and ids follow from it (default 0)")
+    p.add_argument("--objects", default=None, metavar="FAMILIES", help="comma-separated object families (default: all)")
+    p.add_argument("--tasks", default=None, metavar="TASKS", help="comma-separated tasks scenes draw from (default: all four)")
+    p.add_argument("--split", default="train", choices=["train", "test", "all"], help="object library split (default train)")
+    p.add_argument("--resume", action="store_true", help="continue the collection in DIR (same seed and settings)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS", help="run as Ray tasks on this cluster ('auto': the local node's)")
+    p.add_argument("--scenes-per-task", type=int, default=4, help="with --ray: scenes per task, one shard each (default 4)")
+    p.add_argument("--scene-timeout", type=float, default=120.0, metavar="S",
+                   help="a worker silent this long on one scene counts as hung and is killed (default 120 s)")
+    p.add_argument("--max-retries", type=int, default=1, help="retries of a scene whose worker crashed or hung (default 1)")
+    p.add_argument("--keep-shards", action="store_true", help="keep the workers' shards after merging them")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=collect)
+
+
+def _csv(value: str | None) -> tuple[str, ...] | None:
+    if value is None:
+        return None
+    return tuple(v.strip() for v in value.split(",") if v.strip())
+
+
+class _Bar:
+    """Draws progress states on a stream: in place on a terminal, a line every ``every_s`` otherwise."""
+
+    def __init__(self, stream: TextIO, *, every_s: float = 10.0) -> None:
+        self.stream = stream
+        self.tty = stream.isatty()
+        self.every_s = every_s
+        self._last = 0.0
+        self._width = 0
+
+    def __call__(self, state: ProgressState) -> None:
+        now = time.monotonic()
+        line = format_bar(state)
+        if self.tty:
+            self.stream.write("\r" + line + " " * max(0, self._width - len(line)))
+            self._width = len(line)
+        elif now - self._last >= self.every_s or state.fraction >= 1.0:
+            self.stream.write(line + "\n")
+            self._last = now
+        self.stream.flush()
+
+    def end(self) -> None:
+        if self.tty and self._width:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def collect(args: argparse.Namespace) -> int:
+    from runtime.collect import CollectConfig, PoolConfig, RayConfig
+    from runtime.collect.driver import run_collection, summary_line
+
+    kw: dict[str, object] = {"scenes": args.scenes, "grasps_per_scene": args.grasps_per_scene, "seed": args.seed,
+                             "split": args.split}
+    if (families := _csv(args.objects)) is not None:
+        kw["families"] = families
+    if (tasks := _csv(args.tasks)) is not None:
+        kw["tasks"] = tasks
+    config = CollectConfig(**kw)  # type: ignore[arg-type]
+    workers = args.workers if args.workers is not None else max(1, os.cpu_count() or 1)
+    pool = PoolConfig(workers=workers, scene_timeout_s=args.scene_timeout, max_retries=args.max_retries,
+                      keep_shards=args.keep_shards)
+    ray = RayConfig(address=args.ray, scenes_per_task=args.scenes_per_task) if args.ray else None
+    bar = None if args.no_progress else _Bar(sys.stderr)
+    try:
+        report = run_collection(args.out, config, pool=pool, ray=ray, resume=args.resume, on_progress=bar)
+    finally:
+        if bar is not None:
+            bar.end()
+    print(summary_line(report), file=sys.stderr)
+    if report.interrupted:
+        print(f"resume with: vtgrasp collect --out {args.out} --scenes {args.scenes} --resume (and the same options)",
+              file=sys.stderr)
+    print(json.dumps(report.to_dict()))
+    if report.interrupted:
+        return EXIT_INTERRUPTED
+    return EXIT_SCENES_FAILED if report.scenes_failed else EXIT_OK
