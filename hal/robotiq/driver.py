@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -103,6 +104,7 @@ class RobotiqGripper(Gripper):
         self._poller: StatusPoller | None = None
         self._connected = False
         self._last_status: GripperStatus | None = None
+        self._status_lock = threading.Lock()
         self._last_sent: GripperCommand | None = None
         self._last_sent_t = 0.0
         self.activations_sent = 0  # activation commands this driver instance has written
@@ -172,7 +174,9 @@ class RobotiqGripper(Gripper):
         # can lag on a loaded host, and a late-arriving old status must not pass for one taken after a command.)
         words, t_sent = self._transport.read_registers_stamped(STATUS_ADDRESS, self._n_status, function=self._status_fc)
         st = decode_status(self.config.model, words, timestamp_s=t_sent)
-        self._last_status = st
+        with self._status_lock:  # the poller thread and direct reads both land here: keep the newest
+            if self._last_status is None or st.timestamp_s >= self._last_status.timestamp_s:
+                self._last_status = st
         return st
 
     def _write(self, cmd: GripperCommand) -> None:
