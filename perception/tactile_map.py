@@ -13,12 +13,12 @@ filter a negative blob would vanish into the zero background. Several contacts o
 magnitude, as the filter would.
 
 :func:`render_tactile_map` is the fast path. It works only on the canvas around the contacts, which is exact because the map
-is zero farther than ``radius_px + gauss_radius_px`` from every contact. Its maximum filter is computed by painting the
-disk footprint, scaled by the contact's value, at each contact pixel with a running maximum: for a map that is zero except
-at M pixels that *is* the maximum filter (M <= 30 small array maxima, where OpenCV's dilate with a non-rectangular kernel
-costs about 0.5 ms per channel on this canvas); the Gaussian is OpenCV's. :func:`render_tactile_map_reference` is the same
-definition computed the obvious way (whole image, ``scipy.ndimage.maximum_filter`` and ``gaussian_filter``); the tests and
-the benchmark check that both agree.
+is zero farther than ``radius_px + gauss_radius_px`` from every contact. Its signed maximum filter is computed by painting the
+disk footprint, scaled by the contact's value, at each contact pixel, keeping at every pixel the value of largest magnitude
+(ties: the positive one): for a map that is zero except at M pixels that *is* the filter (M <= 30 small array operations,
+where OpenCV's dilate with a non-rectangular kernel costs about 0.5 ms per channel on this canvas). The Gaussian is OpenCV's.
+:func:`render_tactile_map_reference` is the same definition computed the obvious way (whole image, float64, both signed parts
+through ``scipy.ndimage.maximum_filter``, then ``gaussian_filter``); the tests and the benchmark check that both agree.
 """
 
 from __future__ import annotations
@@ -148,25 +148,23 @@ def _seed(
 
 
 def _max_filter_sparse(
-    px: NDArray[np.int64],
-    vals: NDArray[np.float64],
-    planes: list[tuple[int, float]],
-    shape: tuple[int, int],
-    x0: int,
-    y0: int,
-    radius: int,
+    px: NDArray[np.int64], vals: NDArray[np.float64], shape: tuple[int, int], x0: int, y0: int, radius: int
 ) -> NDArray[np.float32]:
-    """The disk maximum filter of the (h, w, P) seed canvas, painted contact by contact (see the module text)."""
+    """The signed disk maximum filter of the (h, w, C) canvas with the contacts, painted contact by contact: each pixel of a
+    contact's disk takes the contact's value where its magnitude beats what is there (ties: the positive value), which is
+    the signed maximum filter of the module text (the tests check it against scipy's maximum_filter of both parts)."""
     h, w = shape
-    canvas = np.zeros((h, w, len(planes)), dtype=np.float32)
+    canvas = np.zeros((h, w, vals.shape[1]), dtype=np.float32)
     fp = disk_footprint(radius).astype(np.float32)[:, :, None]
-    parts = np.stack([np.maximum(sign * vals[:, k], 0.0) for k, sign in planes], axis=1).astype(np.float32)  # (M, P)
-    for (u, v), part in zip(px, parts, strict=True):
+    v32 = vals.astype(np.float32)
+    for (u, v), val in zip(px, v32, strict=True):
         r0, c0 = int(v) - y0 - radius, int(u) - x0 - radius
         ra, ca = max(0, r0), max(0, c0)
         rb, cb = min(h, r0 + 2 * radius + 1), min(w, c0 + 2 * radius + 1)
         region = canvas[ra:rb, ca:cb]
-        np.maximum(region, fp[ra - r0 : rb - r0, ca - c0 : cb - c0] * part, out=region)
+        new = fp[ra - r0 : rb - r0, ca - c0 : cb - c0] * val
+        an, ar = np.abs(new), np.abs(region)
+        np.copyto(region, new, where=(an > ar) | ((an == ar) & (new > region)))
     return canvas
 
 
@@ -210,9 +208,7 @@ def render_tactile_map(
     y0 = max(0, int(px[:, 1].min()) - reach) // ay * ay
     x1 = min(w_img, -(-(int(px[:, 0].max()) + reach + 1) // ax) * ax)
     y1 = min(h_img, -(-(int(px[:, 1].max()) + reach + 1) // ay) * ay)
-    planes = _planes(vals)
-    canvas = _max_filter_sparse(px, vals, planes, (y1 - y0, x1 - x0), x0, y0, kernel.radius_px)
-    out = _merge_signed(canvas, planes, c).astype(np.float32, copy=False)
+    out = _max_filter_sparse(px, vals, (y1 - y0, x1 - x0), x0, y0, max(0, kernel.radius_px))
     if kernel.sigma_px > 0:
         k = 2 * kernel.gauss_radius_px + 1
         out = np.asarray(
