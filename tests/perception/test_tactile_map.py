@@ -39,6 +39,10 @@ def test_signed_maximum_keeps_negative_blobs_and_the_larger_magnitude():
     assert m[10, 28] == pytest.approx(0.2)  # only the positive contact reaches here
     assert m[10, 31] == pytest.approx(-0.3)  # both reach: the larger magnitude wins, with its sign
     assert m[10, 34] == pytest.approx(-0.3)
+    tie = render_tactile_map([[10, 10], [12, 10]], [[-0.4], [0.4]], image_size=(20, 40), kernel=k).full()[..., 0]
+    assert tie[10, 11] == pytest.approx(0.4)  # equal magnitudes: the positive value, as the reference's pos >= neg rule
+    ref = render_tactile_map_reference([[10, 10], [12, 10]], [[-0.4], [0.4]], image_size=(20, 40), kernel=k)[..., 0]
+    np.testing.assert_allclose(tie, ref, atol=1e-7)
 
 
 def test_kernel_sizes_follow_metric_tolerance_at_depth():
