@@ -5,9 +5,9 @@ status|activate|reset|open|close [--mode pinch] [--position N --speed N --force 
 
 stdout is one JSON object, the decoded status after the action; errors go to stderr. Exit codes: 0 success, 3 device fault
 (the message names the fault and what to do), 2 communication failure (the message names the port and what was tried) or
-bad arguments. Bounded: each bus transaction gives up after 3 attempts of ``--timeout-s``; all waits for the gripper
-(activation, mode change, motion) share one budget of ``--wait-s``; so a command ends within about 3 x S (connect) plus
-W plus 3 x S (a failing transaction), whatever the device does.
+bad arguments. Bounded: each bus transaction gives up after 3 attempts of ``--timeout-s`` S; all waits for the gripper
+(activation, mode change, motion) share one budget of ``--wait-s`` W; so a command ends within about W + 3 x S (the
+worst case is a transaction that fails just after the waits), whatever the device does.
 
 ``vtgrasp robotiq-emulator --model 3f|2f --pty`` prints the path of its port (and nothing else) on the first line of
 stdout and serves until SIGTERM or SIGINT.
