@@ -11,8 +11,8 @@ z-up with a horizontal table (the simulator's and the robot base's convention); 
 
 How the antipodal planner works on one depth frame:
 
-1. The valid pixels (every ``cloud_stride_px``-th) become a world point cloud; the table height is the mode of the points'
-   heights unless ``table_z_m`` is given; points above it are the objects.
+1. The valid pixels (every ``cloud_stride_px``-th), and the small holes inpainted as GQ-CNN does, become a world point cloud;
+   the table height is the mode of the points' heights unless ``table_z_m`` is given; points above it are the objects.
 2. The objects' points make a top-down height map (``grid_resolution_m`` cells, the highest point per cell, small gaps closed).
    This is the 2.5D model of the cloud: each object occupies its cells from the table up to the cell's height. Its surface
    normals on the walls are the horizontal gradient of the smoothed height map.
@@ -225,6 +225,7 @@ class AntipodalPlannerConfig:
     max_object_height_m: float = 0.5  # points higher than this above the table are ignored (the arm, the camera mount)
     grid_resolution_m: float = 0.003  # height-map cell size
     cloud_stride_px: int = 2  # use every n-th pixel of the depth image in each direction
+    max_hole_fill_px: int = 10  # depth holes are inpainted into the cloud up to this far (pixels) from valid data
     collision_margin_m: float = 0.003  # a gripper point deeper than this behind the observed surface is in collision (depth noise)
     approach_check_m: tuple[float, ...] = (0.0, 0.05, 0.10)  # also check the open gripper backed off along -approach (the
     # executor comes in straight from 0.10 m back)
@@ -256,6 +257,8 @@ class AntipodalPlannerConfig:
         if not checks or any(x < 0 for x in checks):
             raise ConfigError("approach_check_m", f"must be non-negative distances (at least one), got {self.approach_check_m}")
         object.__setattr__(self, "approach_check_m", checks)
+        if isinstance(self.max_hole_fill_px, bool) or not isinstance(self.max_hole_fill_px, int) or self.max_hole_fill_px < 0:
+            raise ConfigError("max_hole_fill_px", f"must be an integer >= 0, got {self.max_hole_fill_px!r}")
         for name in ("cloud_stride_px", "samples_per_candidate", "max_rounds"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -313,8 +316,15 @@ class AntipodalPlanner(GraspPlanner):
         cfg = self.config
         d, valid, _ = check_depth_frame(frame)
         T_wc = as_pose(frame.T_world_camera, name="T_world_camera")
+        filled, n_invalid = inpaint_depth(d, valid, rescale_factor=0.25)
+        # the cloud: valid pixels and the inpainted small holes (within max_hole_fill_px of valid data), so that a hole in an
+        # object's top does not look like free space between two walls; large invalid regions (out of range) stay empty
+        use = valid
+        if n_invalid and cfg.max_hole_fill_px > 0:
+            dist = cv2.distanceTransform((~valid).astype(np.uint8), cv2.DIST_L2, 3)
+            use = valid | (dist <= cfg.max_hole_fill_px)
         s = cfg.cloud_stride_px
-        pts_c = backproject(d, frame.intrinsics, stride=s)[valid[::s, ::s]]
+        pts_c = backproject(filled, frame.intrinsics, stride=s)[use[::s, ::s]]
         # einsum, not @: a (P, 3) x (3, 3) product through OpenBLAS costs 10-20x more on a loaded machine (thread contention)
         pts_w = np.einsum("ij,pj->pi", T_wc[:3, :3], pts_c) + T_wc[:3, 3]
         table_z = cfg.table_z_m if cfg.table_z_m is not None else self._estimate_table(pts_w[:, 2])
@@ -345,7 +355,6 @@ class AntipodalPlanner(GraspPlanner):
         cy = np.bincount(lab, weights=rows, minlength=n_lab) / np.maximum(counts, 1)
         centroids = np.stack([lo[0] + cx * res, lo[1] + cy * res], axis=1)
         radii = np.sqrt(counts * res * res / math.pi)
-        filled, _ = inpaint_depth(d, valid, rescale_factor=0.25)
         hh, ww = (filled.shape[0] // 2) * 2, (filled.shape[1] // 2) * 2
         f2 = filled[:hh, :ww]
         lookup = np.minimum(np.minimum(f2[0::2, 0::2], f2[0::2, 1::2]), np.minimum(f2[1::2, 0::2], f2[1::2, 1::2]))

@@ -20,6 +20,7 @@ from perception.planner import (
     create_planner,
     resolve_planner,
 )
+from perception.projection import project_points
 from perception.synthetic import Box, Cylinder, Scene, default_camera_pose, default_intrinsics, render_frame
 
 MU = 0.5
@@ -37,9 +38,9 @@ def dense_gripper_points() -> np.ndarray:
     return pinch_geometry(None, palm_spacing_m=0.003, finger_spacing_m=0.003).open_points_m
 
 
-def _frame(scene: Scene, elevation_deg: float = 70.0, azimuth_deg: float = -90.0) -> DepthFrame:
+def _frame(scene: Scene, elevation_deg: float = 70.0, azimuth_deg: float = -90.0, holes: float = 0.0) -> DepthFrame:
     pose = default_camera_pose(distance_m=0.6, elevation_deg=elevation_deg, azimuth_deg=azimuth_deg)
-    return render_frame(scene, default_intrinsics(), pose)
+    return render_frame(scene, default_intrinsics(), pose, hole_fraction=holes, seed=3)
 
 
 def _box_local(box: Box, p: np.ndarray) -> np.ndarray:
@@ -81,14 +82,26 @@ SCENES = {
     "box": Scene(objects=(Box(center_m=(0.01, -0.02, 0.05), size_m=(0.06, 0.08, 0.10), yaw_rad=0.3),)),
     "cylinder": Scene(objects=(Cylinder(center_m=(0.0, 0.01, 0.06), radius_m=0.035, height_m=0.12),)),
     "long box": Scene(objects=(Box(center_m=(0.0, 0.0, 0.03), size_m=(0.05, 0.12, 0.06), yaw_rad=-0.7),)),
+    "box with depth holes": Scene(objects=(Box(center_m=(0.01, -0.02, 0.05), size_m=(0.06, 0.08, 0.10), yaw_rad=0.3),)),
 }
+
+
+def _with_hole_on_top(frame: DepthFrame, obj: Box, size_px: int = 20) -> DepthFrame:
+    """Random holes plus a size_px square hole in the middle of the box's top face (as shiny or dark patches give)."""
+    top = np.array([obj.center_m[0], obj.center_m[1], obj.center_m[2] + obj.size_m[2] / 2])
+    T_cw = np.linalg.inv(frame.T_world_camera)
+    u, v = project_points((T_cw[:3, :3] @ top + T_cw[:3, 3])[None], frame.intrinsics).pixel[0]
+    valid = frame.valid.copy()
+    valid[v - size_px // 2 : v + size_px // 2, u - size_px // 2 : u + size_px // 2] = False
+    return DepthFrame(depth_m=np.where(valid, frame.depth_m, 0.0).astype(np.float32), valid=valid, timestamp_s=0.0, seq=0,
+                      intrinsics=frame.intrinsics, T_world_camera=frame.T_world_camera)
 
 
 @pytest.mark.parametrize("name", list(SCENES))
 def test_candidates_straddle_the_object_pass_the_friction_test_and_do_not_collide(name, planner, dense_gripper_points):
     scene = SCENES[name]
     obj = scene.objects[0]
-    frame = _frame(scene)
+    frame = _with_hole_on_top(_frame(scene, holes=0.03), obj) if "holes" in name else _frame(scene)
     cands = planner.plan(frame, n_candidates=N_CANDIDATES, seed=0)
     assert len(cands) == N_CANDIDATES
     scores = [c.score for c in cands]
@@ -123,7 +136,7 @@ def test_candidates_straddle_the_object_pass_the_friction_test_and_do_not_collid
             assert not np.any(_inside(obj, pw)), (name, back, c.score)
             assert pw[:, 2].min() > scene.table_z_m
     # a box offers two grasp widths, along each side: both are found
-    if name == "box":
+    if name.startswith("box"):
         widths = np.array([c.width_m for c in cands])
         assert np.any(np.abs(widths - 0.06) < 0.005) and np.any(np.abs(widths - 0.08) < 0.006)
     if name == "cylinder":
