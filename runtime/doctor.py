@@ -25,7 +25,7 @@ PACKAGES: tuple[tuple[str, str, str, bool, str], ...] = (
     ("cv2", "opencv-python-headless", "4.8", True, "pip install vtgrasp"),
     ("yaml", "PyYAML", "6.0", True, "pip install vtgrasp"),
     ("pinocchio", "pin", "2.7", True, "pip install vtgrasp (Pinocchio comes as the 'pin' wheel)"),
-    ("pymodbus", "pymodbus", "3.7", True, "pip install 'pymodbus>=3.7,<3.17'"),
+    ("pymodbus", "pymodbus", "3.10", True, "pip install 'pymodbus>=3.10,<3.17'"),
     ("serial", "pyserial", "3.5", True, "pip install vtgrasp"),
     ("can", "python-can", "4.3", True, "pip install vtgrasp"),
     ("smbus2", "smbus2", "0.4", True, "pip install vtgrasp"),
