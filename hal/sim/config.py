@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from hal.config import check_choice, check_positive, check_range
 from hal.errors import ConfigError
 from hal.takktile.processing import ProcessingConfig
+from hal.types import GripperMode
 
 TASKS: tuple[str, ...] = ("carry", "pour", "handover", "open")  # the paper's four tasks
 FAMILIES: tuple[str, ...] = ("mug", "bottle", "bowl", "box", "can", "tool", "composite", "convex")
@@ -41,6 +42,7 @@ class SimWorldConfig:
     timestep_s: float = 1.0 / 500.0  # physics step; grasps held in tests at this step
     solver_position_iterations: int = 10  # sim-facts: 10 held grasps at ~50x real time; 25 costs about 2x
     solver_velocity_iterations: int = 1
+    enable_tgs: bool = True  # PhysX TGS solver; PGS costs ~20% less per step but left distal pads tilted (fewer taxel contacts)
     contact_offset_m: float = 0.004  # PhysX generates contacts this far apart; small keeps contact counts (and cost) low
     enhanced_determinism: bool = False  # PhysX's extra determinism flag; a fresh scene per reset is already bit-identical
     gravity_m_s2: float = 9.81
@@ -69,7 +71,7 @@ class SimWorldConfig:
     # --- divergence detection (a NaN or exploding simulation makes the trial invalid, not failed) ---
     max_body_speed_m_s: float = 20.0  # no body in a grasp trial moves this fast unless the solver exploded
     max_body_distance_m: float = 5.0  # bodies further than this from the table centre have exploded away
-    health_check_every_steps: int = 25  # divergence is checked this often while stepping (and after every blocking call)
+    health_check_every_steps: int = 50  # divergence is checked this often while stepping (and after every blocking call)
     # --- the gripper's home pose (wrist frame = URDF root `palm`; approach = palm +y) ---
     home_xyz_m: tuple[float, float, float] = (0.5, 0.0, 0.75)  # above the table, outside the head camera's view
     home_approach_down: bool = True  # palm +y pointing to world -z at home
@@ -124,6 +126,7 @@ class SimGripperConfig:
     """
 
     name: str = "sim-3f"  # identity in logs and errors
+    activation_mode: GripperMode = GripperMode.BASIC  # the mode an activation leaves the gripper in (as RobotiqConfig)
     activation_time_s: float = 1.0  # simulated time of an activation (the real 3F sweeps its fingers for a few seconds)
     mode_change_time_s: float = 0.6  # simulated time of a mode change (palm joints move)
     full_stroke_fast_s: float = 1.2  # 0 -> 255 at speed 255 (3F data sheet: 22..110 mm/s finger speed)
@@ -137,7 +140,7 @@ class SimGripperConfig:
     free_error_rad: float = 0.05  # tracking error below this is free motion (no contact)
     stall_error_rad: float = 0.15  # tracking error above this means the phalanx is blocked
     at_target_counts: float = 1.0  # |actual - requested| below this is "at the requested position"
-    control_period_steps: int = 2  # physics steps per control update (250 Hz at dt 1/500; the real 3F updates at 200 Hz)
+    control_period_steps: int = 4  # physics steps per control update (125 Hz at dt 1/500; the real 3F updates at 200 Hz)
     finger_friction: float = 1.5  # rubber pads (sim-facts: finger friction around 1 to 2)
     max_force: int = 255  # commands above these counts are clipped (and the clip logged), e.g. to protect fragile objects
     max_speed: int = 255
@@ -148,6 +151,8 @@ class SimGripperConfig:
                      "scissor_torque_nm", "stiffness_nm_per_rad", "damping_nm_s_per_rad", "free_error_rad", "stall_error_rad",
                      "at_target_counts", "finger_friction"):
             check_positive(name, getattr(self, name))
+        if not isinstance(self.activation_mode, GripperMode):
+            raise ConfigError("activation_mode", f"must be a GripperMode, got {self.activation_mode!r}")
         if self.full_stroke_fast_s > self.full_stroke_slow_s:
             raise ConfigError("full_stroke_fast_s", "must not exceed full_stroke_slow_s")
         _check_interval("proximal_torque_nm", self.proximal_torque_nm)
@@ -181,7 +186,7 @@ class SimArmConfig:
     settle_timeout_s: float = 0.5  # simulated time allowed after the path for the palm to come within tolerance
     workspace_min_m: tuple[float, float, float] = (-0.2, -0.8, -0.05)  # goals outside this box raise ConfigError
     workspace_max_m: tuple[float, float, float] = (1.2, 0.8, 1.2)
-    control_period_steps: int = 2
+    control_period_steps: int = 4  # path targets at 125 Hz (the velocity target carries the drive between updates)
 
     def __post_init__(self) -> None:
         for name in ("linear_stiffness_n_per_m", "linear_damping_n_s_per_m", "linear_force_limit_n", "angular_stiffness_nm_per_rad",

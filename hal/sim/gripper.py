@@ -329,6 +329,8 @@ class SimGripper(Gripper):
         # palm (scissor) joints
         if self._activation == ActivationState.MODE_CHANGING and c.mode_change_time_s > 0:
             a = min(1.0, (now - self._scissor_t0) / c.mode_change_time_s)
+        elif activating and c.activation_time_s > 0:
+            a = min(1.0, (now - self._scissor_t0) / c.activation_time_s)
         else:
             a = 1.0
         if self._mode == GripperMode.SCISSOR and not busy and self._activated and self._go:
@@ -362,6 +364,7 @@ class SimGripper(Gripper):
         self._busy_until_s = self.world.time_s + self.config.activation_time_s
         for f in self._fingers.values():
             f.requested = 0
+        self._set_mode_now(self.config.activation_mode)
         self._wait(lambda: self._activation == ActivationState.READY and not self._busy(), timeout_s, "activation")
         return self.status()
 
@@ -386,6 +389,15 @@ class SimGripper(Gripper):
 
     def _busy(self) -> bool:
         return self.world.time_s < self._busy_until_s - 1e-12
+
+    def _set_mode_now(self, mode: GripperMode) -> None:
+        """Take ``mode`` as part of an activation (the palm joints move during the activation time)."""
+        hand = self.world.hand
+        assert hand is not None
+        self._scissor_from = float(hand.qpos()[hand.qindex["finger_b_joint_scissor"]])
+        self._scissor_to = _scissor_b_rad(mode, self._scissor.count)
+        self._scissor_t0 = self.world.time_s
+        self._mode = mode
 
     def _start_mode_change(self, mode: GripperMode) -> None:
         hand = self.world.hand

@@ -119,7 +119,9 @@ class TrialResult:
     contacts: list[dict[str, Any]] = field(default_factory=list)
     taxels: list[str] = field(default_factory=list)
     gripper: dict[str, Any] = field(default_factory=dict)
-    timings_s: dict[str, float] = field(default_factory=dict)
+    timings_s: dict[str, float] = field(default_factory=dict)  # wall seconds per phase
+    sim_timings_s: dict[str, float] = field(default_factory=dict)  # simulated seconds per phase (= real-time duration)
+    cpu_timings_s: dict[str, float] = field(default_factory=dict)  # CPU seconds of this process per phase
     sim_time_s: float = 0.0
     physics_steps: int = 0
     wall_s: float = 0.0
@@ -132,6 +134,8 @@ class TrialResult:
             "seed": self.seed, "task": self.task, "valid": self.valid, "success": self.success, "task_success": self.task_success,
             "taxels_in_contact": self.taxels_in_contact, "taxels": self.taxels, "object": self.object, "contacts": self.contacts,
             "gripper": self.gripper, "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
+            "sim_timings_s": {k: round(v, 4) for k, v in self.sim_timings_s.items()},
+            "cpu_timings_s": {k: round(v, 4) for k, v in self.cpu_timings_s.items()},
             "sim_time_s": round(motion, 4), "physics_steps": self.physics_steps, "wall_s": round(self.wall_s, 4),
             "speedup_vs_realtime": round(motion / self.wall_s, 2) if self.wall_s > 0 else None, "error": self.error,
             "scene": self.scene,
@@ -144,16 +148,23 @@ def run_scripted_trial(rig: SimRig, seed: int, *, task: str | None = None, objec
     """One scripted pinch trial on ``seed``'s scene (the largest object unless ``object_index``); see the module doc."""
     world, gripper, arm, tactile, oracle = rig.world, rig.gripper, rig.arm, rig.tactile, rig.oracle
     timings: dict[str, float] = {}
+    sim_timings: dict[str, float] = {}
+    cpu_timings: dict[str, float] = {}
     t_all = time.perf_counter()
     t = t_all
+    t_sim = 0.0
+    t_cpu = time.process_time()
 
     def lap(name: str) -> None:
-        nonlocal t
-        now = time.perf_counter()
+        nonlocal t, t_sim, t_cpu
+        now, cpu = time.perf_counter(), time.process_time()
         timings[name] = now - t
-        t = now
+        cpu_timings[name] = cpu - t_cpu
+        sim_timings[name] = world.time_s - t_sim
+        t, t_sim, t_cpu = now, world.time_s, cpu
 
     info = world.reset(seed, objects=objects)
+    t_sim = world.time_s
     lap("reset")
     steps0 = world.steps
     k = largest_object(world) if object_index is None else int(object_index)
@@ -205,6 +216,8 @@ def run_scripted_trial(rig: SimRig, seed: int, *, task: str | None = None, objec
         result.task_success = None
         result.error = str(exc)
     result.timings_s = timings
+    result.sim_timings_s = sim_timings
+    result.cpu_timings_s = cpu_timings
     result.sim_time_s = world.time_s
     result.physics_steps = world.steps - steps0
     result.wall_s = time.perf_counter() - t_all

@@ -159,6 +159,8 @@ class SimWorld:
         self._entity_object: dict[int, int] = {}
         self._table_id = -1
         self._closed = False
+        self._hand_builder: Any = None
+        self._hand_frames: dict[str, tuple[str, Pose]] = {}
 
     # --- lifecycle -------------------------------------------------------------------------------------------------------
 
@@ -175,7 +177,7 @@ class SimWorld:
         px.set_body_config(solver_position_iterations=c.solver_position_iterations,
                            solver_velocity_iterations=c.solver_velocity_iterations)
         px.set_shape_config(contact_offset=c.contact_offset_m, rest_offset=0.0)
-        px.set_scene_config(gravity=np.array([0.0, 0.0, -c.gravity_m_s2], dtype=np.float32),
+        px.set_scene_config(gravity=np.array([0.0, 0.0, -c.gravity_m_s2], dtype=np.float32), enable_tgs=c.enable_tgs,
                             enable_enhanced_determinism=c.enhanced_determinism)
 
     def add_hook(self, fn: Callable[[], None], *, every_steps: int = 1) -> None:
@@ -206,6 +208,7 @@ class SimWorld:
 
     def _new_scene(self) -> Any:
         sapien = self.sapien
+        self._configure_physx()  # PhysX's defaults are process-wide: apply this world's before every new scene
         if self.config.render:
             scene = sapien.Scene()
             scene.set_ambient_light([0.35, 0.35, 0.35])
@@ -293,18 +296,22 @@ class SimWorld:
 
     def _build_hand(self, scene: Any) -> HandRig:
         sapien = self.sapien
-        loader = scene.create_urdf_loader()
-        loader.fix_root_link = False
-        loader.set_material(1.5, 1.5, 0.0)
         path = description_path(GRIPPER_URDF)
-        try:
-            builder = loader.load_file_as_articulation_builder(str(path))
-        except (RuntimeError, ValueError, OSError) as exc:
-            raise DeviceInitError(f"SAPIEN could not load the gripper URDF {path}: {exc}") from exc
-        frames = self._strip_frame_links(builder, path.name)
-        if not self.config.render:
-            for link_builder in builder.link_builders:
-                link_builder.visual_records = []  # a physics-only scene must hold no visual shapes
+        if self._hand_builder is None:  # parse once per world; the builder builds into each new scene
+            loader = scene.create_urdf_loader()
+            loader.fix_root_link = False
+            loader.set_material(1.5, 1.5, 0.0)
+            try:
+                builder = loader.load_file_as_articulation_builder(str(path))
+            except (RuntimeError, ValueError, OSError) as exc:
+                raise DeviceInitError(f"SAPIEN could not load the gripper URDF {path}: {exc}") from exc
+            frames = self._strip_frame_links(builder, path.name)
+            if not self.config.render:
+                for link_builder in builder.link_builders:
+                    link_builder.visual_records = []  # a physics-only scene must hold no visual shapes
+            self._hand_builder, self._hand_frames = builder, frames
+        builder, frames = self._hand_builder, self._hand_frames
+        builder.set_scene(scene)
         try:
             art = builder.build(fix_root_link=False)
         except (RuntimeError, ValueError) as exc:

@@ -53,7 +53,7 @@ def robotiq() -> Iterator[RobotiqGripper]:
 
 
 def _statuses(g: Any) -> list[GripperStatus]:
-    out = [g.activate(timeout_s=10.0), g.set_mode(GripperMode.PINCH, timeout_s=10.0)]
+    out = [g.activate(force=True, timeout_s=10.0), g.set_mode(GripperMode.PINCH, timeout_s=10.0)]
     out.append(g.grasp(speed=255, force=100, timeout_s=10.0))
     out.append(g.open(timeout_s=10.0))
     return out
