@@ -80,8 +80,14 @@ class TrainConfig:
     # train the task-success head; None = automatic: when the data has task labels and a task channel (without the channel
     # the network cannot know which task it is asked about, so a task head would only learn the task-label base rate)
     task_head: bool | None = None
+    # batch-norm layers keep their running statistics (eval mode) while everything else trains. For fine-tuning
+    # (policy.finetune): the statistics of a few hundred logged grasps are noisy next to those of the large sim set the base
+    # model learnt, and a network rebuilt from an ONNX file has its batch norm folded into the convolutions
+    freeze_batchnorm: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.freeze_batchnorm, bool):
+            raise ConfigError("freeze_batchnorm", f"must be true or false, got {self.freeze_batchnorm!r}")
         for name in ("max_epochs", "batch_size", "patience_epochs", "evals_per_epoch", "threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
@@ -164,16 +170,26 @@ class TrainResult:
 
 
 def _loss(
-    model: GraspCNN, x: torch.Tensor, y: torch.Tensor, ty: torch.Tensor | None, task_weight: float
+    model: GraspCNN, x: torch.Tensor, y: torch.Tensor, ty: torch.Tensor | None, task_weight: float,
+    w: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     g, t = model(x)
-    grasp_loss = nn.functional.binary_cross_entropy_with_logits(g, y)
+    grasp_loss = nn.functional.binary_cross_entropy_with_logits(g, y, weight=w)
     loss = grasp_loss
     if t is not None and ty is not None:
         mask = torch.isfinite(ty)
         if bool(mask.any()):
-            loss = loss + task_weight * nn.functional.binary_cross_entropy_with_logits(t[mask], ty[mask])
+            loss = loss + task_weight * nn.functional.binary_cross_entropy_with_logits(
+                t[mask], ty[mask], weight=None if w is None else w[mask])
     return loss, grasp_loss
+
+
+def _train_mode(model: GraspCNN, cfg: TrainConfig) -> None:
+    model.train()
+    if cfg.freeze_batchnorm:
+        for m in model.modules():
+            if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                m.eval()
 
 
 def _val_point(model: GraspCNN, val: TrainingData, cfg: TrainConfig, *, step: int, epoch: float,
@@ -207,35 +223,68 @@ def train_model(
     out_dir: str | Path | None = None,
     test_groups: Sequence[Any] | None = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    init_model: GraspCNN | None = None,
+    split: Split | None = None,
+    sample_weight: NDArray[np.floating[Any]] | None = None,
 ) -> TrainResult:
-    """Train a :class:`GraspCNN` on ``data`` (see the module docstring). ``progress`` is called with every validation point."""
+    """Train a :class:`GraspCNN` on ``data`` (see the module docstring). ``progress`` is called with every validation point.
+
+    Fine-tuning (:mod:`policy.finetune`) uses three further arguments: ``init_model`` starts from a copy of that network
+    (its architecture, weights and normalisation; the caller's model is left as it is, and its parameters with
+    ``requires_grad`` False stay frozen); ``split`` uses these train / validation / test indices instead of a split by group;
+    ``sample_weight`` (one value >= 0 per sample of ``data``) weights each training sample's loss.
+    """
     cfg = config or TrainConfig()
     t_start = time.monotonic()
-    split = split_by_group(data.groups, val_fraction=cfg.val_fraction, test_fraction=cfg.test_fraction, seed=cfg.seed,
-                           test_groups=test_groups)
+    if split is not None and test_groups is not None:
+        raise ConfigError("test_groups", "give test_groups or an explicit split, not both")
+    if split is None:
+        split = split_by_group(data.groups, val_fraction=cfg.val_fraction, test_fraction=cfg.test_fraction, seed=cfg.seed,
+                               test_groups=test_groups)
+    elif not split.train.size or not split.val.size:
+        raise ConfigError("split", f"needs training and validation samples, got {split.train.size} and {split.val.size}")
     train, val = data.subset(split.train), data.subset(split.val)
     test = data.subset(split.test) if split.test.size else None
-    has_task_channel = "task" in data.channel_names or bool((data.encoder_config or {}).get("task_channel", False))
-    task_head = (data.has_task_labels and has_task_channel) if cfg.task_head is None else bool(cfg.task_head)
-    if task_head and not data.has_task_labels:
-        raise ConfigError("task_head", "a task head needs task-success labels (task_y), and the data has none")
     n, c, h, w = data.X.shape
-    overrides: dict[str, Any] = {k: (tuple(v) if k == "widths" else v) for k, v in cfg.model.items()}
-    model_cfg = ModelConfig(
-        in_channels=c, height_px=h, width_px=w, task_head=task_head, channel_names=tuple(data.channel_names), **overrides
-    )
+    weights: NDArray[np.float32] | None = None
+    if sample_weight is not None:
+        weights = np.asarray(sample_weight, dtype=np.float32).reshape(-1)
+        if weights.shape != (n,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
+            raise ConfigError("sample_weight", f"needs {n} finite values >= 0, got shape {weights.shape}")
+    if init_model is not None:
+        model_cfg = init_model.config
+        if model_cfg.input_shape != (c, h, w):
+            raise ConfigError("init_model", f"the network takes {model_cfg.input_shape}, the data is {(c, h, w)}",
+                              hint="encode the data with the encoder config stored with the model")
+        task_head = model_cfg.task_head
+    else:
+        has_task_channel = "task" in data.channel_names or bool((data.encoder_config or {}).get("task_channel", False))
+        task_head = (data.has_task_labels and has_task_channel) if cfg.task_head is None else bool(cfg.task_head)
+        if task_head and not data.has_task_labels:
+            raise ConfigError("task_head", "a task head needs task-success labels (task_y), and the data has none")
+        overrides: dict[str, Any] = {k: (tuple(v) if k == "widths" else v) for k, v in cfg.model.items()}
+        model_cfg = ModelConfig(
+            in_channels=c, height_px=h, width_px=w, task_head=task_head, channel_names=tuple(data.channel_names), **overrides
+        )
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     try:
         torch.manual_seed(cfg.seed)
-        model = GraspCNN(model_cfg)
-        mean, std = channel_statistics(train.X)
-        model.set_normalisation(mean, std)
-        opt = torch.optim.AdamW(model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+        if init_model is None:
+            model = GraspCNN(model_cfg)
+            mean, std = channel_statistics(train.X)
+            model.set_normalisation(mean, std)
+        else:
+            model = copy.deepcopy(init_model)
+        trainable = [p for p in model.parameters() if p.requires_grad]
+        if not trainable:
+            raise ConfigError("init_model", "every parameter is frozen: nothing to train")
+        opt = torch.optim.AdamW(trainable, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
         gen = torch.Generator().manual_seed(cfg.seed)
         X_t = torch.from_numpy(np.ascontiguousarray(train.X))
         y_t = torch.from_numpy(train.y.astype(np.float32))
         ty_t = torch.from_numpy(train.task_y.astype(np.float32)) if (task_head and train.task_y is not None) else None
+        w_t = torch.from_numpy(weights[split.train]) if weights is not None else None
         steps_per_epoch = max(1, math.ceil(len(train) / cfg.batch_size))
         eval_every = max(1, math.ceil(steps_per_epoch / cfg.evals_per_epoch))
         history: list[dict[str, Any]] = []
@@ -249,7 +298,7 @@ def train_model(
         run_dir = Path(out_dir) if out_dir is not None else None
         base_meta = _base_metadata(model_cfg, cfg, data, split)
         for epoch in range(1, cfg.max_epochs + 1):
-            model.train()
+            _train_mode(model, cfg)
             order = torch.randperm(len(train), generator=gen)
             running, seen = 0.0, 0
             for b in range(steps_per_epoch):
@@ -257,7 +306,7 @@ def train_model(
                 if idx.numel() < 2:  # batch norm needs two samples; the leftover single sample waits for the next epoch
                     continue
                 loss, grasp_loss = _loss(model, X_t[idx], y_t[idx], ty_t[idx] if ty_t is not None else None,
-                                         cfg.task_loss_weight)
+                                         cfg.task_loss_weight, w_t[idx] if w_t is not None else None)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
@@ -271,7 +320,7 @@ def train_model(
                     history.append(point)
                     if progress:
                         progress(point)
-                    model.train()
+                    _train_mode(model, cfg)
             point = _val_point(model, val, cfg, step=step, epoch=float(epoch), train_loss=running / max(seen, 1))
             improved = point["val_loss"] < best_loss - cfg.min_delta
             point["best"] = bool(improved)
