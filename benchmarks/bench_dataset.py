@@ -22,10 +22,11 @@ noise hits them alike):
 - ``model``: training steps of :class:`policy.model.GraspCNN` at its default size (2 channels, 120x160, batch 64, AdamW,
   forward + backward + step, ``--threads`` CPU threads), in samples per second.
 
-The encoder (perception) that turns a record into channels is not timed here. Ends with one JSON line: ``records_per_s`` and
-the other rates, ``speedup_vs_naive_npz``, ``speedup_vs_naive_sqlite``, ``model_samples_per_s``, ``feed_over_model`` (cold
-default feed / model rate), ``feed_over_model_warm``, ``feed_over_model_raw``, ``write_records_per_s``, ``bytes_per_attempt``
-(level 3), ``raw_bytes_per_attempt``, ``naive_bytes_per_attempt``.
+The encoder (perception) that turns a record into channels is not timed here. Ends with one JSON line: ``records_per_s``
+and the other rates (medians; ``*_best``: the best pass, closer to an idle machine when it is shared), ``speedup_vs_naive_npz``,
+``speedup_vs_naive_sqlite``, ``model_samples_per_s``, ``feed_over_model`` (cold default feed / model rate),
+``feed_over_model_warm``, ``feed_over_model_raw``, ``*_best`` ratios, ``load_avg_1m``, ``write_records_per_s``,
+``bytes_per_attempt`` (level 3), ``raw_bytes_per_attempt``, ``naive_bytes_per_attempt``.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import random
 import statistics
 import sys
@@ -194,7 +196,10 @@ def main() -> int:
             assert k == "model" or got == n, (k, got, n)
         warm.close()
         med = {k: statistics.median(v) for k, v in rates.items()}
+        best = {k: max(v) for k, v in rates.items()}
     model = med.pop("model")
+    model_best = best.pop("model")
+    load = os.getloadavg()[0]
 
     print(f"dataset: {args.scenes} scenes x {args.attempts} attempts = {n} attempts, {args.width}x{args.height} depth + 4 heat maps")
     print(f"size: {ours_bytes / n / 1e3:.1f} kB/attempt at level 3, {raw_bytes / n / 1e3:.1f} raw (images stored once per scene); "
@@ -203,7 +208,10 @@ def main() -> int:
     print(f"{'reader':16s} {'attempts/s (median of ' + str(args.repeats) + ')':>28s}  {'vs naive_npz':>12s}  {'vs model':>9s}")
     for k, v in med.items():
         print(f"{k:16s} {v:28.0f}  {v / med['naive_npz']:11.1f}x  {v / model:8.1f}x")
-    print(f"model training step (GraspCNN 2x120x160, batch 64, {args.threads} threads): {model:.0f} samples/s")
+    print(f"model training step (GraspCNN 2x120x160, batch 64, {args.threads} threads): {model:.0f} samples/s "
+          f"(best {model_best:.0f})")
+    print(f"best of {args.repeats}: training feed {best['batches']:.0f}/s, warm {best['batches_warm']:.0f}/s, "
+          f"model {model_best:.0f}/s -> feed/model {best['batches'] / model_best:.1f}x (machine load {load:.1f})")
     result = {
         "records_per_s": round(med["batches"], 1),
         "records_per_s_global_shuffle": round(med["batches_global"], 1),
@@ -219,6 +227,11 @@ def main() -> int:
         "feed_over_model": round(med["batches"] / model, 2),
         "feed_over_model_warm": round(med["batches_warm"] / model, 2),
         "feed_over_model_raw": round(med["batches_raw"] / model, 2),
+        "records_per_s_best": round(best["batches"], 1),
+        "model_samples_per_s_best": round(model_best, 1),
+        "feed_over_model_best": round(best["batches"] / model_best, 2),
+        "feed_over_model_warm_best": round(best["batches_warm"] / model_best, 2),
+        "load_avg_1m": round(load, 2),
         "write_records_per_s": round(write_rate, 1),
         "bytes_per_attempt": round(ours_bytes / n),
         "raw_bytes_per_attempt": round(raw_bytes / n),
