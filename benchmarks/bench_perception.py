@@ -10,7 +10,8 @@ resampling, inpainting, normalisation) is shared by both, so the speed-up is tha
 Planner: 200 candidates on the same box and on a cylinder, medians over seeds.
 
 Ends with one JSON line: encode_ms_median (the slowest representation, normal), speedup_vs_reference (the smallest over
-the tactile representations), outputs_match (all of them), plan_200_ms_median (the box), and per-representation details.
+the tactile representations), outputs_match (all of them), plan_200_ms_median (the box), per-representation details, the
+10th percentiles and the load average (the machine is shared: the medians include waiting for a CPU when it is busy).
 
     .venv/bin/python benchmarks/bench_perception.py [--quick]
 """
@@ -19,10 +20,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -41,17 +42,6 @@ from perception.synthetic import Scene, box_on_table, cylinder_on_table, render_
 from perception.tactile_map import kernel_for_depth, render_tactile_map_reference  # noqa: E402
 
 REPRESENTATIONS = ("constant", "z", "thickness", "normal")
-
-
-def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(ts)
 
 
 def reference_encode(cfg: EncoderConfig, frame: DepthFrame, P: np.ndarray, N: np.ndarray, contact: np.ndarray) -> np.ndarray:
@@ -87,7 +77,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run)")
     args = ap.parse_args()
-    fast_reps, ref_reps, plan_seeds = (20, 1, 2) if args.quick else (300, 5, 9)
+    load_start = os.getloadavg()[0]
+    fast_reps, ref_reps, plan_seeds = (20, 1, 2) if args.quick else (300, 5, 15)
 
     box = Scene(objects=(box_on_table(0.0, 0.0, (0.06, 0.08, 0.10), yaw_rad=0.3),))
     cyl = Scene(objects=(cylinder_on_table(0.0, 0.0, 0.035, 0.12),))
@@ -101,45 +92,72 @@ def main() -> int:
           f"({int(touching.sum())} touch the box in this grasp)")
     print(f"{'representation':>15} {'encoder ms':>11} {'reference ms':>13} {'speed-up':>9} {'max |diff|':>11} {'match':>6}")
 
+    # round-robin over the representations (and the planner scenes), so that a burst of load from other processes on this
+    # shared machine lands on all of them alike; medians per representation
+    reps = ("none", *REPRESENTATIONS)
+    encoders = {r: VisuotactileEncoder(EncoderConfig(representation=r)) for r in reps}
+    fast_t: dict[str, list[float]] = {r: [] for r in reps}
+    ref_t: dict[str, list[float]] = {r: [] for r in REPRESENTATIONS}
+    for r in reps:  # warm-up
+        encoders[r].encode(frame, P, N, contact)
+    for _ in range(fast_reps):
+        for r in reps:
+            t0 = time.perf_counter()
+            encoders[r].encode(frame, P, N, contact)
+            fast_t[r].append(time.perf_counter() - t0)
+    outputs = {r: encoders[r].encode(frame, P, N, contact) for r in reps}
+    refs = {r: reference_encode(encoders[r].config, frame, P, N, contact) for r in REPRESENTATIONS}  # also the warm-up
+    for _ in range(ref_reps):
+        for r in REPRESENTATIONS:
+            t0 = time.perf_counter()
+            reference_encode(encoders[r].config, frame, P, N, contact)
+            ref_t[r].append(time.perf_counter() - t0)
+
     rows: dict[str, dict[str, float | bool]] = {}
-    for rep in ("none", *REPRESENTATIONS):
-        cfg = EncoderConfig(representation=rep)
-        enc = VisuotactileEncoder(cfg)
-        fast = median_ms(lambda enc=enc: enc.encode(frame, P, N, contact), fast_reps)
-        x = enc.encode(frame, P, N, contact)
-        if rep == "none":
-            rows[rep] = {"encode_ms": round(fast, 3)}
-            print(f"{rep:>15} {fast:11.3f} {'-':>13} {'-':>9} {'-':>11} {'-':>6}")
+    for r in reps:
+        fast = 1e3 * statistics.median(fast_t[r])
+        p10 = 1e3 * float(np.percentile(fast_t[r], 10))
+        if r == "none":
+            rows[r] = {"encode_ms": round(fast, 3), "encode_ms_p10": round(p10, 3)}
+            print(f"{r:>15} {fast:11.3f} {'-':>13} {'-':>9} {'-':>11} {'-':>6}   (p10 {p10:.3f} ms)")
             continue
-        ref = median_ms(lambda cfg=cfg: reference_encode(cfg, frame, P, N, contact), ref_reps, warmup=1)
-        xr = reference_encode(cfg, frame, P, N, contact)
+        ref = 1e3 * statistics.median(ref_t[r])
+        x, xr = outputs[r], refs[r]
         diff = float(np.abs(x - xr).max())
         match = bool(x.shape == xr.shape and np.allclose(x, xr, atol=1e-5, rtol=1e-5))
-        rows[rep] = {"encode_ms": round(fast, 3), "reference_ms": round(ref, 1), "speedup": round(ref / fast, 1),
-                     "max_abs_diff": diff, "match": match}
-        print(f"{rep:>15} {fast:11.3f} {ref:13.1f} {ref / fast:8.1f}x {diff:11.2e} {str(match):>6}")
+        rows[r] = {"encode_ms": round(fast, 3), "encode_ms_p10": round(p10, 3), "reference_ms": round(ref, 1),
+                   "speedup": round(ref / fast, 1),
+                   "max_abs_diff": diff, "match": match}
+        print(f"{r:>15} {fast:11.3f} {ref:13.1f} {ref / fast:8.1f}x {diff:11.2e} {str(match):>6}   (p10 {p10:.3f} ms)")
 
-    plan_ms = {}
-    for name, scene in (("box", box), ("cylinder", cyl)):
-        f = render_frame(scene, hole_fraction=0.02, seed=2)
-        n_found = len(planner.plan(f, n_candidates=200, seed=0))
-        ts = []
-        for s in range(plan_seeds):
+    frames = {name: render_frame(scene, hole_fraction=0.02, seed=2) for name, scene in (("box", box), ("cylinder", cyl))}
+    n_found = {name: len(planner.plan(f, n_candidates=200, seed=0)) for name, f in frames.items()}  # also the warm-up
+    plan_t: dict[str, list[float]] = {name: [] for name in frames}
+    for s in range(plan_seeds):
+        for name, f in frames.items():
             t0 = time.perf_counter()
             planner.plan(f, n_candidates=200, seed=s)
-            ts.append(time.perf_counter() - t0)
-        plan_ms[name] = 1e3 * statistics.median(ts)
-        print(f"planner, 200 candidates on the {name}: {plan_ms[name]:.1f} ms median over {plan_seeds} seeds ({n_found} returned)")
+            plan_t[name].append(time.perf_counter() - t0)
+    plan_ms = {name: 1e3 * statistics.median(v) for name, v in plan_t.items()}
+    for name in frames:
+        print(f"planner, 200 candidates on the {name}: {plan_ms[name]:.1f} ms median over {plan_seeds} seeds "
+              f"({n_found[name]} returned)")
 
     tactile = [rows[r] for r in REPRESENTATIONS]
+    load = os.getloadavg()[0]
+    print(f"1-minute load average: {load_start:.1f} at the start, {load:.1f} at the end, on {os.cpu_count()} CPUs "
+          "(medians on a loaded shared machine include waiting for a CPU; p10 is closer to the cost itself)")
     result = {
         "encode_ms_median": rows["normal"]["encode_ms"],
+        "encode_ms_p10": rows["normal"]["encode_ms_p10"],
         "encode_ms_by_representation": {r: rows[r]["encode_ms"] for r in rows},
         "speedup_vs_reference": min(float(r["speedup"]) for r in tactile),
         "speedup_by_representation": {r: rows[r]["speedup"] for r in REPRESENTATIONS},
         "outputs_match": all(bool(r["match"]) for r in tactile),
         "plan_200_ms_median": round(plan_ms["box"], 1),
         "plan_200_ms_median_cylinder": round(plan_ms["cylinder"], 1),
+        "plan_200_ms_p10": round(1e3 * float(np.percentile(plan_t["box"], 10)), 1),
+        "load_average_1min": [round(load_start, 2), round(load, 2)],
     }
     print(json.dumps(result))
     return 0
