@@ -87,7 +87,7 @@ class StatusView(BaseModel):
     health_reasons: list[str]
     job: dict[str, Any] | None
     holding: bool | None
-    mode: Literal["sim", "robot"]
+    mode: Literal["sim", "robot", "mixed"]
     model: str
     strategy: str
     jobs: int

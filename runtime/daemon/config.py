@@ -197,6 +197,9 @@ class HealthConfig:
             raise ConfigError("max_dropped_fraction", f"must be in [0, 1], got {self.max_dropped_fraction!r}")
         if isinstance(self.drop_window_frames, bool) or not isinstance(self.drop_window_frames, int) or self.drop_window_frames < 1:
             raise ConfigError("drop_window_frames", f"must be an integer >= 1, got {self.drop_window_frames!r}")
+        slowest = max(self.probe_period_s, self.camera_probe_period_s)
+        if self.stale_after_s <= slowest:
+            raise ConfigError("stale_after_s", f"must exceed the probe periods ({slowest} s), or idle devices read as stale")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -247,8 +250,13 @@ class DaemonConfig:
     health: HealthConfig = field(default_factory=HealthConfig)
     log: LogConfig = field(default_factory=LogConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    # at start, unless the gripper holds an object: activate the gripper, open it and tare the taxels with the pads free
+    # (the simulated array tares itself on every new scene)
+    tare_on_start: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.tare_on_start, bool):
+            raise ConfigError("tare_on_start", f"must be true or false, got {self.tare_on_start!r}")
         if not isinstance(self.devices, Mapping):
             raise ConfigError("devices", "must map gripper, tactile, camera and arm to backend configs")
         for cat in self.devices:

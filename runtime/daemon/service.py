@@ -283,6 +283,16 @@ class DaemonService:
         return finished
 
     @property
+    def real_gripper(self) -> bool:
+        """The gripper is a real (or emulated) one: what it holds survives a new sim scene."""
+        return self.config.device_type("gripper") != "sim"
+
+    @property
+    def mode(self) -> str:
+        """"sim" (every device simulated), "robot" (none) or "mixed" (e.g. emulated hardware with a simulated camera)."""
+        return "sim" if self.config.all_sim else ("mixed" if self.config.uses_sim else "robot")
+
+    @property
     def stopping(self) -> bool:
         return self._phase in ("stopping", "stopped")
 
@@ -314,7 +324,7 @@ class DaemonService:
             n_jobs = len(self._jobs)
         return {
             "state": state, "reason": reason, "health": level.label, "health_reasons": reasons, "job": current,
-            "holding": holding, "mode": "sim" if self.config.uses_sim else "robot", "model": self.model.version,
+            "holding": holding, "mode": self.mode, "model": self.model.version,
             "strategy": self.config.selection.strategy, "jobs": n_jobs, "session": self.session,
             "uptime_s": round(time.time() - self.started_wall_s, 3), "start_error": self._start_error,
         }
@@ -334,7 +344,7 @@ class DaemonService:
                 level, reasons = self.health.overall()
                 if level == Level.FAULT:
                     raise NotReady("device fault: " + "; ".join(reasons))
-                if self._holding is not False and not self.config.uses_sim:
+                if self._holding is not False and self.real_gripper:
                     what = "holds the object of the last grasp" if self._holding else "may hold an object (after an error)"
                     raise Busy(f"the gripper {what}: POST /release first")
             job = Job(id=uuid.uuid4().hex[:12], kind=kind, **fields)
@@ -467,6 +477,25 @@ class DaemonService:
             except HalError as exc:
                 self.health.report_error("camera", exc)
             self._initial_holding()
+            if self.config.tare_on_start and self._holding is False and self.config.device_type("tactile") != "sim":
+                self._tare()
+
+    def _tare(self) -> None:
+        """Open the fingers (activating the gripper if needed) and tare the taxels with nothing touching them."""
+        assert self._executor is not None
+        try:
+            self._executor.prepare()
+            self.health.report_ok("gripper")
+        except HalError as exc:
+            self.health.report_error(self.hal.device_name_of(exc.device) or "gripper", exc)
+            return
+        t = self.hal.devices["tactile"]
+        assert isinstance(t, TactileArray)
+        try:
+            t.tare(timeout_s=10.0)
+            self.health.report_ok("tactile", tared=True)
+        except HalError as exc:
+            self.health.report_error("tactile", exc)
 
     def _make_executor(self) -> None:
         if self._executor is None and self.hal.all_connected:
@@ -477,7 +506,7 @@ class DaemonService:
 
     def _initial_holding(self) -> None:
         """A restarted daemon on the robot must not drop what the gripper holds: an object detected = holding."""
-        if self.config.uses_sim:
+        if not self.real_gripper:
             self._holding = False
             return
         g = self.hal.devices["gripper"]
@@ -634,8 +663,9 @@ class DaemonService:
             job.seed = seed
             job.scene = self.hal.new_scene(seed)
             self.health.reset_tactile_sequence()
-            with self._lock:
-                self._holding = False
+            if not self.real_gripper:
+                with self._lock:
+                    self._holding = False
         with self._lock:
             model = self.model
         selector = self._selector()
@@ -705,9 +735,10 @@ class DaemonService:
     def _device_error(self, job: Job, exc: BaseException) -> None:
         """A device, the model or the log failed mid-job: report it, make the robot safe, end the job with "error"."""
         job.outcome = "error"
-        device = self.hal.device_name_of(getattr(exc, "device", None))
-        if isinstance(exc, DatasetError | OSError):
-            device = LOG_DEVICE
+        if isinstance(exc, HalError):  # before OSError: DeviceTimeoutError is a TimeoutError, hence an OSError
+            device = self.hal.device_name_of(exc.device)
+        else:
+            device = LOG_DEVICE  # DatasetError or OSError from the attempt log
         job.reason = f"{device or 'error'}: {exc}"
         log.error("job %s: %s", job.id, job.reason)
         if device is not None and device != LOG_DEVICE:
@@ -730,7 +761,7 @@ class DaemonService:
             except HalError as exc:
                 log.error("could not stop the arm: %s", exc)
         with self._lock:
-            if not self.config.uses_sim:
+            if self.real_gripper:
                 self._holding = None  # unknown until the gripper says (probes) or a person releases
 
     def _release(self, job: Job) -> None:

@@ -1,0 +1,193 @@
+"""The grasp-selection loop: ranking with task maps (pure), and the loop itself on the real SAPIEN HAL with an exported model.
+
+One simulated rig for the module (the shader compile is paid once per process). The models are small untrained exports;
+the threshold decides whether the loop commits (0: always) or rejects (1: never, a sigmoid never reaches 1).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from hal.errors import ConfigError
+from hal.geometry import look_at, make_pose
+from hal.types import CameraIntrinsics, DepthFrame
+from perception.planner import AntipodalPlanner, GraspCandidate
+from policy.selection import (
+    GraspSelector,
+    ModelScorer,
+    SelectionConfig,
+    SimGroundTruth,
+    rank_candidates,
+    task_scores,
+)
+from tests.runtime.daemon.helpers import export_untrained_model
+
+SEEDS = (103, 105, 109)  # held-out scenes where the planner finds candidates
+
+
+# ---------------------------------------------------------------------------------------------------------------- pure parts
+
+
+def _frame() -> DepthFrame:
+    K = CameraIntrinsics(width=64, height=48, K=np.array([[60.0, 0, 32], [0, 60.0, 24], [0, 0, 1]]))
+    T = look_at((0.0, -0.3, 1.0), (0.0, 0.0, 0.0))  # image u grows with world x
+    return DepthFrame(depth_m=np.full((48, 64), 1.0, np.float32), valid=np.ones((48, 64), bool), timestamp_s=0.0, seq=1,
+                      intrinsics=K, T_world_camera=T)
+
+
+def _candidate(x: float, score: float) -> GraspCandidate:
+    R = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+    return GraspCandidate(T_world_wrist=make_pose(R, (x, 0.0, 0.2)), score=score, width_m=0.04,
+                          contact_a_world=np.array([x + 0.02, 0.0, 0.0]), contact_bc_world=np.array([x - 0.02, 0.0, 0.0]),
+                          approach_world=np.array([0.0, 0.0, -1.0]), closing_axis_world=np.array([1.0, 0.0, 0.0]))
+
+
+def test_task_map_reranks_candidates_toward_task_compatible_parts() -> None:
+    frame = _frame()
+    cands = [_candidate(-0.2, 0.9), _candidate(0.2, 0.6)]  # the planner prefers the left one
+    task_map = np.zeros((48, 64), np.float32)
+    task_map[:, 32:] = 1.0  # only the right half of the image is compatible with the task
+    ts = task_scores(cands, frame, task_map, window_px=2)
+    assert ts[1] > 0.9 and ts[0] < 0.1
+    ranked = rank_candidates(cands, frame, task_map, SelectionConfig(task_weight=0.5))
+    assert [r.planner_rank for r in ranked] == [1, 0]
+    assert ranked[0].task_score == pytest.approx(ts[1])
+    without = rank_candidates(cands, frame, None, SelectionConfig())
+    assert [r.planner_rank for r in without] == [0, 1] and without[0].task_score is None
+    only_vision = rank_candidates(cands, frame, task_map, SelectionConfig(task_weight=0.0))
+    assert [r.planner_rank for r in only_vision] == [0, 1]
+
+
+def test_contacts_outside_the_image_score_zero() -> None:
+    frame = _frame()
+    far = _candidate(5.0, 0.5)  # projects far outside the 64 px image
+    assert task_scores([far], frame, np.ones((48, 64), np.float32))[0] == 0.0
+
+
+@pytest.mark.parametrize("field,value", [("strategy", "greedy"), ("max_attempts", 0), ("threshold", 1.5),
+                                         ("task_weight", -0.1), ("n_candidates", True)])
+def test_selection_config_names_the_bad_field(field: str, value: Any) -> None:
+    with pytest.raises(ConfigError) as info:
+        SelectionConfig(**{field: value})
+    assert info.value.field == field
+
+
+# ---------------------------------------------------------------------------------------------------------------- sim loop
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("sel_models")
+    return {"plain": export_untrained_model(d / "plain.onnx"),
+            "task": export_untrained_model(d / "task.onnx", encoder={"task_channel": True}, task_head=True)}
+
+
+@pytest.fixture(scope="module")
+def rig() -> Iterator[Any]:
+    from hal.sim.config import SimWorldConfig
+    from hal.sim.trial import SimRig
+
+    r = SimRig(SimWorldConfig(split="test")).connect()
+    yield r
+    r.close()
+
+
+def _selector(rig: Any, model: Path | None, **cfg: Any) -> GraspSelector:
+    from policy.executor import AttemptExecutor, HalBundle
+    from policy.predictor import GraspPredictor
+
+    gt = SimGroundTruth(rig.world, rig.camera, rig.oracle)
+    scorer = None if model is None else ModelScorer(GraspPredictor(model))
+    hal = HalBundle(rig.gripper, rig.tactile, rig.camera, rig.arm)
+    return GraspSelector(AttemptExecutor(hal), AntipodalPlanner(), scorer, SelectionConfig(**cfg), task_maps=gt, ground_truth=gt)
+
+
+def test_a_rejecting_model_tries_the_next_candidates_then_gives_up_with_the_fingers_open(rig: Any, models: dict[str, Path]) -> None:
+    sel = _selector(rig, models["plain"], threshold=1.0, max_attempts=2, retry_separation_m=0.0)
+    rig.world.reset(SEEDS[0])
+    seen: list[int] = []
+    result = sel.run("pour", seed=SEEDS[0], on_attempt=lambda a: seen.append(a.index))
+    closed = [a for a in result.attempts if a.skipped is None]
+    assert result.outcome == "failure" and "threshold" in (result.reason or "")
+    assert 1 <= len(closed) <= 2 and not any(a.committed or a.lifted for a in result.attempts)
+    assert seen == [a.index for a in result.attempts]  # reported as they happened, in order
+    for a in closed:
+        assert a.success_probability is not None and 0.0 < a.success_probability < 1.0
+        assert a.decision_s > 0 and "kinematics_s" in a.timings_s and "release_s" in a.timings_s
+        assert a.oracle_success is None  # never lifted: the oracle has nothing to judge
+    assert not result.holding and result.chosen is None
+    assert max(rig.gripper.status().counts()[:3]) < 10  # released: the fingers are open again
+    json.dumps(result.to_dict())
+
+
+def test_a_committing_model_lifts_the_best_candidate_and_is_checked_against_the_oracle(rig: Any, models: dict[str, Path]) -> None:
+    sel = _selector(rig, models["plain"], threshold=0.0)
+    rig.world.reset(SEEDS[1])
+    result = sel.run("carry", seed=SEEDS[1])
+    assert result.committed and len(result.attempts) >= 1
+    chosen = result.chosen
+    assert chosen is not None and chosen.lifted and chosen.committed and chosen.candidate.rank == min(
+        a.candidate.rank for a in result.attempts if a.skipped is None)
+    assert isinstance(chosen.oracle_success, bool) and isinstance(chosen.held, bool)
+    assert result.outcome == ("success" if chosen.held else "failure")
+    assert result.holding == chosen.held
+    assert result.task_map is not None and result.task_map.shape == result.frame.depth_m.shape  # type: ignore[union-attr]
+    for k in ("prepare_s", "observe_s", "task_map_s", "plan_s", "total_s"):
+        assert result.timings_s[k] >= 0
+    doc = json.loads(json.dumps(result.to_dict()))
+    assert doc["outcome"] == result.outcome and doc["task"] == "carry" and doc["chosen"] == chosen.index
+
+
+def test_vision_strategy_commits_the_top_candidate_without_a_model(rig: Any) -> None:
+    sel = _selector(rig, None, strategy="vision")
+    rig.world.reset(SEEDS[2])
+    result = sel.run(None, seed=SEEDS[2])
+    closed = [a for a in result.attempts if a.skipped is None]
+    if result.n_candidates == 0:
+        pytest.skip("the planner found no candidate on this scene")
+    assert len(closed) == 1 and closed[0].committed and closed[0].lifted
+    assert closed[0].success_probability is None
+    assert result.task is None and result.task_success is None
+
+
+def test_abort_before_the_lift_releases_and_reports_aborted(rig: Any, models: dict[str, Path]) -> None:
+    sel = _selector(rig, models["plain"], threshold=0.0)
+    rig.world.reset(SEEDS[1])
+    calls = {"n": 0}
+
+    def should_abort() -> bool:
+        calls["n"] += 1
+        return calls["n"] > 2  # false at the start and before the first candidate; true at its decision (after closing)
+
+    result = sel.run("pour", seed=SEEDS[1], should_abort=should_abort)
+    assert result.outcome == "aborted"
+    assert all(not a.lifted for a in result.attempts) and not result.holding
+    assert max(rig.gripper.status().counts()[:3]) < 10
+
+
+def test_a_task_channel_model_needs_task_maps_and_the_touch_strategy_needs_a_model(rig: Any, models: dict[str, Path]) -> None:
+    from policy.executor import AttemptExecutor, HalBundle
+    from policy.predictor import GraspPredictor
+
+    ex = AttemptExecutor(HalBundle(rig.gripper, rig.tactile, rig.camera, rig.arm))
+    with pytest.raises(ConfigError, match="task heat map"):
+        GraspSelector(ex, AntipodalPlanner(), ModelScorer(GraspPredictor(models["task"])), SelectionConfig())
+    with pytest.raises(ConfigError) as info:
+        GraspSelector(ex, AntipodalPlanner(), None, SelectionConfig(strategy="touch"))
+    assert info.value.field == "selection.strategy"
+
+
+def test_a_task_model_scores_with_the_task_map(rig: Any, models: dict[str, Path]) -> None:
+    sel = _selector(rig, models["task"], threshold=1.0, max_attempts=1)
+    rig.world.reset(SEEDS[0])
+    result = sel.run("open", seed=SEEDS[0])
+    closed = [a for a in result.attempts if a.skipped is None]
+    assert closed and closed[0].task_probability is not None and 0.0 < closed[0].task_probability < 1.0
+    with pytest.raises(ConfigError, match="task"):
+        sel.run("fly", seed=0)
