@@ -15,12 +15,13 @@ noise hits them alike):
 - ``typed``: ``reader.attempts()``, typed records without images;
 - ``arrays``: ``reader.arrays()``, every attempt's columnar arrays without images;
 - ``batches``: ``reader.iter_batches(64)`` on a fresh reader, training batches with their depth images, grouped shuffle
-  (each image decoded once per epoch): the cold-epoch training feed at default settings, reported as ``records_per_s``;
+  (each image decoded once per epoch): the first-epoch (cold) training feed at default settings, ``records_per_s``;
 - ``batches_global``: the same with a global shuffle (each batch decodes the images of its own attempts);
 - ``batches_raw``: ``batches`` on the raw (level 0) copy;
-- ``batches_warm``: ``batches`` in a later epoch, with ``cache_observations`` >= scenes (decoded images kept in memory);
+- ``batches_warm``: ``batches`` in a later epoch of the same reader (its default depth cache holds every image);
 - ``model``: training steps of :class:`policy.model.GraspCNN` at its default size (2 channels, 120x160, batch 64, AdamW,
-  forward + backward + step, ``--threads`` CPU threads), in samples per second.
+  forward + backward + step), in samples per second, with ``--threads`` torch threads and with 1; ``model_samples_per_s``
+  and every ``feed_over_model`` use the faster of the two (2 threads win on an idle machine, 1 thread when it is shared).
 
 The encoder (perception) that turns a record into channels is not timed here. Ends with one JSON line: ``records_per_s``
 and the other rates (medians; ``*_best``: the best pass, closer to an idle machine when it is shared), ``speedup_vs_naive_npz``,
@@ -98,7 +99,7 @@ def _naive_npz(naive: Path) -> int:
 
 
 def _naive_sqlite(path: Path) -> int:
-    with DatasetReader(path, cache_observations=0) as r:
+    with DatasetReader(path, cache_observations=0, depth_cache_mb=0) as r:
         ids = r.attempt_ids()
         for i in ids:
             a = r.attempt(i)
@@ -125,16 +126,15 @@ def _epoch(r: DatasetReader, grouped: bool, seed: int) -> int:
 
 
 def _batches(path: Path, grouped: bool) -> int:
-    with DatasetReader(path, cache_observations=64) as r:
+    with DatasetReader(path) as r:  # default caches, first (cold) epoch
         return _epoch(r, grouped, 1)
 
 
-def _model_stepper(threads: int) -> Callable[[int], int]:
+def _model_stepper() -> Callable[[int, int], int]:
     import torch
 
     from policy.model import GraspCNN, ModelConfig
 
-    torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = GraspCNN(ModelConfig(in_channels=2, height_px=120, width_px=160))
     model.train()
@@ -143,7 +143,8 @@ def _model_stepper(threads: int) -> Callable[[int], int]:
     y = torch.randint(0, 2, (64,)).float()
     loss_fn = torch.nn.BCEWithLogitsLoss()
 
-    def steps(k: int) -> int:
+    def steps(k: int, threads: int) -> int:
+        torch.set_num_threads(threads)
         for _ in range(k):
             opt.zero_grad()
             logits, _ = model(x)
@@ -151,7 +152,7 @@ def _model_stepper(threads: int) -> Callable[[int], int]:
             opt.step()
         return 64 * k
 
-    steps(3)  # warm-up
+    steps(3, 1)  # warm-up
     return steps
 
 
@@ -172,9 +173,9 @@ def main() -> int:
         ours_bytes = (path / "dataset.sqlite").stat().st_size
         raw_bytes = (raw / "dataset.sqlite").stat().st_size
         naive_bytes = sum(p.stat().st_size for p in naive.iterdir())
-        warm = DatasetReader(path, cache_observations=args.scenes)
+        warm = DatasetReader(path)  # the default 1024 MB depth cache holds every scene of the default run
         _epoch(warm, True, 0)  # the first epoch fills the cache
-        model_steps = _model_stepper(args.threads)
+        model_steps = _model_stepper()
         cases: dict[str, Callable[[], int]] = {
             "naive_npz": lambda: _naive_npz(naive),
             "naive_sqlite": lambda: _naive_sqlite(path),
@@ -184,7 +185,8 @@ def main() -> int:
             "batches_global": lambda: _batches(path, False),
             "batches_raw": lambda: _batches(raw, True),
             "batches_warm": lambda: _epoch(warm, True, 1),
-            "model": lambda: model_steps(args.model_steps),
+            "model": lambda: model_steps(args.model_steps, args.threads),
+            "model_1t": lambda: model_steps(args.model_steps, 1),
         }
         rates: dict[str, list[float]] = {k: [] for k in cases}
         order = [k for _ in range(args.repeats) for k in cases]
@@ -193,12 +195,15 @@ def main() -> int:
             t0 = time.perf_counter()
             got = cases[k]()
             rates[k].append(got / (time.perf_counter() - t0))
-            assert k == "model" or got == n, (k, got, n)
+            assert k.startswith("model") or got == n, (k, got, n)
         warm.close()
         med = {k: statistics.median(v) for k, v in rates.items()}
         best = {k: max(v) for k, v in rates.items()}
-    model = med.pop("model")
-    model_best = best.pop("model")
+    # the faster of the two thread settings is the rate to beat: with 2 threads on an idle machine, with 1 when the machine
+    # is shared (oversubscribed torch threads slow down far more than the single-threaded reader does)
+    model_nt, model_1t = med.pop("model"), med.pop("model_1t")
+    model = max(model_nt, model_1t)
+    model_best = max(best.pop("model"), best.pop("model_1t"))
     load = os.getloadavg()[0]
 
     print(f"dataset: {args.scenes} scenes x {args.attempts} attempts = {n} attempts, {args.width}x{args.height} depth + 4 heat maps")
@@ -208,8 +213,8 @@ def main() -> int:
     print(f"{'reader':16s} {'attempts/s (median of ' + str(args.repeats) + ')':>28s}  {'vs naive_npz':>12s}  {'vs model':>9s}")
     for k, v in med.items():
         print(f"{k:16s} {v:28.0f}  {v / med['naive_npz']:11.1f}x  {v / model:8.1f}x")
-    print(f"model training step (GraspCNN 2x120x160, batch 64, {args.threads} threads): {model:.0f} samples/s "
-          f"(best {model_best:.0f})")
+    print(f"model training step (GraspCNN 2x120x160, batch 64): {model_nt:.0f} samples/s with {args.threads} threads, "
+          f"{model_1t:.0f} with 1; the faster, {model:.0f}, is what 'vs model' divides by (best pass {model_best:.0f})")
     print(f"best of {args.repeats}: training feed {best['batches']:.0f}/s, warm {best['batches_warm']:.0f}/s, "
           f"model {model_best:.0f}/s -> feed/model {best['batches'] / model_best:.1f}x (machine load {load:.1f})")
     result = {
@@ -224,6 +229,8 @@ def main() -> int:
         "speedup_vs_naive_npz": round(med["batches"] / med["naive_npz"], 2),
         "speedup_vs_naive_sqlite": round(med["batches"] / med["naive_sqlite"], 2),
         "model_samples_per_s": round(model, 1),
+        "model_samples_per_s_threads": round(model_nt, 1),
+        "model_samples_per_s_1thread": round(model_1t, 1),
         "feed_over_model": round(med["batches"] / model, 2),
         "feed_over_model_warm": round(med["batches_warm"] / model, 2),
         "feed_over_model_raw": round(med["batches_raw"] / model, 2),

@@ -103,6 +103,10 @@ class DepthImage:
     K: NDArray[np.float64]  # (3, 3)
     T_world_camera: NDArray[np.float64]  # (4, 4)
 
+    @property
+    def nbytes(self) -> int:
+        return int(self.depth_m.nbytes + self.valid.nbytes + self.K.nbytes + self.T_world_camera.nbytes)
+
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class TrainingBatch:
@@ -190,8 +194,10 @@ class _Filter:
 class DatasetReader:
     """Read the dataset in directory ``path``.
 
-    ``cache_observations`` decoded observations (and as many depth-only images) are kept (LRU) because many attempts share
-    one; make it at least the number of scenes to serve later epochs from memory. An older schema is migrated
+    Decoded records are kept because many attempts share one observation: ``cache_observations`` full observations (with
+    RGB and heat maps; LRU by count) and depth-only images (what training batches use; LRU by size) up to
+    ``depth_cache_mb``. The default 1024 MB holds ~650 640x480 depth images, so after the first epoch a dataset of that many
+    scenes trains from memory; 0 turns a cache off. An older schema is migrated
     in place on open (``migrate=True``, a backup is kept); a newer one is refused with :class:`SchemaVersionError`.
     ``migrations`` overrides the migration steps (for tools and tests).
     """
@@ -200,13 +206,18 @@ class DatasetReader:
         self,
         path: str | Path,
         *,
-        cache_observations: int = 64,
+        cache_observations: int = 16,
+        depth_cache_mb: float = 1024.0,
         migrate: bool = True,
         migrations: Mapping[int, Migration] | None = None,
         lock_timeout_s: float = 30.0,
     ) -> None:
         if isinstance(cache_observations, bool) or not isinstance(cache_observations, int) or cache_observations < 0:
             raise ValueError(f"cache_observations must be an integer >= 0, got {cache_observations!r}")
+        if isinstance(depth_cache_mb, bool) or not isinstance(depth_cache_mb, (int, float)) or not depth_cache_mb >= 0:
+            raise ValueError(f"depth_cache_mb must be a number >= 0, got {depth_cache_mb!r}")
+        self.depth_cache_bytes = int(depth_cache_mb * 1e6)
+        self._depth_cached_bytes = 0
         self.path = Path(path)
         self.lock_timeout_s = lock_timeout_s
         self.cache_observations = cache_observations
@@ -256,6 +267,7 @@ class DatasetReader:
         state["_conn"] = None
         state["_cache"] = OrderedDict()
         state["_depth_cache"] = OrderedDict()
+        state["_depth_cached_bytes"] = 0
         return state
 
     def __len__(self) -> int:
@@ -439,10 +451,13 @@ class DatasetReader:
             img = DepthImage(observation_id=oid, depth_m=f.depth_m, valid=f.valid, K=f.intrinsics.K, T_world_camera=f.T_world_camera)
         else:
             img = self._load_depth(oid)
-        if self.cache_observations > 0:
+        size = img.nbytes
+        if size <= self.depth_cache_bytes:
             self._depth_cache[oid] = img
-            while len(self._depth_cache) > self.cache_observations:
-                self._depth_cache.popitem(last=False)
+            self._depth_cached_bytes += size
+            while self._depth_cached_bytes > self.depth_cache_bytes:
+                _, old = self._depth_cache.popitem(last=False)
+                self._depth_cached_bytes -= old.nbytes
         return img
 
     def _load_depth(self, oid: int) -> DepthImage:
@@ -557,8 +572,9 @@ class DatasetReader:
         """Training batches over the matching attempts (one epoch).
 
         ``group_by_observation`` (with ``shuffle``) shuffles the order of the observations, then shuffles attempts inside
-        windows of ``cache_observations // 2`` observations, so each depth image is decoded about once per epoch instead of
-        once per batch; with it off, attempts are shuffled globally. Corrupt attempts and attempts whose observation is
+        windows of as many observations as half the depth cache holds, so each depth image is decoded about once per epoch
+        instead of once per batch (and not at all in later epochs when the cache holds them all); with it off, attempts are
+        shuffled globally. Corrupt attempts and attempts whose observation is
         corrupt are skipped (and reported in :attr:`skipped`). Filters: see attempt_ids.
         """
         if batch_size <= 0:
@@ -567,7 +583,7 @@ class DatasetReader:
             ids=ids, scene_id=scene_id, observation_id=observation_id, task=task, label_source=label_source, layout_id=layout_id,
             labelled_only=labelled_only,
         )
-        order = _batch_order(arr.observation_ids, shuffle=shuffle, seed=seed, window=max(1, self.cache_observations // 2),
+        order = _batch_order(arr.observation_ids, shuffle=shuffle, seed=seed, window=self._window(arr.observation_ids),
                              grouped=group_by_observation)
         for start in range(0, len(order), batch_size):
             idx = order[start : start + batch_size]
@@ -612,6 +628,16 @@ class DatasetReader:
                 K=np.stack([o.K for o in obs]),
                 T_world_camera=np.stack([o.T_world_camera for o in obs]),
             )
+
+    def _window(self, observation_ids: NDArray[np.int64]) -> int:
+        """How many observations' depth images fit in half the depth cache (sized from one image)."""
+        if len(observation_ids) == 0 or self.depth_cache_bytes == 0:
+            return 1
+        try:
+            per = self.depth(int(observation_ids[0])).nbytes
+        except (CorruptRecordError, KeyError):
+            return 1
+        return max(1, self.depth_cache_bytes // (2 * max(per, 1)))
 
     # --- summary and integrity -----------------------------------------------------------------------------------------------
 

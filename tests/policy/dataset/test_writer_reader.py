@@ -173,7 +173,7 @@ def test_columnar_arrays_match_the_typed_records(tmp_path: Path) -> None:
 
 def test_training_batches_cover_each_attempt_once_with_its_depth(tmp_path: Path) -> None:
     write_scenes(tmp_path, scenes=7, attempts=3)
-    with DatasetReader(tmp_path, cache_observations=4) as r:
+    with DatasetReader(tmp_path, cache_observations=4, depth_cache_mb=0.05) as r:  # room for ~3 of the 48x64 images
         for grouped in (True, False):
             seen: list[int] = []
             for b in r.iter_batches(5, seed=1, group_by_observation=grouped):
@@ -187,6 +187,7 @@ def test_training_batches_cover_each_attempt_once_with_its_depth(tmp_path: Path)
                     np.testing.assert_array_equal(b.K[k], o.frame.intrinsics.K)
                 seen.extend(b.attempts.ids.tolist())
             assert sorted(seen) == list(r.arrays().ids)
+        assert 0 < r._depth_cached_bytes <= 50_000 and len(r._depth_cache) < 7  # noqa: SLF001 - the LRU keeps its budget
         order = [b.attempts.ids.tolist() for b in r.iter_batches(4, seed=5)]
         assert order == [b.attempts.ids.tolist() for b in r.iter_batches(4, seed=5)]
         assert order != [b.attempts.ids.tolist() for b in r.iter_batches(4, seed=6)]
