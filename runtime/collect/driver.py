@@ -104,15 +104,22 @@ class _SigintStop:
             signal.signal(signal.SIGINT, self._old)
 
 
+def read_stored_config(out: str | Path) -> CollectConfig | None:
+    """The CollectConfig pinned in ``<out>/collect.json`` (None when there is none); ResumeError when it is unreadable."""
+    cfg_file = Path(out) / CONFIG_FILE
+    if not cfg_file.is_file():
+        return None
+    try:
+        return CollectConfig.from_dict(json.loads(cfg_file.read_text()))
+    except (ValueError, OSError) as exc:
+        raise ResumeError(str(cfg_file), f"cannot read the stored collect config: {exc}") from exc
+
+
 def prepare_output(out: Path, config: CollectConfig, *, resume: bool) -> None:
     """Pin ``config`` in ``<out>/collect.json`` (see the module doc); raises ResumeError on a mismatch."""
-    cfg_file = out / CONFIG_FILE
+    stored = read_stored_config(out)
     has_data = db_path(out).is_file() or bool(list_shards(out))
-    if cfg_file.is_file():
-        try:
-            stored = CollectConfig.from_dict(json.loads(cfg_file.read_text()))
-        except (ValueError, OSError) as exc:
-            raise ResumeError(str(cfg_file), f"cannot read the stored collect config: {exc}") from exc
+    if stored is not None:
         if not resume:
             raise ResumeError("out", f"{out} already holds a collection", hint="pass --resume to continue it, or another --out")
         diff = config.differences(stored)
@@ -123,11 +130,9 @@ def prepare_output(out: Path, config: CollectConfig, *, resume: bool) -> None:
     elif has_data:
         raise ResumeError("out", f"{out} holds a dataset that was not made by `vtgrasp collect`", hint="choose another --out")
     out.mkdir(parents=True, exist_ok=True)
-    stored_scenes = 0
-    if cfg_file.is_file():
-        stored_scenes = int(json.loads(cfg_file.read_text()).get("scenes", 0))
     record = config.to_dict()
-    record["scenes"] = max(stored_scenes, config.scenes)
+    record["scenes"] = max(stored.scenes if stored is not None else 0, config.scenes)
+    cfg_file = out / CONFIG_FILE
     tmp = cfg_file.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(record, indent=2) + "\n")
     tmp.replace(cfg_file)
@@ -327,4 +332,4 @@ def _x(v: float | None) -> str:
     return "n/a" if v is None or not math.isfinite(v) else f"{v:.0f}x"
 
 
-__all__ = ["CollectReport", "make_backend", "prepare_output", "run_collection", "summary_line"]
+__all__ = ["CollectReport", "make_backend", "prepare_output", "read_stored_config", "run_collection", "summary_line"]

@@ -117,7 +117,8 @@ class RayBackend(Backend):
         return max(0, self._max_in_flight - len(self._flights)) * self.rc.scenes_per_task
 
     def workers_ready(self) -> int:
-        return len(self._warm)
+        """The cluster's task slots (Ray starts its workers on demand; their warm-up is part of the first tasks)."""
+        return self._max_in_flight if self._remote is not None else 0
 
     def in_flight(self) -> int:
         return sum(len(f.tasks) for f in self._flights.values())

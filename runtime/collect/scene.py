@@ -348,6 +348,7 @@ class SceneCollector:
             "held_by_gripper": out.held, "object_detected_after_lift": bool(out.gripper_after_lift.object_detected)
             if out.gripper_after_lift is not None else None,
             "taxels_in_contact_after_lift": None if out.tactile_after_lift is None else int(out.tactile_after_lift.contact.sum()),
+            "approach_blocked_m": out.timings_s.get("approach_blocked_m"),
             "sim_s": round(world.time_s - t0, 4), "lift_m": lift_m, "hold_s": cfg.hold_s,
         }
         return Attempt(

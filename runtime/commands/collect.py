@@ -32,14 +32,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("collect", help="collect labelled grasps in simulation (local workers or a Ray cluster)")
     p.add_argument("--out", required=True, metavar="DIR", help="dataset directory (created; shards live under DIR/shards)")
     p.add_argument("--scenes", required=True, type=int, metavar="N", help="scenes 0..N-1 (a resumed run may ask for more)")
-    p.add_argument("--grasps-per-scene", type=int, default=4, metavar="K", help="labelled grasps per scene (default 4)")
+    p.add_argument("--grasps-per-scene", type=int, default=None, metavar="K", help="labelled grasps per scene (default 4)")
     p.add_argument("--workers", type=int, default=None, metavar="W",
                    help="local worker processes (default: one per CPU core); 0 runs in this process")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="run seed; scene seeds and ids follow from it (default 0)")
+    p.add_argument("--seed", type=int, default=None, metavar="S", help="run seed; scene seeds and ids follow from it (default 0)")
     p.add_argument("--objects", default=None, metavar="FAMILIES", help="comma-separated object families (default: all)")
     p.add_argument("--tasks", default=None, metavar="TASKS", help="comma-separated tasks scenes draw from (default: all four)")
-    p.add_argument("--split", default="train", choices=["train", "test", "all"], help="object library split (default train)")
-    p.add_argument("--resume", action="store_true", help="continue the collection in DIR (same seed and settings)")
+    p.add_argument("--split", default=None, choices=["train", "test", "all"], help="object library split (default train)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the collection in DIR; options not given are taken from DIR/collect.json")
     p.add_argument("--ray", default=None, metavar="ADDRESS", help="run as Ray tasks on this cluster ('auto': the local node's)")
     p.add_argument("--scenes-per-task", type=int, default=4, help="with --ray: scenes per task, one shard each (default 4)")
     p.add_argument("--scene-timeout", type=float, default=120.0, metavar="S",
@@ -85,15 +86,18 @@ class _Bar:
 
 def collect(args: argparse.Namespace) -> int:
     from runtime.collect import CollectConfig, PoolConfig, RayConfig
-    from runtime.collect.driver import run_collection, summary_line
+    from runtime.collect.driver import read_stored_config, run_collection, summary_line
 
-    kw: dict[str, object] = {"scenes": args.scenes, "grasps_per_scene": args.grasps_per_scene, "seed": args.seed,
-                             "split": args.split}
-    if (families := _csv(args.objects)) is not None:
-        kw["families"] = families
-    if (tasks := _csv(args.tasks)) is not None:
-        kw["tasks"] = tasks
-    config = CollectConfig(**kw)  # type: ignore[arg-type]
+    kw: dict[str, object] = {}
+    if args.resume:
+        stored = read_stored_config(args.out)
+        if stored is not None:
+            kw.update(stored.to_dict())
+    given = {"grasps_per_scene": args.grasps_per_scene, "seed": args.seed, "split": args.split,
+             "families": _csv(args.objects), "tasks": _csv(args.tasks)}
+    kw.update({k: v for k, v in given.items() if v is not None})
+    kw["scenes"] = args.scenes
+    config = CollectConfig.from_dict(kw)
     workers = args.workers if args.workers is not None else max(1, os.cpu_count() or 1)
     pool = PoolConfig(workers=workers, scene_timeout_s=args.scene_timeout, max_retries=args.max_retries,
                       keep_shards=args.keep_shards)
@@ -106,8 +110,7 @@ def collect(args: argparse.Namespace) -> int:
             bar.end()
     print(summary_line(report), file=sys.stderr)
     if report.interrupted:
-        print(f"resume with: vtgrasp collect --out {args.out} --scenes {args.scenes} --resume (and the same options)",
-              file=sys.stderr)
+        print(f"resume with: vtgrasp collect --out {args.out} --scenes {args.scenes} --resume", file=sys.stderr)
     print(json.dumps(report.to_dict()))
     if report.interrupted:
         return EXIT_INTERRUPTED
