@@ -43,7 +43,8 @@ class SimWorldConfig:
     solver_position_iterations: int = 10  # sim-facts: 10 held grasps at ~50x real time; 25 costs about 2x
     solver_velocity_iterations: int = 1
     enable_tgs: bool = True  # PhysX TGS solver; PGS costs ~20% less per step but left distal pads tilted (fewer taxel contacts)
-    contact_offset_m: float = 0.004  # PhysX generates contacts this far apart; small keeps contact counts (and cost) low
+    contact_offset_m: float = 0.002  # PhysX generates contacts this far apart; 2 mm cost 17% less per trial than 4 mm here
+    hand_self_collision: bool = False  # the fingers never reach each other (A passes between B and C); off saves ~20% per step
     enhanced_determinism: bool = False  # PhysX's extra determinism flag; a fresh scene per reset is already bit-identical
     gravity_m_s2: float = 9.81
     render: bool = True  # False: physics only (no visual shapes, no camera), for headless physics workers

@@ -79,6 +79,7 @@ def _free_motion_tables() -> tuple[list[tuple[float, float, float]], tuple[float
 
 _TABLE, _ABOVE_BREAK = _free_motion_tables()
 _BREAK = 140
+_RESEND_RAD = 1e-3  # a finger joint target is rewritten when it moved by more than this (0.06 degrees)
 
 
 def free_angles(count: float) -> tuple[float, float, float]:
@@ -152,6 +153,7 @@ class SimGripper(Gripper):
         self._fault: FaultInfo = NO_FAULT
         self._auto_release = False
         self._bound: tuple[Any, list[tuple[Any, Any, Any, int, int, int]]] | None = None
+        self._sent: dict[str, list[tuple[float, float]]] = {f: [(math.nan, math.nan)] * 3 for f in FINGERS_3F}
         self._scissor_sent = math.nan
         self._joint_names: dict[str, tuple[str, str, str]] = {
             f: (f"finger_{f.lower()}_joint_1", f"finger_{f.lower()}_joint_2", f"finger_{f.lower()}_joint_3") for f in FINGERS_3F
@@ -269,6 +271,7 @@ class SimGripper(Gripper):
                 j1, j2, j3 = self._joint_names[f]
                 rows.append((hand.joints[j1], hand.joints[j2], hand.joints[j3], hand.qindex[j1], hand.qindex[j2], hand.qindex[j3]))
             self._bound = (hand, rows)
+            self._sent = {f: [(math.nan, math.nan)] * 3 for f in FINGERS_3F}
         return self._bound[1]
 
     def _control(self) -> None:
@@ -320,12 +323,13 @@ class SimGripper(Gripper):
                 f1 = n1
             else:
                 v1 = v2 = v3 = 0.0
-            jh1.set_drive_target(f1)
-            jh1.set_drive_velocity_target(v1)
-            jh2.set_drive_target(theta2)
-            jh2.set_drive_velocity_target(v2)
-            jh3.set_drive_target(theta3)
-            jh3.set_drive_velocity_target(v3)
+            sent = self._sent[name]
+            for k, (joint, target, vel) in enumerate(((jh1, f1, v1), (jh2, theta2, v2), (jh3, theta3, v3))):
+                # resend only what changed: every drive write wakes the articulation and costs PhysX a full solve
+                if abs(target - sent[k][0]) > _RESEND_RAD or vel != sent[k][1]:
+                    joint.set_drive_target(target)
+                    joint.set_drive_velocity_target(vel)
+                    sent[k] = (target, vel)
         # palm (scissor) joints
         if self._activation == ActivationState.MODE_CHANGING and c.mode_change_time_s > 0:
             a = min(1.0, (now - self._scissor_t0) / c.mode_change_time_s)

@@ -194,7 +194,6 @@ def run_scripted_trial(rig: SimRig, seed: int, *, task: str | None = None, objec
         frame = tactile.read(timeout_s=0.1)
         frame = tactile.read(timeout_s=0.1)
         contacts = oracle.contacts()
-        grasped = oracle.grasped_object(contacts)
         lap("read")
         z_before = float(world.objects[k].pose()[2, 3])
         arm.lift(lift_m, speed_m_s=LIFT_SPEED_M_S, timeout_s=lift_m / LIFT_SPEED_M_S + 2.0)
@@ -203,7 +202,7 @@ def run_scripted_trial(rig: SimRig, seed: int, *, task: str | None = None, objec
         held = oracle.grasp_success(k, z_before_m=z_before, lift_m=lift_m)
         world.check_health()
         result.success = bool(held)
-        result.task_success = oracle.task_success(task, contacts, k if grasped == k else grasped)
+        result.task_success = oracle.task_success(task, contacts, k)
         result.taxels_in_contact = int(frame.contact.sum())
         names = tactile.layout.names()
         result.taxels = [names[i] for i in np.flatnonzero(frame.contact)]

@@ -39,6 +39,7 @@ log = logging.getLogger(__name__)
 
 GRIPPER_URDF = "robotiq_3f.urdf"
 R_APPROACH_DOWN: NDArray[np.float64] = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # palm +y -> world -z
+HAND_COLLISION_BIT = 1 << 30  # collision group 2 bit shared by the hand's shapes (no self-collision)
 TABLE = -1  # "other" index of the table in contact records
 OTHER = -2  # anything else that is not the hand
 
@@ -320,6 +321,11 @@ class SimWorld:
         links = {link.name: link for link in art.get_links()}
         for link in links.values():
             link.disable_gravity = True  # the arm carries the hand; only the held object's weight loads the wrist drive
+            if not self.config.hand_self_collision:
+                for shape in link.get_collision_shapes():  # SAPIEN: shapes sharing a bit of group 2 never collide
+                    groups = shape.get_collision_groups()
+                    groups[2] |= HAND_COLLISION_BIT
+                    shape.set_collision_groups(groups)
         joints = {j.name: j for j in art.get_active_joints()}
         qindex = {j.name: i for i, j in enumerate(art.get_active_joints())}
         palm = art.get_root()

@@ -89,3 +89,35 @@ def test_tactile_frames_have_the_form_of_the_real_array(rig: SimRig) -> None:
         assert 95.0 < float(np.nanmedian(f.pressure_kpa)) < 110.0
         assert 15.0 < float(np.nanmedian(f.temperature_c)) < 35.0
         assert float(np.nanmax(np.abs(f.delta_kpa))) < 1.0
+
+
+def test_wrist_poses_have_the_form_of_the_ur_arm(rig: SimRig) -> None:
+    import os
+
+    from hal.ur.arm import URArm
+    from hal.ur.config import URConfig
+    from hal.ur.emulator import EmulatorProcess as UREmulator
+
+    host = f"127.{100 + os.getpid() % 100}.{os.getpid() // 100 % 250}.251"  # a loopback address of its own
+    rig.world.reset(0)
+    sim = rig.arm
+    with UREmulator(host) as emu:
+        real = URArm(URConfig(host=emu.host, control="urscript", acceleration_m_s2=3.0))
+        real.connect()
+        try:
+            results = []
+            for arm in (sim, real):
+                T0 = arm.wrist_pose()
+                goal = T0.copy()
+                goal[:3, 3] += [0.02, 0.0, -0.02]
+                T1 = arm.move_to(goal, speed_m_s=0.1, timeout_s=5.0)
+                T2 = arm.lift(0.03, speed_m_s=0.1, timeout_s=5.0)
+                results.append((T0, T1, T2, goal))
+        finally:
+            real.close()
+    for T0, T1, T2, goal in results:
+        for T in (T0, T1, T2):
+            assert isinstance(T, np.ndarray) and T.dtype == np.float64 and T.shape == (4, 4)
+            assert np.allclose(T[3], [0, 0, 0, 1]) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
+        assert np.linalg.norm(T1[:3, 3] - goal[:3, 3]) < 0.01  # metres, not millimetres
+        assert T2[2, 3] - T1[2, 3] == pytest.approx(0.03, abs=0.005)
