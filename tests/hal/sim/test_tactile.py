@@ -117,3 +117,11 @@ def test_tare_removes_drift(rig: SimRig) -> None:
             a.tare(n_frames=200, timeout_s=0.5)  # 2 s of frames at 100 Hz
     finally:
         a.close()
+
+
+def test_registry_passes_the_array_logic_config(rig: SimRig) -> None:
+    a = create("tactile", {"type": "sim", "processing": {"contact_on_kpa": 2.0, "contact_off_kpa": 1.0}, "noise_kpa": 0.05},
+               world=rig.world)
+    assert a.config.processing.contact_on_kpa == 2.0 and a.processor.config.contact_on_kpa == 2.0 and a.config.noise_kpa == 0.05
+    with pytest.raises(ConfigError, match="tactile.transmision"):
+        create("tactile", {"type": "sim", "transmision": 0.1}, world=rig.world)

@@ -106,3 +106,16 @@ def test_step_needs_a_scene() -> None:
     w = SimWorld(SimWorldConfig(render=False))
     with pytest.raises(DeviceOperationError, match="reset"):
         w.step(1)
+
+
+def test_scenes_of_the_test_split_hold_only_unseen_shapes() -> None:
+    w = SimWorld(SimWorldConfig(render=False, split="test", held_out_families=("tool",), n_objects=(2, 3)))
+    try:
+        seen = set()
+        for seed in range(4):
+            info = w.reset(seed)
+            assert all(o["held_out"] for o in info.objects)
+            seen |= {o["family"] for o in info.objects}
+        assert "tool" in seen or len(seen) > 1
+    finally:
+        w.close()
