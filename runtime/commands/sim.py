@@ -14,8 +14,12 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hal.errors import ConfigError
+
+if TYPE_CHECKING:
+    from hal.sim.config import SimWorldConfig
 
 TASKS = ("carry", "pour", "handover", "open")
 SPLITS = ("train", "test", "all")
@@ -40,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.set_defaults(func=grasp)
 
 
-def _world_config(split: str, render: bool):  # type: ignore[no-untyped-def]
+def _world_config(split: str, render: bool) -> SimWorldConfig:
     from hal.sim.config import SimWorldConfig
 
     return SimWorldConfig(split=split, render=render)
@@ -100,11 +104,12 @@ def grasp(args: argparse.Namespace) -> int:
     from hal.sim.trial import SimRig, run_scripted_trial
 
     try:
-        offset = tuple(float(x) for x in args.offset.split(","))
+        values = [float(x) for x in args.offset.split(",")]
     except ValueError:
         raise ConfigError("--offset", f"expected x,y,z metres, got {args.offset!r}") from None
-    if len(offset) != 3:
+    if len(values) != 3:
         raise ConfigError("--offset", f"expected three numbers x,y,z, got {args.offset!r}")
+    offset = (values[0], values[1], values[2])
     if not 0 <= args.force <= 255:
         raise ConfigError("--force", f"must be a count in 0..255, got {args.force}")
     render_frame = not args.no_render
@@ -112,8 +117,7 @@ def grasp(args: argparse.Namespace) -> int:
     rig = SimRig(_world_config(args.split, render_frame), camera=render_frame).connect()
     setup_s = time.perf_counter() - t0
     try:
-        result = run_scripted_trial(rig, args.seed, task=args.task, offset_m=offset, render=render_frame,  # type: ignore[arg-type]
-                                    grasp_force=args.force)
+        result = run_scripted_trial(rig, args.seed, task=args.task, offset_m=offset, render=render_frame, grasp_force=args.force)
     finally:
         rig.close()
     doc = result.to_dict()
