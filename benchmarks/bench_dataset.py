@@ -120,7 +120,7 @@ def _arrays(path: Path) -> int:
 def _epoch(r: DatasetReader, grouped: bool, seed: int) -> int:
     n = 0
     for b in r.iter_batches(64, seed=seed, group_by_observation=grouped):
-        assert b.depth_m.shape[0] == len(b.observation_ids)
+        assert len(b.frames) == len(b.observation_ids) and b.frame(0).depth_m.ndim == 2
         n += len(b.attempts)
     return n
 

@@ -36,7 +36,7 @@ from policy.dataset.errors import (
 )
 from policy.dataset.merge import MergeReport, completed_scene_ids, list_shards, merge_datasets, merge_into, merge_shards, shard_path
 from policy.dataset.migrate import upgrade
-from policy.dataset.reader import AttemptArrays, DatasetInfo, DatasetReader, DepthImage, SkippedRecord, TrainingBatch
+from policy.dataset.reader import AttemptArrays, DatasetInfo, DatasetReader, SkippedRecord, TrainingBatch
 from policy.dataset.records import (
     Attempt,
     AttemptRecord,
@@ -65,7 +65,6 @@ __all__ = [
     "DatasetLockedError",
     "DatasetNotFoundError",
     "DatasetReader",
-    "DepthImage",
     "DatasetWriter",
     "DuplicateSceneError",
     "InvalidRecordError",

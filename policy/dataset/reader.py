@@ -12,6 +12,7 @@ so it can be handed to ``torch.utils.data.DataLoader`` workers.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.types import DepthFrame
 from policy.dataset import codec, rows, schema
 from policy.dataset.check import CheckReport, check_dataset
 from policy.dataset.errors import CorruptRecordError, DatasetError
@@ -94,34 +96,34 @@ class AttemptArrays:
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
-class DepthImage:
-    """The part of an observation a training batch needs, decoded without its RGB and heat maps."""
-
-    observation_id: int
-    depth_m: NDArray[np.float32]  # (H, W) metres, 0 where invalid
-    valid: NDArray[np.bool_]  # (H, W)
-    K: NDArray[np.float64]  # (3, 3)
-    T_world_camera: NDArray[np.float64]  # (4, 4)
-
-    @property
-    def nbytes(self) -> int:
-        return int(self.depth_m.nbytes + self.valid.nbytes + self.K.nbytes + self.T_world_camera.nbytes)
-
-
-@dataclass(frozen=True, kw_only=True, eq=False)
 class TrainingBatch:
-    """One training batch: B attempts and the U distinct observations they were planned on (each image decoded once).
+    """One training batch: B attempts and the U distinct observations they were planned on, as the HAL's DepthFrames
+    (depth, mask, intrinsics, camera pose; no RGB), each decoded once and shared, not copied.
 
-    The depth image of attempt i is ``depth_m[observation_index[i]]``.
+    ``frame(i)`` is attempt i's frame: what :meth:`perception.encoder.Encoder.encode_batch` takes, one per attempt.
     """
 
     attempts: AttemptArrays  # B attempts
-    observation_index: NDArray[np.int64]  # (B,) row of each attempt's observation in the arrays below
+    observation_index: NDArray[np.int64]  # (B,) index of each attempt's observation in ``frames``
     observation_ids: NDArray[np.int64]  # (U,)
-    depth_m: NDArray[np.float32]  # (U, H, W) metres, 0 where invalid
-    depth_valid: NDArray[np.bool_]  # (U, H, W)
-    K: NDArray[np.float64]  # (U, 3, 3)
-    T_world_camera: NDArray[np.float64]  # (U, 4, 4)
+    frames: tuple[DepthFrame, ...]  # (U,)
+
+    def __len__(self) -> int:
+        return len(self.attempts)
+
+    def frame(self, i: int) -> DepthFrame:
+        return self.frames[int(self.observation_index[i])]
+
+    def attempt_frames(self) -> list[DepthFrame]:
+        """The B frames in attempt order (references, no copies)."""
+        return [self.frames[int(k)] for k in self.observation_index]
+
+    def depth_stack(self) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+        """(depth_m, valid) of the U observations stacked as (U, H, W) (a copy); they must share one size."""
+        _same_size(self.frames, None)
+        if not self.frames:
+            return np.zeros((0, 0, 0), np.float32), np.zeros((0, 0, 0), np.bool_)
+        return np.stack([f.depth_m for f in self.frames]), np.stack([f.valid for f in self.frames])
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -229,7 +231,7 @@ class DatasetReader:
         self._conn: sqlite3.Connection | None = conn
         self._pid = os.getpid()
         self._cache: OrderedDict[int, ObservationRecord] = OrderedDict()
-        self._depth_cache: OrderedDict[int, DepthImage] = OrderedDict()
+        self._depth_cache: OrderedDict[int, DepthFrame] = OrderedDict()
         self._configs: dict[str, dict[str, Any] | None] = {}
 
     def __str__(self) -> str:
@@ -435,8 +437,8 @@ class DatasetReader:
                 return None
         return None
 
-    def depth(self, observation_id: int) -> DepthImage:
-        """The depth image, mask, K and camera pose of one observation, without decoding its RGB or heat maps (LRU-cached).
+    def depth(self, observation_id: int) -> DepthFrame:
+        """The DepthFrame of one observation without its RGB, decoding neither RGB nor heat maps (cached, by size).
 
         Only the blobs it reads are verified (each large blob has its own CRC). Raises KeyError / CorruptRecordError.
         """
@@ -446,31 +448,26 @@ class DatasetReader:
             self._depth_cache.move_to_end(oid)
             return hit
         full = self._cache.get(oid)
-        if full is not None:
-            f = full.frame
-            img = DepthImage(observation_id=oid, depth_m=f.depth_m, valid=f.valid, K=f.intrinsics.K, T_world_camera=f.T_world_camera)
-        else:
-            img = self._load_depth(oid)
-        size = img.nbytes
+        frame = dataclasses.replace(full.frame, rgb=None) if full is not None else self._load_depth(oid)
+        size = _frame_bytes(frame)
         if size <= self.depth_cache_bytes:
-            self._depth_cache[oid] = img
+            self._depth_cache[oid] = frame
             self._depth_cached_bytes += size
             while self._depth_cached_bytes > self.depth_cache_bytes:
                 _, old = self._depth_cache.popitem(last=False)
-                self._depth_cached_bytes -= old.nbytes
-        return img
+                self._depth_cached_bytes -= _frame_bytes(old)
+        return frame
 
-    def _load_depth(self, oid: int) -> DepthImage:
+    def _load_depth(self, oid: int) -> DepthFrame:
         for rid, r in self._rows(schema.OBSERVATIONS, [oid], chunk=1, skip=schema.NOT_FOR_DEPTH):
             if isinstance(r, str):
                 self._skip("observations", rid, r)
                 raise CorruptRecordError("observations", oid, r, path=str(self.path))
             try:
-                d, v, K, T = rows.depth_from_row(dict(zip(schema.OBSERVATIONS.names, r, strict=True)))
+                return rows.depth_from_row(dict(zip(schema.OBSERVATIONS.names, r, strict=True)))
             except (codec.BlobError, ValueError, KeyError, TypeError) as exc:
                 self._skip("observations", rid, f"cannot decode: {exc}")
                 raise CorruptRecordError("observations", oid, f"cannot decode: {exc}", path=str(self.path)) from exc
-            return DepthImage(observation_id=oid, depth_m=d, valid=v, K=K, T_world_camera=T)
         raise KeyError(f"no observation {oid} in {self.path}")
 
     def observation(self, observation_id: int) -> ObservationRecord:
@@ -546,11 +543,11 @@ class DatasetReader:
 
     def depth_batch(self, observation_ids: Sequence[int]) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
         """(depth_m, valid) stacked as (B, H, W) for the given observation ids (cached decode). All must share one size."""
-        imgs = [self.depth(i) for i in observation_ids]
-        _same_size(imgs, self.path)
-        if not imgs:
+        frames = [self.depth(i) for i in observation_ids]
+        _same_size(frames, self.path)
+        if not frames:
             return np.zeros((0, 0, 0), np.float32), np.zeros((0, 0, 0), np.bool_)
-        return np.stack([o.depth_m for o in imgs]), np.stack([o.valid for o in imgs])
+        return np.stack([f.depth_m for f in frames]), np.stack([f.valid for f in frames])
 
     def iter_batches(
         self,
@@ -592,21 +589,15 @@ class DatasetReader:
             sub = arr.take(idx)
             if not with_depth:
                 yield TrainingBatch(
-                    attempts=sub,
-                    observation_index=np.zeros(len(sub), np.int64),
-                    observation_ids=np.zeros(0, np.int64),
-                    depth_m=np.zeros((0, 0, 0), np.float32),
-                    depth_valid=np.zeros((0, 0, 0), np.bool_),
-                    K=np.zeros((0, 3, 3)),
-                    T_world_camera=np.zeros((0, 4, 4)),
+                    attempts=sub, observation_index=np.zeros(len(sub), np.int64), observation_ids=np.zeros(0, np.int64), frames=()
                 )
                 continue
             uniq, inverse = np.unique(sub.observation_ids, return_inverse=True)
-            obs: list[DepthImage] = []
+            frames: list[DepthFrame] = []
             bad: set[int] = set()
             for oid in uniq:
                 try:
-                    obs.append(self.depth(int(oid)))
+                    frames.append(self.depth(int(oid)))
                 except (CorruptRecordError, KeyError) as exc:
                     bad.add(int(oid))
                     log.debug("%s: observation %s unusable: %s", self.path, oid, exc)
@@ -618,15 +609,11 @@ class DatasetReader:
                 uniq, inverse = np.unique(sub.observation_ids, return_inverse=True)
                 if len(sub) == 0:
                     continue
-            _same_size(obs, self.path)
             yield TrainingBatch(
                 attempts=sub,
-                observation_index=inverse.astype(np.int64),
+                observation_index=inverse.astype(np.int64).reshape(-1),
                 observation_ids=uniq.astype(np.int64),
-                depth_m=np.stack([o.depth_m for o in obs]),
-                depth_valid=np.stack([o.valid for o in obs]),
-                K=np.stack([o.K for o in obs]),
-                T_world_camera=np.stack([o.T_world_camera for o in obs]),
+                frames=tuple(frames),
             )
 
     def _window(self, observation_ids: NDArray[np.int64]) -> int:
@@ -634,7 +621,7 @@ class DatasetReader:
         if len(observation_ids) == 0 or self.depth_cache_bytes == 0:
             return 1
         try:
-            per = self.depth(int(observation_ids[0])).nbytes
+            per = _frame_bytes(self.depth(int(observation_ids[0])))
         except (CorruptRecordError, KeyError):
             return 1
         return max(1, self.depth_cache_bytes // (2 * max(per, 1)))
@@ -714,12 +701,16 @@ class DatasetReader:
         return check_dataset(self.path, quick=quick, lock_timeout_s=self.lock_timeout_s)
 
 
-def _same_size(imgs: Sequence[DepthImage], path: Path) -> None:
-    sizes = {o.depth_m.shape for o in imgs}
+def _frame_bytes(f: DepthFrame) -> int:
+    return int(f.depth_m.nbytes + f.valid.nbytes + (0 if f.rgb is None else f.rgb.nbytes))
+
+
+def _same_size(frames: Sequence[DepthFrame], path: Path | None) -> None:
+    sizes = {f.depth_m.shape for f in frames}
     if len(sizes) > 1:
         raise DatasetError(
             f"observations of different image sizes {sorted(sizes)} cannot be stacked in one batch",
-            path=str(path),
+            path=None if path is None else str(path),
             hint="filter the attempts by scene or source, or resize in the encoder",
         )
 

@@ -136,19 +136,8 @@ def observation_row(obs: Observation, *, uid: str, software_version: str, level:
     return finish_row(OBSERVATIONS, values)
 
 
-def depth_from_row(row: Mapping[str, Any]) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]]:
-    """(depth_m, valid, K, T_world_camera) of an observations row, decoding no other blob."""
-    w, h = int(row["width"]), int(row["height"])
-    depth = codec.decode_array(row["depth_m"])
-    valid = codec.decode_array(row["depth_valid"])
-    if depth.shape != (h, w) or depth.dtype != np.float32 or valid.shape != (h, w) or valid.dtype != np.bool_:
-        raise ValueError(f"depth {depth.dtype} {depth.shape} / valid {valid.dtype} {valid.shape} do not match the {w}x{h} camera")
-    K = codec.unpack_fixed(row["K"], POSE_DTYPE, (3, 3))
-    return depth, valid, K, codec.unpack_fixed(row["T_world_camera"], POSE_DTYPE, (4, 4))
-
-
-def observation_from_row(row_id: int, row: Mapping[str, Any]) -> ObservationRecord:
-    """Decode one observations row (a mapping column -> value). Raises codec.BlobError / ValueError / KeyError on damage."""
+def depth_from_row(row: Mapping[str, Any], *, rgb: bool = False) -> DepthFrame:
+    """The DepthFrame of an observations row (camera, pose, depth, mask; RGB only when ``rgb``), decoding no other blob."""
     w, h = int(row["width"]), int(row["height"])
     dist_raw = row["dist"]
     intr = CameraIntrinsics(
@@ -157,22 +146,31 @@ def observation_from_row(row_id: int, row: Mapping[str, Any]) -> ObservationReco
         K=codec.unpack_fixed(row["K"], POSE_DTYPE, (3, 3)),
         dist=codec.unpack_fixed(dist_raw, POSE_DTYPE, (len(dist_raw) // 8,)),
     )
-    depth = codec.decode_array(row["depth_m"])
-    valid = codec.decode_array(row["depth_valid"])
-    rgb = None if row["rgb"] is None else codec.decode_array(row["rgb"])
     frame = DepthFrame(
-        depth_m=depth,
-        valid=valid,
+        depth_m=codec.decode_array(row["depth_m"]),
+        valid=codec.decode_array(row["depth_valid"]),
         timestamp_s=float(row["timestamp_s"]),
         seq=int(row["seq"]),
         intrinsics=intr,
         T_world_camera=codec.unpack_fixed(row["T_world_camera"], POSE_DTYPE, (4, 4)),
-        rgb=rgb,
+        rgb=None if not rgb or row["rgb"] is None else codec.decode_array(row["rgb"]),
     )
+    # readers cache and share frames between batches: read-only, so a consumer cannot change a cached image in place
+    for a in (frame.depth_m, frame.valid, frame.rgb, frame.T_world_camera, frame.intrinsics.K):
+        if a is not None:
+            a.flags.writeable = False
+    return frame
+
+
+def observation_from_row(row_id: int, row: Mapping[str, Any]) -> ObservationRecord:
+    """Decode one observations row (a mapping column -> value). Raises codec.BlobError / ValueError / KeyError on damage."""
+    frame = depth_from_row(row, rgb=True)
+    w, h = frame.intrinsics.width, frame.intrinsics.height
     tasks = json.loads(row["heatmap_tasks"])
     heatmaps: dict[str, Any] = {}
     if tasks:
         stack = codec.decode_array(row["heatmaps"])
+        stack.flags.writeable = False  # cached with the observation, like its frame
         if stack.shape != (len(tasks), h, w):
             raise ValueError(f"heatmaps have shape {stack.shape}, expected {(len(tasks), h, w)}")
         heatmaps = {t: stack[i] for i, t in enumerate(tasks)}

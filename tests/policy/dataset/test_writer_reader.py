@@ -177,14 +177,21 @@ def test_training_batches_cover_each_attempt_once_with_its_depth(tmp_path: Path)
         for grouped in (True, False):
             seen: list[int] = []
             for b in r.iter_batches(5, seed=1, group_by_observation=grouped):
-                assert len(b.attempts) <= 5
+                assert len(b.attempts) <= 5 and len(b.frames) == len(b.observation_ids) == len(set(b.observation_ids))
                 for i in range(len(b.attempts)):
                     o = r.observation(int(b.attempts.observation_ids[i]))
-                    k = b.observation_index[i]
-                    assert b.observation_ids[k] == o.id
-                    np.testing.assert_array_equal(b.depth_m[k], o.frame.depth_m)
-                    np.testing.assert_array_equal(b.depth_valid[k], o.frame.valid)
-                    np.testing.assert_array_equal(b.K[k], o.frame.intrinsics.K)
+                    assert b.observation_ids[b.observation_index[i]] == o.id
+                    f = b.frame(i)
+                    assert f is b.attempt_frames()[i] and f.rgb is None  # shared, not copied; depth-only
+                    np.testing.assert_array_equal(f.depth_m, o.frame.depth_m)
+                    np.testing.assert_array_equal(f.valid, o.frame.valid)
+                    np.testing.assert_array_equal(f.intrinsics.K, o.frame.intrinsics.K)
+                    np.testing.assert_array_equal(f.intrinsics.dist, o.frame.intrinsics.dist)
+                    np.testing.assert_array_equal(f.T_world_camera, o.frame.T_world_camera)
+                    assert (f.seq, f.timestamp_s) == (o.frame.seq, o.frame.timestamp_s)
+                    assert not f.depth_m.flags.writeable  # cached images cannot be changed in place
+                d, v = b.depth_stack()
+                assert d.shape == (len(b.frames), 48, 64) and v.dtype == np.bool_
                 seen.extend(b.attempts.ids.tolist())
             assert sorted(seen) == list(r.arrays().ids)
         assert 0 < r._depth_cached_bytes <= 50_000 and len(r._depth_cache) < 7  # noqa: SLF001 - the LRU keeps its budget
