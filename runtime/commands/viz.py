@@ -21,10 +21,13 @@ REPRESENTATIONS = ("constant", "z", "thickness", "normal")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("viz", help="draw the tactile channels over RGB or depth (paper Fig. 2) into a PNG")
+    p = sub.add_parser(
+        "viz", help="draw the tactile channels over RGB or depth (paper Fig. 2) into a PNG",
+        description=__doc__.split("\n", 1)[1].strip(), formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--demo", action="store_true", help="a synthetic grasp on a box or cylinder (no hardware, no simulator)")
-    src.add_argument("--input", type=Path, help="an .npz with one grasp's raw inputs (see `vtgrasp viz --help` text)")
+    src.add_argument("--input", type=Path, help="an .npz with one grasp's raw inputs (keys above)")
     p.add_argument("--object", choices=("box", "cylinder"), default="box", help="demo object")
     p.add_argument("--out", type=Path, default=Path("viz.png"), help="PNG to write (default: viz.png)")
     p.add_argument("--representation", choices=REPRESENTATIONS, default=None, help="tactile representation (default: normal)")
@@ -63,7 +66,7 @@ def _load_npz(path: Path) -> dict[str, Any]:
         data = {k: z[k] for k in z.files}
     missing = [k for k in ("depth_m", "K", "taxel_positions_cam", "taxel_normals_cam", "contact") if k not in data]
     if missing:
-        raise ConfigError("input", f"{path} lacks {missing}", hint="see `vtgrasp viz --help`")
+        raise ConfigError("input", f"{path} lacks {missing}", hint="see `vtgrasp viz --help` for the keys")
     depth = np.asarray(data["depth_m"], dtype=np.float32)
     valid = np.asarray(data["valid"], dtype=bool) if "valid" in data else depth > 0
     h, w = depth.shape
