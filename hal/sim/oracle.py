@@ -81,6 +81,8 @@ class Oracle:
         contacts = self.contacts() if contacts is None else contacts
         fingers: dict[int, set[str]] = {}
         for c in contacts:
+            if not c.link.startswith("finger_"):
+                continue  # the palm (or another non-finger link) touching an object does not pinch it
             fingers.setdefault(c.object_index, set()).add(c.link.split("_")[1])  # finger_<f>_link_<k>
         if not fingers:
             return None
