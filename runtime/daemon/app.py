@@ -9,7 +9,8 @@
     POST /release                open the fingers (the held object is put down or taken): 202 the job
     POST /recover                reconnect faulted devices; reset and re-activate a gripper after a major fault: 202
     GET  /model                  the model: path, sha256, metadata summary, encoder config, threshold
-    PUT  /model                  {"path": "..."}: load, validate, swap for the next grasp; a bad model is refused (422)
+    PUT  /model                  {"path": "..."}: load, validate, swap for the next grasp; a bad model is refused (422),
+                                 a missing file is 404, a file outside api.model_dir 403; the current model stays
     GET  /metrics                Prometheus text format
 
 With a token configured (always when bound off loopback), every request needs ``Authorization: Bearer <token>``; without
@@ -49,7 +50,8 @@ class ModelSwapRequest(BaseModel):
 
 
 class ErrorView(BaseModel):
-    detail: str
+    # why the request was refused: a sentence, or (422 from request validation) FastAPI's list of field errors
+    detail: str | list[dict[str, Any]]
 
 
 class JobView(BaseModel):
@@ -120,9 +122,11 @@ class ModelView(BaseModel):
 
 
 def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
-    texts = {401: "missing or wrong bearer token", 404: "no such job", 409: "busy (one job at a time) or holding an object",
+    texts = {400: "malformed request (a body that is not JSON)", 401: "missing or wrong bearer token",
+             403: "the model is outside api.model_dir", 404: "no such job or model file",
+             409: "busy (one job at a time) or holding an object",
              422: "invalid request, or the model was refused", 503: "starting, shutting down, or a device fault"}
-    return {c: {"model": ErrorView, "description": texts[c]} for c in codes}
+    return {c: {"model": ErrorView, "description": texts[c]} for c in (400, *codes)}
 
 
 def create_app(service: DaemonService, *, token: str | None = None, manage_service: bool = True) -> FastAPI:
@@ -210,7 +214,7 @@ def create_app(service: DaemonService, *, token: str | None = None, manage_servi
     async def model() -> dict[str, Any]:
         return service.model_info()
 
-    @app.put("/model", response_model=ModelView, responses=_errors(401, 422), summary="load, validate and swap the model")
+    @app.put("/model", response_model=ModelView, responses=_errors(401, 403, 404, 422), summary="load, validate and swap the model")
     async def swap_model(req: ModelSwapRequest) -> dict[str, Any]:
         return await asyncio.to_thread(service.swap_model, req.path)
 

@@ -174,7 +174,7 @@ class HealthConfig:
     # the camera is probed less often (a capture costs a frame, in sim a render)
     camera_probe_period_s: float = 5.0
     # a device with no successful probe or operation for this long is reported stale (degraded) by the watchdog thread,
-    # which also catches a worker stuck inside a device call
+    # which also catches a worker stuck inside a device call (the camera: this plus its probe period)
     stale_after_s: float = 3.0
     # longest wait for one tactile frame in a probe; none in time = stale tactile frames (fault)
     tactile_timeout_s: float = 0.3
@@ -197,9 +197,13 @@ class HealthConfig:
             raise ConfigError("max_dropped_fraction", f"must be in [0, 1], got {self.max_dropped_fraction!r}")
         if isinstance(self.drop_window_frames, bool) or not isinstance(self.drop_window_frames, int) or self.drop_window_frames < 1:
             raise ConfigError("drop_window_frames", f"must be an integer >= 1, got {self.drop_window_frames!r}")
-        slowest = max(self.probe_period_s, self.camera_probe_period_s)
-        if self.stale_after_s <= slowest:
-            raise ConfigError("stale_after_s", f"must exceed the probe periods ({slowest} s), or idle devices read as stale")
+        if self.stale_after_s <= self.probe_period_s:
+            raise ConfigError("stale_after_s", f"must exceed probe_period_s ({self.probe_period_s} s), or idle devices read as stale")
+
+    def stale_limits(self) -> dict[str, float]:
+        """Per device: no success for this long = stale (the camera is probed less often, so it gets its period on top)."""
+        return {"gripper": self.stale_after_s, "tactile": self.stale_after_s, "arm": self.stale_after_s,
+                "camera": self.stale_after_s + self.camera_probe_period_s}
 
 
 @dataclass(frozen=True, kw_only=True)

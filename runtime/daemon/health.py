@@ -99,14 +99,16 @@ def classify(exc: BaseException) -> tuple[Level, str]:
 class HealthMonitor:
     """Thread-safe store of every device's health. Writers: the worker (reports) and the watchdog (staleness)."""
 
-    def __init__(self, devices: tuple[str, ...], *, stale_after_s: float, max_dropped_fraction: float = 0.05,
+    def __init__(self, devices: tuple[str, ...], *, stale_after_s: float | dict[str, float], max_dropped_fraction: float = 0.05,
                  drop_window_frames: int = 200, clock: Callable[[], float] = time.monotonic,
                  on_change: Callable[[str, DeviceHealth], None] | None = None) -> None:
         self._clock = clock
         now = clock()
         self._devices = {d: DeviceHealth(name=d, since_s=now) for d in devices}
         self._lock = threading.Lock()
-        self.stale_after_s = float(stale_after_s)
+        limits = stale_after_s if isinstance(stale_after_s, dict) else {}
+        default = float(stale_after_s) if not isinstance(stale_after_s, dict) else max(limits.values(), default=10.0)
+        self.stale_after_s = {d: float(limits.get(d, default)) for d in devices}  # per device
         self.max_dropped_fraction = float(max_dropped_fraction)
         self._drops: deque[tuple[int, int]] = deque()  # (frames published, frames lost on the link) per tactile read
         self._drop_window = max(1, int(drop_window_frames))
@@ -196,7 +198,7 @@ class HealthMonitor:
                 if name in self.suspended or d.last_ok_s is None or d.level == Level.FAULT:
                     continue
                 age = now - d.last_ok_s
-                if age <= self.stale_after_s or d.stale:
+                if age <= self.stale_after_s[name] or d.stale:
                     continue
             self._set(name, Level.DEGRADED, f"no fresh data for {age:.1f} s (watchdog)", stale=True)
 

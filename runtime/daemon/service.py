@@ -89,6 +89,14 @@ class ModelRejected(ServiceError):
     http_status = 422
 
 
+class ModelNotFound(ModelRejected):
+    http_status = 404
+
+
+class Forbidden(ModelRejected):
+    http_status = 403
+
+
 # --------------------------------------------------------------------------------------------------------------------- model
 
 
@@ -210,7 +218,7 @@ class DaemonService:
         h = config.health
         self.devices = (*CATEGORIES, LOG_DEVICE)
         self.metrics = DaemonMetrics(self.devices)
-        self.health = HealthMonitor(self.devices, stale_after_s=h.stale_after_s, max_dropped_fraction=h.max_dropped_fraction,
+        self.health = HealthMonitor(self.devices, stale_after_s=h.stale_limits(), max_dropped_fraction=h.max_dropped_fraction,
                                     drop_window_frames=h.drop_window_frames)
         self.health.suspended.add(LOG_DEVICE)
         self.watchdog = Watchdog(self.health, period_s=h.watchdog_period_s, tick=self._refresh_metrics)
@@ -398,12 +406,18 @@ class DaemonService:
         stays and :class:`ModelRejected` says why."""
         p = Path(path)
         allowed = self.config.api.model_dir
-        if allowed is not None:
-            root = Path(allowed).resolve()
-            try:
-                p.resolve().relative_to(root)
-            except ValueError:
-                raise ModelRejected(f"models may only be loaded from {root}") from None
+        try:
+            if allowed is not None:
+                root = Path(allowed).resolve()
+                try:
+                    p.resolve().relative_to(root)
+                except ValueError:
+                    raise Forbidden(f"models may only be loaded from {root}") from None
+            exists = p.is_file()
+        except (OSError, ValueError) as exc:  # e.g. a NUL byte in the path, a path too long
+            raise ModelNotFound(f"no model file at {path!r}: {exc}") from exc
+        if not exists:
+            raise ModelNotFound(f"no model file at {path!r}; the current model ({self.model.version}) stays")
         m = self.config.model
         try:
             new = load_model(p, intra_op_threads=m.intra_op_threads, warmup_runs=m.warmup_runs,
@@ -831,5 +845,5 @@ def run_until(predicate: Callable[[], bool], *, timeout_s: float, poll_s: float 
     return predicate()
 
 
-__all__ = ["Busy", "DaemonService", "Job", "LoadedModel", "ModelRejected", "NotReady", "ServiceError", "UnknownJob",
-           "load_model"]
+__all__ = ["Busy", "DaemonService", "Forbidden", "Job", "LoadedModel", "ModelNotFound", "ModelRejected", "NotReady",
+           "ServiceError", "UnknownJob", "load_model"]

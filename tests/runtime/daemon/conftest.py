@@ -28,7 +28,7 @@ def sim_overrides(model: Path, log_dir: Path, **sections: Any) -> dict[str, Any]
         "model": {"path": str(model)},
         "log": {"dir": str(log_dir), "durable": False},
         "api": {"bind": "127.0.0.1:0"},
-        "health": {"probe_period_s": 0.1, "camera_probe_period_s": 30.0, "stale_after_s": 40.0},
+        "health": {"probe_period_s": 0.1, "camera_probe_period_s": 30.0},
     }
     for k, v in sections.items():
         out[k] = {**out.get(k, {}), **v}

@@ -120,9 +120,9 @@ def test_a_bad_model_is_refused_and_the_current_one_stays(daemon: dict[str, Any]
     flipped.write_bytes(bytes(data))
     garbage = tmp_path / "garbage.onnx"
     garbage.write_bytes(b"not a model at all")
-    for bad in (tmp_path / "missing.onnx", truncated, flipped, garbage):
+    for bad, code in ((tmp_path / "missing.onnx", 404), (truncated, 422), (flipped, 422), (garbage, 422), (tmp_path, 404)):
         r = c.put("/model", json={"path": str(bad)})
-        assert r.status_code == 422, bad
+        assert r.status_code == code, bad
         assert before["version"] in r.json()["detail"]  # says the current one stays
     assert c.get("/model").json()["sha256"] == before["sha256"]
 

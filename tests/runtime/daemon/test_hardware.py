@@ -84,7 +84,7 @@ def rig(daemon_models: dict[str, Path], tmp_path_factory: pytest.TempPathFactory
             "log": {"dir": str(log_dir), "durable": False},
             "api": {"bind": "127.0.0.1:0"},
             "executor": {"gripper_timeout_s": 2.0},
-            "health": {"probe_period_s": 0.1, "camera_probe_period_s": 30.0, "stale_after_s": 40.0, "reconnect_period_s": 0.5,
+            "health": {"probe_period_s": 0.1, "camera_probe_period_s": 30.0, "reconnect_period_s": 0.5,
                        "tactile_timeout_s": 0.3, "drop_window_frames": 100},
             "sim": {"seed": 105},
         })
