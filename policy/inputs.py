@@ -103,6 +103,30 @@ class TrainingData:
         )
 
 
+def concat_training_data(a: TrainingData, b: TrainingData, *, source: Mapping[str, Any] | None = None) -> TrainingData:
+    """The samples of ``a`` followed by those of ``b``, e.g. a training dataset and a dataset of held-out object families
+    (``vtgrasp train --test-data``). Both must have the same channels and encoder config; ``source`` defaults to ``a``'s
+    with ``b``'s under ``"test_data"``. Missing task names / labels become "" / NaN."""
+    if tuple(a.channel_names) != tuple(b.channel_names) or a.X.shape[1:] != b.X.shape[1:]:
+        raise ConfigError("data", f"cannot join inputs of channels {a.channel_names} {a.X.shape[1:]} and "
+                                  f"{b.channel_names} {b.X.shape[1:]}")
+    if dict(a.encoder_config or {}) != dict(b.encoder_config or {}):
+        raise ConfigError("data", "cannot join inputs built with different encoder configs")
+
+    def cat(x: NDArray[Any] | None, y: NDArray[Any] | None, fill: Any) -> NDArray[Any]:
+        xx = np.full(len(a), fill, dtype=object if isinstance(fill, str) else np.float64) if x is None else x
+        yy = np.full(len(b), fill, dtype=object if isinstance(fill, str) else np.float64) if y is None else y
+        return np.concatenate([np.asarray(xx), np.asarray(yy)])
+
+    return TrainingData(
+        X=np.concatenate([a.X, b.X]), y=np.concatenate([a.y, b.y]),
+        groups=np.concatenate([a.groups.astype(str), b.groups.astype(str)]),
+        tasks=cat(a.tasks, b.tasks, ""), task_y=cat(a.task_y, b.task_y, math.nan),
+        channel_names=a.channel_names, encoder_config=a.encoder_config,
+        source=dict(source) if source is not None else {**a.source, "test_data": dict(b.source)},
+    )
+
+
 @dataclass(frozen=True)
 class Split:
     train: NDArray[np.int64]

@@ -1,11 +1,13 @@
 """`vtgrasp experiment`: the paper's comparisons, as commands anyone can rerun (needs the training extra: torch).
 
     vtgrasp experiment representations --data DIR --out REPORT.md [--representations none,constant,z,thickness,normal]
-                                       [--views full,crop] [--task-channel off,on] [--group-by family] [--test-groups ...]
+                                       [--views full,crop] [--task-channel off,on] [--group-by family]
+                                       [--test-groups ... | --test-data HELD_OUT_DIR]
     vtgrasp experiment dexnet --data DEXNET_DIR --out REPORT.md [--max-files N] [--max-datapoints N]
 
 ``representations`` trains depth-only ("none") and every tactile representation, for each view and with and without the task
-channel, all on the same held-out groups (object families by default: chosen once by the seed, or ``--test-groups``), and
+channel, all on the same held-out groups (object families by default: chosen once by the seed, ``--test-groups``, or every
+attempt of a second dataset of other families, ``--test-data``), and
 writes a markdown report: the command, the data, a table of test metrics with each representation's error relative to
 depth-only (same view and task setting), the best depth+touch ratio against the paper's claim (<= 0.8), and one error-vs-steps
 plot per view and task setting (SVG, beside the report). Checkpoints go to ``--runs``; all numbers also to REPORT.json.
@@ -32,6 +34,7 @@ from runtime.commands.train import (
     add_training_arguments,
     cli_record,
     encoder_config_from_args,
+    load_with_test_data,
     progress_printer,
     train_config_from_args,
 )
@@ -115,7 +118,20 @@ def _representations(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
 
     # One set of held-out groups for every run, so all rows are measured on the same objects.
-    if args.test_groups:
+    test_families: list[str] | None = None
+    if args.test_data:
+        # every attempt of the second dataset is a test sample (load_with_test_data checks it shares no group with --data)
+        base = encoder_config_from_args(args, representation="none", view=views[0], task_channel=False)
+        try:
+            held = {g: load_training_data(args.test_data, base, group_by=g, task=args.task_filter,
+                                          max_attempts=args.max_attempts).groups.astype(str)
+                    for g in dict.fromkeys((args.group_by, "family"))}
+        except DatasetError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        test_groups = sorted(set(held[args.group_by].tolist()))
+        test_families = sorted({g.split(":", 1)[1] for g in held["family"].tolist() if g.startswith("family:")})
+    elif args.test_groups:
         test_groups = sorted(g for g in args.test_groups.split(",") if g)
     else:
         base = encoder_config_from_args(args, representation="none", view=views[0], task_channel=False)
@@ -137,13 +153,15 @@ def _representations(args: argparse.Namespace) -> int:
                 enc = encoder_config_from_args(args, representation=rep, view=view, task_channel=task)
                 print(f"== {name}: encoding", file=sys.stderr, flush=True)
                 try:
-                    data = load_training_data(args.data, enc, group_by=args.group_by, task=args.task_filter,
-                                              max_attempts=args.max_attempts)
+                    data, run_test_groups = load_with_test_data(args, enc) if args.test_data else (
+                        load_training_data(args.data, enc, group_by=args.group_by, task=args.task_filter,
+                                           max_attempts=args.max_attempts), None)
                 except DatasetError as exc:
                     print(f"error: {exc}", file=sys.stderr)
                     return EXIT_USAGE
                 data.source = {**data.source, "command": "experiment representations", "run": name}
-                present = sorted(set(test_groups) & set(data.groups.astype(str).tolist()))
+                present = sorted(set(run_test_groups if run_test_groups is not None else test_groups)
+                                 & set(data.groups.astype(str).tolist()))
                 res = train_model(data, config=cfg, out_dir=runs / name, test_groups=present,
                                   progress=progress_printer(f"[{name}] "))
                 tr = res.metadata["training"]
@@ -178,7 +196,8 @@ def _representations(args: argparse.Namespace) -> int:
         label = f"{view}{'_task' if task else ''}"
         plot_files[label] = write_error_plot(plots / f"error_vs_steps_{label}.svg", cs,
                                              title=f"validation error vs steps: {view} view{', task channel' if task else ''}")
-    results = {"command": _command_line(args, "representations"), "data": str(args.data), "group_by": args.group_by,
+    results = {"command": _command_line(args, "representations"), "data": str(args.data), "test_data": args.test_data,
+               "test_families": test_families, "group_by": args.group_by,
                "test_groups": test_groups, "train_config": cfg.to_dict(), "rows": rows, "verdicts": verdicts,
                "wall_s": round(time.monotonic() - t0, 1), "plots": {k: str(v) for k, v in plot_files.items()}}
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -199,8 +218,13 @@ def _report(results: dict[str, Any], out: Path, plot_files: dict[str, Path]) -> 
         results["command"],
         "```",
         "",
-        f"Data: `{results['data']}`. Split by {results['group_by']}; held-out test groups (never in training or validation): "
-        f"{', '.join(results['test_groups'])}. Seed {results['train_config']['seed']}. Wall time {results['wall_s']} s.",
+        (f"Data: `{results['data']}` (training and validation, split by {results['group_by']}); test: every attempt of "
+         f"`{results['test_data']}`, object families {', '.join(results.get('test_families') or [])} "
+         f"({len(results['test_groups'])} {results['group_by']} groups), none of them in training or validation."
+         if results.get("test_data") else
+         f"Data: `{results['data']}`. Split by {results['group_by']}; held-out test groups (never in training or validation): "
+         f"{', '.join(results['test_groups'])}.")
+        + f" Seed {results['train_config']['seed']}. Wall time {results['wall_s']} s.",
         "",
         "| view | task channel | representation | channels | n train | n test | test error | ratio to depth only | "
         "balanced acc. | ROC AUC | calibration err. | task error |",

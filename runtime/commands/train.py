@@ -3,8 +3,12 @@
     vtgrasp train --data DIR --representation none|constant|z|thickness|normal [--task] [--view full|crop] --out RUN
                   [--encoder-config FILE.json] [--size HxW] [--group-by object|family|scene] [--test-groups G1,G2]
                   [--seed 0] [--epochs 40] [--patience 6] [--batch-size 64] [--lr 0.001] [--export MODEL.onnx]
+                  [--test-data DIR]
 
 Inputs are rebuilt from the raw records with the encoder (policy.inputs); the split is by object (``--group-by``), seeded.
+``--test-data DIR`` takes the test split from a second dataset instead (e.g. object families collected apart with
+``vtgrasp collect --split all --objects bowl,composite``): every attempt of it is a test sample, none of its groups may occur
+in ``--data``, and ``--data`` is split into training and validation only.
 Progress (one line per validation point) goes to stderr; the result is one JSON object on stdout. RUN/ holds the best
 checkpoint (weights.pt + checkpoint.json, rewritten whenever validation improves) and history.json.
 
@@ -39,6 +43,9 @@ def add_training_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--group-by", choices=("object", "family", "scene"), default="object",
                    help="split unit: no object (family, scene) in more than one of train / validation / test")
     p.add_argument("--test-groups", metavar="G1,G2", help="hold these groups out for the test (e.g. family:mug,family:box)")
+    p.add_argument("--test-data", metavar="DIR",
+                   help="a second dataset that is the whole test split (e.g. held-out object families); its groups must not "
+                        "occur in --data (then --test-groups and --test-fraction do not apply)")
     p.add_argument("--task-filter", metavar="TASK", help="use only attempts aimed at this task")
     p.add_argument("--max-attempts", type=int, help="use at most this many attempts (first ones by id)")
     p.add_argument("--seed", type=int, default=0, help="split, initialisation and batch order")
@@ -125,9 +132,30 @@ def cli_record(args: argparse.Namespace) -> dict[str, Any]:
     return {k: v for k, v in sorted(vars(args).items()) if k not in ("func",) and not callable(v)}
 
 
+def load_with_test_data(args: argparse.Namespace, enc: Any) -> tuple[Any, list[str] | None]:
+    """``--data`` encoded with ``enc`` (a :class:`policy.inputs.TrainingData`) and the test groups: those of ``--test-data``
+    (whose samples are appended) or ``--test-groups``, else None (the split picks them by ``--test-fraction``).
+    Raises DatasetError for an unreadable dataset, ConfigError when the two datasets share a group."""
+    from hal.errors import ConfigError
+    from policy.inputs import concat_training_data, load_training_data
+
+    test_data = getattr(args, "test_data", None)
+    if test_data and getattr(args, "test_groups", None):
+        raise ConfigError("test_groups", "give --test-data or --test-groups, not both")
+    data = load_training_data(args.data, enc, group_by=args.group_by, task=args.task_filter, max_attempts=args.max_attempts)
+    if not test_data:
+        return data, ([g for g in args.test_groups.split(",") if g] if args.test_groups else None)
+    held = load_training_data(test_data, enc, group_by=args.group_by, task=args.task_filter, max_attempts=args.max_attempts)
+    test_groups = sorted(set(held.groups.astype(str).tolist()))
+    shared = sorted(set(test_groups) & set(data.groups.astype(str).tolist()))
+    if shared:
+        raise ConfigError("test_data", f"{len(shared)} {args.group_by} group(s) are in both --data and --test-data: "
+                                       f"{', '.join(shared[:5])}", hint="collect the test data from other objects or families")
+    return concat_training_data(data, held), test_groups
+
+
 def _train(args: argparse.Namespace) -> int:
     from policy.dataset import DatasetError
-    from policy.inputs import load_training_data
     from policy.metrics import json_safe
     from policy.train import train_model
 
@@ -136,12 +164,11 @@ def _train(args: argparse.Namespace) -> int:
     print(f"encoding {args.data} with {enc.representation}/{enc.view}, task channel {enc.task_channel}, "
           f"input {enc.output_height_px}x{enc.output_width_px}", file=sys.stderr, flush=True)
     try:
-        data = load_training_data(args.data, enc, group_by=args.group_by, task=args.task_filter, max_attempts=args.max_attempts)
+        data, test_groups = load_with_test_data(args, enc)
     except DatasetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     data.source = {**data.source, "command": "train", "cli": cli_record(args)}
-    test_groups = [g for g in args.test_groups.split(",") if g] if args.test_groups else None
     print(f"{len(data)} attempts ({int(data.y.sum())} successes) in {len(set(data.groups.tolist()))} groups; "
           f"skipped {sum(data.source['skipped'].values())}", file=sys.stderr, flush=True)
     result = train_model(data, config=cfg, out_dir=args.out, test_groups=test_groups, progress=progress_printer())

@@ -90,10 +90,11 @@ def pred_trained_task(tmp_path_factory: pytest.TempPathFactory) -> Trained:
 OBJECTS = [("mug", i) for i in range(4)] + [("box", i) for i in range(4)] + [("bottle", i) for i in range(4)]
 
 
-def write_grasp_dataset(path: Path, *, scenes: int = 24, attempts_per_scene: int = 4, seed: int = 0) -> dict[str, Any]:
-    """Each scene: one observation with one object (a (family, shape_id) from OBJECTS, reused across scenes); each attempt:
-    a top-down pinch at a random point over the table. Success iff at least 6 taxels are in contact (so the tactile
-    channels carry the label); every attempt has a task and its heat map."""
+def write_grasp_dataset(path: Path, *, scenes: int = 24, attempts_per_scene: int = 4, seed: int = 0,
+                        objects: list[tuple[str, int]] | None = None) -> dict[str, Any]:
+    """Each scene: one observation with one object (a (family, shape_id) from ``objects``, default OBJECTS, reused across
+    scenes); each attempt: a top-down pinch at a random point over the table. Success iff at least 6 taxels are in contact
+    (so the tactile channels carry the label); every attempt has a task and its heat map."""
     import dataclasses
 
     from hal.geometry import make_pose
@@ -105,7 +106,8 @@ def write_grasp_dataset(path: Path, *, scenes: int = 24, attempts_per_scene: int
     truth: dict[str, Any] = {"objects": [], "success": []}
     with DatasetWriter(path) as w:
         for s in range(scenes):
-            family, shape = OBJECTS[s % len(OBJECTS)]
+            library = OBJECTS if objects is None else objects
+            family, shape = library[s % len(library)]
             name = f"{family}-{shape}"
             obs = syn.observation(rng, scene_id=f"scene{s:03d}", height=48, width=64)
             obj = ObjectInfo(object_id=name, family=family, T_world_object=np.eye(4))
