@@ -82,19 +82,23 @@ def test_fuzzing_every_endpoint_finds_no_server_error(secured: dict[str, Any]) -
     assert {f"{op.method.upper()} {op.path}" for op in operations} >= {"POST /grasps", "PUT /model", "GET /grasps/{job_id}"}
     headers = {"Authorization": f"Bearer {TOKEN}"}
     seen: dict[str, set[int]] = {}
+
+    def fuzzer(op: Any, mode: GenerationMode) -> Any:
+        # invalid requests must get a 4xx, not a 500; strictness beyond the schema is not asked for: unknown query
+        # parameters are ignored (HTTP custom), and the token header is always sent here (401s are tested above)
+        excluded = [negative_data_rejection] if mode == GenerationMode.NEGATIVE else []
+
+        @given(case=op.as_strategy(generation_mode=mode))
+        @settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+        def fuzz(case: Any) -> None:
+            response = case.call_and_validate(headers=headers, excluded_checks=excluded)
+            seen.setdefault(f"{mode.value} {case.method} {case.path}", set()).add(response.status_code)
+
+        return fuzz
+
     for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):  # schema-valid requests, then invalid ones
         for op in operations:
-
-            @given(case=op.as_strategy(generation_mode=mode))
-            @settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck), database=None)
-            def fuzz(case: Any, mode: GenerationMode = mode) -> None:
-                # invalid requests must get a 4xx, not a 500; strictness beyond the schema is not asked for: unknown query
-                # parameters are ignored (HTTP custom), and the token header is always sent here (401s are tested above)
-                excluded = [negative_data_rejection] if mode == GenerationMode.NEGATIVE else []
-                response = case.call_and_validate(headers=headers, excluded_checks=excluded)
-                seen.setdefault(f"{mode.value} {case.method} {case.path}", set()).add(response.status_code)
-
-            fuzz()
+            fuzzer(op, mode)()
     codes = set().union(*seen.values())
     assert not any(c >= 500 for c in codes) and 422 in codes and 202 in codes and 200 in codes, seen
     negative = set().union(*(v for k, v in seen.items() if k.startswith("negative")))
