@@ -2,7 +2,8 @@
 
 Two steps turn a gripper state into taxel poses:
 
-1. :func:`counts_to_joint_angles`: encoder counts [A, B, C, S] (0..255) and the mode -> the 11 joint angles, with the free-motion
+1. :func:`counts_to_joint_angles` (from :mod:`hal.gripper_mapping`, shared with the SAPIEN gripper): encoder counts
+   [A, B, C, S] (0..255) and the mode -> the 11 joint angles, with the free-motion
    mapping published in the vendor's joint-state publisher (from an Indiana University technical report, see
    ``../shared/reference/hardware-facts.md``). The 3F is underactuated; under contact the real phalanges deviate from this mapping,
    which is why the mapping is only the model of the *free* finger.
@@ -24,94 +25,21 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hal.errors import ConfigError
+from hal.gripper_mapping import (
+    JOINT_NAMES,
+    PINCH_MAX_COUNT,
+    PINCH_SCISSOR_RAD,
+    counts_to_joint_angles,
+    finger_angles_deg,
+    scissor_angle_deg,
+)
 from hal.layout import TaxelLayout, description_path, load_layout
 from hal.types import GripperMode
 
 URDF_NAME = "robotiq_3f.urdf"
-JOINT_NAMES: tuple[str, ...] = (
-    "finger_a_joint_1", "finger_a_joint_2", "finger_a_joint_3",
-    "finger_b_joint_scissor", "finger_b_joint_1", "finger_b_joint_2", "finger_b_joint_3",
-    "finger_c_joint_scissor", "finger_c_joint_1", "finger_c_joint_2", "finger_c_joint_3",
-)  # Pinocchio's depth-first order of the URDF, which is also the order of q everywhere in vtgrasp
 APPROACH_AXIS_WRIST = np.array([0.0, 1.0, 0.0])
 CLOSING_AXIS_WRIST = np.array([1.0, 0.0, 0.0])  # from fingers B/C toward finger A
 TOOL_OFFSET_M = 0.0875  # the URDF's `tool` frame along the approach axis
-
-# Published free-motion mapping (degrees per count and break points)
-_J1_DEG_PER_COUNT = 70.0 / 148.0
-_BREAK_COUNT = 140
-_J1_AFTER_DEG = 70.0
-_J2_DEG_PER_COUNT = 0.9
-_J2_MAX_DEG = 90.0
-_J3_DEG_PER_COUNT = -0.5
-_J3_AFTER_DEG = -55.0
-_SCISSOR_LOW_COUNT, _SCISSOR_HIGH_COUNT = 15, 240
-_SCISSOR_MAX_DEG = 11.0
-PINCH_SCISSOR_RAD = 0.1919  # palm joints in pinch mode: finger B -0.1919, finger C +0.1919
-PINCH_MAX_COUNT = 177  # in pinch mode the fingers stop at count 177
-
-
-def _check_counts(counts: ArrayLike) -> NDArray[np.float64]:
-    c = np.asarray(counts, dtype=np.float64)
-    if c.ndim == 1:
-        c = c[None, :]
-    if c.ndim != 2 or c.shape[1] != 4:
-        raise ConfigError("counts", f"expected [A, B, C, S] counts of shape (4,) or (B, 4), got {np.shape(counts)}")
-    if not np.all(np.isfinite(c)) or np.any(c < 0) or np.any(c > 255):
-        bad = c[~(np.isfinite(c) & (c >= 0) & (c <= 255))]
-        raise ConfigError("counts", f"gripper counts must be in 0..255, got {bad[:4].tolist()}")
-    return c
-
-
-def finger_angles_deg(p: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Published free-motion mapping of one finger count (array) to (joint_1, joint_2, joint_3) in degrees."""
-    low = p <= _BREAK_COUNT
-    j1 = np.where(low, _J1_DEG_PER_COUNT * p, _J1_AFTER_DEG)
-    j2 = np.where(low, 0.0, np.minimum(_J2_DEG_PER_COUNT * (p - _BREAK_COUNT), _J2_MAX_DEG))
-    j3 = np.where(low, _J3_DEG_PER_COUNT * p, _J3_AFTER_DEG)
-    return j1, j2, j3
-
-
-def scissor_angle_deg(s: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Published mapping of the scissor count to finger B's palm joint in degrees (finger C's is its negative)."""
-    span = _SCISSOR_HIGH_COUNT - _SCISSOR_LOW_COUNT
-    lin = _SCISSOR_MAX_DEG - 2 * _SCISSOR_MAX_DEG * (s - _SCISSOR_LOW_COUNT) / span
-    return np.where(s <= _SCISSOR_LOW_COUNT, _SCISSOR_MAX_DEG, np.where(s > _SCISSOR_HIGH_COUNT, -_SCISSOR_MAX_DEG, lin))
-
-
-def counts_to_joint_angles(counts: ArrayLike, mode: GripperMode | str = GripperMode.PINCH) -> NDArray[np.float64]:
-    """Gripper counts [A, B, C, S] (shape (4,) or (B, 4)) in ``mode`` -> (B, 11) joint angles in ``JOINT_NAMES`` order.
-
-    The palm (scissor) joints follow the mode, as on the real gripper: pinch -0.1919 / +0.1919 rad (B / C), wide +0.1919 / -0.1919
-    (fingers spread), basic 0 (fingers parallel), scissor mode from the S count with the published mapping. In pinch mode the
-    finger counts are capped at 177, where the real fingers stop.
-    """
-    if isinstance(mode, str):
-        try:
-            mode = GripperMode[mode.upper()]
-        except KeyError:
-            raise ConfigError("mode", f"must be one of {[m.name.lower() for m in GripperMode]}, got {mode!r}") from None
-    c = _check_counts(counts)
-    fingers = c[:, :3]
-    if mode == GripperMode.PINCH:
-        fingers = np.minimum(fingers, PINCH_MAX_COUNT)
-    j1, j2, j3 = (np.deg2rad(a) for a in finger_angles_deg(fingers))
-    n = c.shape[0]
-    if mode == GripperMode.PINCH:
-        sb = np.full(n, -PINCH_SCISSOR_RAD)
-    elif mode == GripperMode.WIDE:
-        sb = np.full(n, PINCH_SCISSOR_RAD)
-    elif mode == GripperMode.BASIC:
-        sb = np.zeros(n)
-    else:
-        sb = np.deg2rad(scissor_angle_deg(c[:, 3]))
-    q = np.empty((n, len(JOINT_NAMES)))
-    q[:, 0:3] = np.stack([j1[:, 0], j2[:, 0], j3[:, 0]], axis=1)
-    q[:, 3] = sb
-    q[:, 4:7] = np.stack([j1[:, 1], j2[:, 1], j3[:, 1]], axis=1)
-    q[:, 7] = -sb
-    q[:, 8:11] = np.stack([j1[:, 2], j2[:, 2], j3[:, 2]], axis=1)
-    return q
 
 
 def _axis_angle_matrices(axis: NDArray[np.float64], angles: NDArray[np.float64]) -> NDArray[np.float64]:

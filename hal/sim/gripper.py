@@ -26,7 +26,7 @@ The model of the underactuated finger, and what it approximates:
   finger current (``current_raw`` is the proximal joint's drive torque on the 0..255 scale of the largest torque limit),
   glove mode and the 2F gripper.
 
-The free-motion mapping lives in :mod:`perception.kinematics` (the lead's one copy); this module imports it from there.
+The free-motion mapping lives in :mod:`hal.gripper_mapping` (the one copy, shared with perception.kinematics).
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from hal.errors import DeviceTimeoutError, NotConnectedError
+from hal.gripper_mapping import PINCH_MAX_COUNT, PINCH_SCISSOR_RAD, finger_angles_deg, scissor_angle_deg
 from hal.interfaces import Gripper
 from hal.sim.config import SimGripperConfig
 from hal.sim.world import SimWorld
@@ -57,7 +58,6 @@ from hal.types import (
     MotionState,
     ObjectDetection,
 )
-from perception.kinematics import PINCH_MAX_COUNT, PINCH_SCISSOR_RAD, finger_angles_deg, scissor_angle_deg
 
 log = logging.getLogger(__name__)
 

@@ -109,3 +109,14 @@ def test_default_layout() -> None:
     assert t.i2c_select_address == (3 << 3) + 2 and t.phalanx == "distal" and t.finger == "B"
     with pytest.raises(ConfigError, match="not found"):
         load_layout("/nonexistent/layout.json")
+
+
+def test_hal_never_imports_the_floors_above() -> None:
+    """hal/ is the bottom floor: no module in it imports perception, policy or runtime."""
+    import pathlib
+    import re
+
+    root = pathlib.Path(__file__).resolve().parents[2] / "hal"
+    pattern = re.compile(r"^\s*(from|import)\s+(perception|policy|runtime)\b", re.MULTILINE)
+    offenders = [str(p.relative_to(root.parent)) for p in root.rglob("*.py") if pattern.search(p.read_text())]
+    assert offenders == []
