@@ -94,6 +94,7 @@ class InlineBackend(Backend):
     def start(self) -> None:
         if self.collector is None:
             self.collector = SceneCollector(self.config, name="inline")
+        self.collector.reconfigure(self.config)
         if self.collector.warm_s is None:
             self._warm.append(self.collector.warm_up())
 

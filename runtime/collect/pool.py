@@ -332,11 +332,15 @@ def merge_shard_dirs(writer: DatasetWriter, shards: list[Path], *, keep: bool) -
                 shutil.rmtree(shard)
             except OSError as exc:
                 log.warning("shard %s merged but not removed: %s", shard, exc)
-    parents = {s.parent for s in shards}
-    for d in parents:
-        if d.is_dir() and not any(d.iterdir()):
-            d.rmdir()  # the shards folder, once every shard in it was merged
+    for d in {s.parent for s in shards}:
+        remove_if_empty(d)
     return reports
 
 
-__all__ = ["LocalPool", "merge_shard_dirs", "worker_main"]
+def remove_if_empty(folder: Path) -> None:
+    """Remove the shards folder once every shard in it was merged (and removed)."""
+    if folder.is_dir() and not any(folder.iterdir()):
+        folder.rmdir()
+
+
+__all__ = ["LocalPool", "merge_shard_dirs", "remove_if_empty", "worker_main"]

@@ -28,9 +28,10 @@ from typing import Any
 
 from hal.errors import BackendUnavailableError
 from policy.dataset import DatasetWriter, WriterConfig, merge_into, shard_path
-from policy.dataset.schema import DB_NAME
+from policy.dataset.schema import DB_NAME, SHARDS_DIR
 from runtime.collect.backend import Backend, SceneEvent
 from runtime.collect.config import CollectConfig, PoolConfig, RayConfig
+from runtime.collect.pool import remove_if_empty
 from runtime.collect.scene import SceneCollector, SceneSummary, SceneTask, collect_and_write
 
 log = logging.getLogger(__name__)
@@ -202,6 +203,7 @@ class RayBackend(Backend):
         return events
 
     def finish(self, writer: DatasetWriter) -> dict[str, object]:
+        remove_if_empty(self.out / SHARDS_DIR)
         if self._we_initialised:
             self.ray.shutdown()
         return {"tasks_merged": len(self._merged), "tasks_failed": self.failed_tasks, "tasks_cancelled": self.cancelled,

@@ -181,6 +181,15 @@ class SceneCollector:
     def __str__(self) -> str:
         return f"SceneCollector({self.name or 'local'})"
 
+    def reconfigure(self, config: CollectConfig) -> None:
+        """Collect with ``config`` from now on. Its families, split and planner must be this simulator's (they shape the
+        world and the planner it was built with); everything else may change."""
+        built = ("families", "split", "planner")
+        diff = [k for k in built if getattr(config, k) != getattr(self.config, k)]
+        if diff:
+            raise ConfigError("collector", f"this simulator was built for other {diff}; make a new SceneCollector")
+        self.config = config
+
     def close(self) -> None:
         self.world.close()
 

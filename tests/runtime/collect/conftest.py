@@ -67,3 +67,30 @@ def scene_ids(path: Path) -> list[str]:
     """Scene id of every observation (with repeats, if there were any)."""
     with DatasetReader(path) as r:
         return [o.scene_id for o in r.observations()]
+
+
+REFERENCE_SCENES = 4  # the runs compared across backends: 4 scenes, one grasp each
+
+
+@pytest.fixture(scope="session")
+def reference(tmp_path_factory: pytest.TempPathFactory, collector: Any) -> tuple[Path, dict[str, Any]]:
+    """The reference run, in this process (workers=0): its dataset and its snapshot."""
+    from runtime.collect import PoolConfig
+    from runtime.collect.driver import run_collection
+
+    out = tmp_path_factory.mktemp("reference") / "ds"
+    report = run_collection(out, small_config(scenes=REFERENCE_SCENES, grasps_per_scene=1), pool=PoolConfig(workers=0),
+                            collector=collector)
+    assert report.scenes_collected == REFERENCE_SCENES and report.grasps > 0
+    return out, snapshot(out)
+
+
+def snapshot_diff(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """What differs between two snapshots: missing uids and, per record, the indices of the differing fields."""
+    out = [f"only in the first: {sorted(set(a) - set(b))[:5]}", f"only in the second: {sorted(set(b) - set(a))[:5]}"]
+    out = [line for line, s in zip(out, (set(a) - set(b), set(b) - set(a)), strict=True) if s]
+    for k in sorted(set(a) & set(b)):
+        fields = [i for i, (x, y) in enumerate(zip(a[k], b[k], strict=True)) if x != y]
+        if fields:
+            out.append(f"{k}: fields {fields}: {[(a[k][i], b[k][i]) for i in fields][:2]}")
+    return out

@@ -19,6 +19,7 @@ pytestmark = pytest.mark.sim
 
 @pytest.fixture(scope="module")
 def outcomes(collector: SceneCollector) -> dict[int, SceneOutcome]:
+    collector.reconfigure(small_config())
     return {t.index: collector.collect(t) for t in scene_tasks(small_config())}
 
 
@@ -73,7 +74,9 @@ def test_scene_records(outcomes: dict[int, SceneOutcome], collector: SceneCollec
 
 def test_records_do_not_depend_on_the_process_history(outcomes: dict[int, SceneOutcome], collector: SceneCollector) -> None:
     tasks = scene_tasks(small_config())
-    collector.collect(tasks[1])  # something else in between
+    collector.reconfigure(small_config(grasps_per_scene=1))
+    collector.collect(tasks[1])  # something else in between, with other settings
+    collector.reconfigure(small_config())
     again = collector.collect(tasks[3])
     _same(outcomes[3], again)
 
