@@ -71,6 +71,8 @@ class CollectReport:
     realtime_s: float = 0.0  # sim_s plus the skipped free-space travel: the same motions executed in real time
     realtime_grasps_per_s: float | None = None  # grasps / realtime_s: one real-time simulator (or robot) doing the same
     speedup_vs_realtime: float | None = None  # grasps_per_s / realtime_grasps_per_s
+    cpu_s: float = 0.0  # CPU time the workers spent on the collected scenes (collect + write), summed over workers
+    cpu_s_per_grasp: float | None = None  # what one grasp costs in CPU time, whatever the machine's load
     warm_up_s: list[float] = field(default_factory=list)
     backend_report: dict[str, Any] = field(default_factory=dict)
     pre_merge: list[dict[str, Any]] = field(default_factory=list)  # shards of an earlier run merged at the start
@@ -209,11 +211,12 @@ def run_collection(
             report.collect_s = runner.t_last_done - runner.t_first_ready
             report.grasps_per_s = report.grasps / report.collect_s
         report.grasps_per_s_overall = report.grasps / report.wall_s
+        report.cpu_s_per_grasp = report.cpu_s / report.grasps
         if report.realtime_s > 0:
             report.realtime_grasps_per_s = report.grasps / report.realtime_s
             if report.grasps_per_s:
                 report.speedup_vs_realtime = report.grasps_per_s / report.realtime_grasps_per_s
-    for k in ("wall_s", "collect_s", "sim_s", "realtime_s"):
+    for k in ("wall_s", "collect_s", "sim_s", "realtime_s", "cpu_s"):
         setattr(report, k, round(getattr(report, k), 3))
     return report
 
@@ -279,6 +282,7 @@ class _Runner:
         r.scenes_without_candidates += int(s.candidates == 0)
         r.sim_s += s.sim_s
         r.realtime_s += s.realtime_s
+        r.cpu_s += s.cpu_s
         self.aborted.update(s.aborted)
         r.aborted_attempts = dict(self.aborted)
         self.progress.scene_finished(grasps=s.attempts, positives=s.positives)

@@ -100,6 +100,7 @@ class SceneSummary:
     grasp_sim_s: float = 0.0  # of which the grasp attempts themselves (approach, close, sense, lift, hold)
     realtime_s: float = 0.0  # sim_s plus the free-space travel to each pre-grasp that was skipped: a real-time bound
     wall_s: float = 0.0
+    cpu_s: float = 0.0  # CPU time of the collecting process (all its threads, the renderer's included) for the scene
     detail: str = ""
     worker: str = ""
 
@@ -392,6 +393,7 @@ def collect_and_write(collector: SceneCollector, writer: DatasetWriter, task: Sc
     """Collect ``task`` and write it; a scene that raises a HAL error is recorded as failed (it would fail again the same
     way: the procedure is deterministic), with the error as its detail."""
     t0 = time.perf_counter()
+    c0 = time.process_time()
     if writer.scene_status(task.scene_id) == "complete":
         return SceneSummary(scene_id=task.scene_id, index=task.index, status="duplicate", detail="already complete",
                             worker=collector.name)
@@ -404,6 +406,7 @@ def collect_and_write(collector: SceneCollector, writer: DatasetWriter, task: Sc
         return failed_summary(task, detail, worker=collector.name, wall_s=time.perf_counter() - t0)
     summary = write_scene(writer, outcome)
     summary.wall_s = time.perf_counter() - t0
+    summary.cpu_s = time.process_time() - c0
     return summary
 
 
