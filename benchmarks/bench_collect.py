@@ -116,8 +116,12 @@ def main() -> int:
     met = g2 is not None and g2 >= TARGET_GRASPS_PER_S
     print(f"target >= {TARGET_GRASPS_PER_S} grasps/s on this machine: {'met' if met else 'NOT met'}")
     cpu = _med([x["cpu_s_per_grasp"] for x in runs])
-    print(f"CPU time       {_fmt(cpu, 3)} CPU-s per grasp (load-independent): an idle core collects {_fmt(1 / cpu if cpu else None)}"
-          f" grasps/s")
+    c1 = _med([x["cpu_s_per_grasp"] for x in one])
+    c2 = _med([x["cpu_s_per_grasp"] for x in two])
+    cpu_eff = None if not c1 or not c2 else c1 / c2
+    print(f"CPU time       {_fmt(cpu, 3)} CPU-s per grasp (1 worker {_fmt(c1, 3)}, 2 workers {_fmt(c2, 3)}): an idle core "
+          f"collects {_fmt(1 / cpu if cpu else None)} grasps/s; CPU cost per grasp 1w / 2w = {_fmt(cpu_eff)} (1.00: the "
+          f"workers do not slow each other down; what is lost beyond that is CPU time the workers did not get)")
     print(f"real time      {_fmt(rt, 3)} grasps/s per machine executing the same motions in real time; the paper's "
           f"{PAPER_COMPUTERS} computers: {_fmt(paper, 2)} grasps/s")
     if rt and g2:
@@ -131,7 +135,8 @@ def main() -> int:
         "speedup_2w_vs_realtime": None if not rt or g2 is None else g2 / rt,
         "rounds": args.rounds, "scenes_per_worker": args.scenes_per_worker, "grasps_per_scene": args.grasps_per_scene,
         "grasps": grasps, "positive_fraction": positives / grasps if grasps else None,
-        "cpus": os.cpu_count(), "load_avg_median": load, "cpu_s_per_grasp": cpu,
+        "cpus": os.cpu_count(), "load_avg_median": load, "cpu_s_per_grasp": cpu, "cpu_s_per_grasp_1w": c1,
+        "cpu_s_per_grasp_2w": c2, "cpu_scaling_efficiency": cpu_eff,
     }))
     return 0
 
