@@ -33,6 +33,7 @@ and the result is checked against onnxruntime before it is used, so the starting
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import json
 import logging
@@ -353,6 +354,9 @@ class LogData:
     attempt_ids: list[int]  # local attempt id of each sample, in its own log
     log_index: NDArray[np.int64]  # which of the logs each sample came from
     logs: list[dict[str, Any]]  # per log: path, dataset uid, counts (read, used, corrupt, unlabelled, unencodable, ...)
+    # what the daemon's model predicted for each sample when it was logged (NaN: no prediction), and that model's version
+    logged_prob: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    logged_model: list[str] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.data)
@@ -418,6 +422,8 @@ def load_logs(
     task_ys: list[float] = []
     uids: list[str] = []
     ids: list[int] = []
+    logged_prob: list[float] = []
+    logged_model: list[str] = []
     index: list[int] = []
     entries: list[dict[str, Any]] = []
     for li, path in enumerate(paths):
@@ -459,6 +465,9 @@ def load_logs(
                 task_ys.append(math.nan if labels.task_success is None else float(labels.task_success))
                 uids.append(attempt.uid)
                 ids.append(attempt.id)
+                pred = attempt.prediction
+                logged_prob.append(math.nan if pred is None else float(pred.grasp_success_prob))
+                logged_model.append("" if pred is None else pred.model_version)
                 index.append(li)
                 entry["used"] += 1
                 entry["label_sources"][labels.source.value] += 1
@@ -478,7 +487,8 @@ def load_logs(
         task_y=np.asarray(task_ys, dtype=np.float64), channel_names=tuple(encoder.channel_names),
         encoder_config=encoder.config.to_dict(), source={"kind": "logs", "paths": [str(p) for p in paths], "group_by": group_by},
     )
-    return LogData(data=data, uids=uids, attempt_ids=ids, log_index=np.asarray(index, dtype=np.int64), logs=entries)
+    return LogData(data=data, uids=uids, attempt_ids=ids, log_index=np.asarray(index, dtype=np.int64), logs=entries,
+                   logged_prob=np.asarray(logged_prob, dtype=np.float64), logged_model=logged_model)
 
 
 # ------------------------------------------------------------------------------------------------------------------ fine-tune
@@ -531,6 +541,20 @@ def _summary(m: Mapping[str, Any]) -> dict[str, Any]:
     return {k: m.get(k) for k in keys}
 
 
+def logged_prediction_agreement(base: BaseModel, logs: LogData) -> dict[str, Any]:
+    """How the base model's predictions on the re-encoded logs compare with what the daemon predicted with the same model
+    when it logged them (its model version ends with the file's SHA-256 prefix): a check that fine-tuning sees the inputs
+    the robot saw. ``n`` = 0 when the logs were scored by another model."""
+    tag = f"@{base.sha256[:12]}"
+    mask = np.asarray([m.endswith(tag) for m in logs.logged_model], dtype=bool) & np.isfinite(logs.logged_prob)
+    if len(mask) != len(logs) or not mask.any():
+        return {"n": 0, "median_abs_diff": None, "max_abs_diff": None}
+    p, _ = predict_proba(base.model, logs.data.X[mask])
+    d = np.abs(p - logs.logged_prob[mask])
+    return {"n": int(mask.sum()), "median_abs_diff": float(np.median(d)), "max_abs_diff": float(d.max()),
+            "decisions_agree": float(np.mean((p >= base.threshold) == (logs.logged_prob[mask] >= base.threshold)))}
+
+
 def finetune(
     base: BaseModel,
     logs: LogData,
@@ -580,8 +604,9 @@ def finetune(
     held_out = data.subset(split.test)
     val = data.subset(split.val)
     before = {"held_out": _metrics(base.model, held_out, base.threshold), "val": _metrics(base.model, val, base.threshold)}
-    combined.source = {"kind": "finetune", "logs": [{k: e[k] for k in ("path", "dataset_uid", "used")} for e in logs.logs],
-                       "sim": None if sim is None else dict(sim.source)}
+    combined = dataclasses.replace(combined, source={
+        "kind": "finetune", "logs": [{k: e[k] for k in ("path", "dataset_uid", "used")} for e in logs.logs],
+        "sim": None if sim is None else dict(sim.source)})
     result = train_model(combined, config=cfg.train_config(), init_model=init, split=full_split, sample_weight=weights,
                          progress=progress)
     model = result.model
@@ -606,6 +631,7 @@ def finetune(
         "training": {k: result.metadata["training"].get(k) for k in ("epochs_run", "steps", "best_epoch", "stopped_early", "wall_s")},
         "config": cfg.to_dict(),
         "frozen_parameters": frozen,
+        "base_vs_logged_predictions": logged_prediction_agreement(base, logs),
         "threshold": base.threshold,
     }
     entry = {

@@ -11,6 +11,8 @@
     GET  /model                  the model: path, sha256, metadata summary, encoder config, threshold
     PUT  /model                  {"path": "..."}: load, validate, swap for the next grasp; a bad model is refused (422),
                                  a missing file is 404, a file outside api.model_dir 403; the current model stays
+    POST /model/rollback         back to the model before the last swap (404 when there is none); a swapped-in model whose
+                                 inference fails mid-grasp is replaced by it automatically
     GET  /metrics                Prometheus text format
 
 With a token configured (always when bound off loopback), every request needs ``Authorization: Bearer <token>``; without
@@ -119,6 +121,7 @@ class ModelView(BaseModel):
     encoder_config: dict[str, Any]
     training: dict[str, Any]
     lineage: list[dict[str, Any]]
+    fallback: dict[str, str] | None = None  # the model before the last swap (POST /model/rollback returns to it)
 
 
 def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
@@ -217,6 +220,11 @@ def create_app(service: DaemonService, *, token: str | None = None, manage_servi
     @app.put("/model", response_model=ModelView, responses=_errors(401, 403, 404, 422), summary="load, validate and swap the model")
     async def swap_model(req: ModelSwapRequest) -> dict[str, Any]:
         return await asyncio.to_thread(service.swap_model, req.path)
+
+    @app.post("/model/rollback", response_model=ModelView, responses=_errors(401, 404),
+              summary="go back to the model in use before the last swap")
+    async def rollback_model() -> dict[str, Any]:
+        return service.rollback_model()
 
     @app.get("/metrics", responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text format"}, **common},
              response_class=Response, summary="Prometheus metrics")

@@ -213,6 +213,9 @@ class DaemonService:
         m = config.model
         self.model = load_model(m.path, intra_op_threads=m.intra_op_threads, warmup_runs=m.warmup_runs,
                                 task_maps_available=self.task_maps_available)
+        # the model in use before the last swap: `rollback_model` returns to it, and a swapped-in model whose inference
+        # fails mid-grasp is replaced by it at once (a fine-tuned model that validates can still fail at run time)
+        self.previous_model: LoadedModel | None = None
         self.planner = create_planner(dict(config.planner))
         self.hal = hal if hal is not None else DaemonHal(config)
         h = config.health
@@ -240,6 +243,8 @@ class DaemonService:
         self.started_wall_s = time.time()
         self.session = uuid.uuid4().hex[:12]
         self._executor: AttemptExecutor | None = None
+        # called on the worker thread with every finished grasp's full result (frames, observations): pictures, the demo
+        self.on_result: Callable[[Job, SelectionResult], None] | None = None
         self._ground_truth: SimGroundTruth | None = None
         self._task_maps: SimGroundTruth | None = None
 
@@ -399,7 +404,33 @@ class DaemonService:
             return list(self._jobs.values())[-limit:][::-1]
 
     def model_info(self) -> dict[str, Any]:
-        return self.model.info()
+        with self._lock:
+            current, previous = self.model, self.previous_model
+        info = current.info()
+        info["fallback"] = None if previous is None else {"path": str(previous.path), "version": previous.version}
+        return info
+
+    def rollback_model(self) -> dict[str, Any]:
+        """Go back to the model in use before the last swap (the current one becomes the fallback)."""
+        with self._lock:
+            if self.previous_model is None:
+                raise ModelNotFound(f"no previous model to fall back to; the current model ({self.model.version}) stays")
+            self.model, self.previous_model = self.previous_model, self.model
+            new, old = self.model, self.previous_model
+        log.warning("model rolled back: %s -> %s", old.version, new.version)
+        return self.model_info()
+
+    def _model_failed(self, model: LoadedModel, exc: BaseException) -> None:
+        """The model's inference failed mid-grasp: fall back to the previous model, if there is one."""
+        from policy.predictor import InputShapeError, PredictorError
+
+        if not isinstance(exc, PredictorError) or isinstance(exc, InputShapeError):  # inputs are the encoder's business
+            return
+        with self._lock:
+            if self.model is not model or self.previous_model is None:
+                return
+            self.model, self.previous_model = self.previous_model, model
+        log.error("model %s failed (%s): fell back to %s", model.version, exc, self.model.version)
 
     def swap_model(self, path: str) -> dict[str, Any]:
         """Load and validate ``path``; on success it replaces the model for the next grasp, otherwise the current one
@@ -427,8 +458,9 @@ class DaemonService:
             raise ModelRejected(f"model refused, the current one ({self.model.version}) stays: {exc}") from exc
         with self._lock:
             old, self.model = self.model, new
-        log.info("model swapped: %s -> %s", old.version, new.version)
-        return new.info()
+            self.previous_model = old
+        log.info("model swapped: %s -> %s (fallback)", new.version, old.version)
+        return self.model_info()
 
     # ----------------------------------------------------------------------------------------------------------- worker
 
@@ -730,6 +762,7 @@ class DaemonService:
             result = selector.run(job.task, seed=seed or 0, should_abort=lambda: job.abort.is_set() or self._stop.is_set(),
                                   on_observation=on_observation, on_attempt=on_attempt, max_attempts=job.max_attempts)
         except (HalError, DatasetError, OSError) as exc:
+            self._model_failed(model, exc)
             self._device_error(job, exc)
             return
         finally:
@@ -741,6 +774,11 @@ class DaemonService:
             self.metrics.plan_s.observe(result.timings_s["plan_s"])
         job.result = result.to_dict()
         job.outcome, job.reason = result.outcome, result.reason
+        if self.on_result is not None:
+            try:
+                self.on_result(job, result)
+            except Exception:  # a picture writer must never fail a grasp that happened; logged with its traceback
+                log.exception("the result callback failed for job %s", job.id)
         with self._lock:
             self._holding = result.holding
         for c in CATEGORIES:

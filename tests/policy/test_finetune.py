@@ -219,3 +219,30 @@ def test_nothing_to_finetune_on_exits_2(base: dict[str, Path], tmp_path: Path, c
     code = main(["finetune", "--logs", str(tmp_path / "missing"), "--base", str(base["run"]), "--out", str(tmp_path / "o")])
     assert code == 2 and "error:" in capsys.readouterr().err
     assert not (tmp_path / "o" / "model.onnx").exists()
+
+
+def test_the_daemon_swaps_to_a_finetuned_model_only_if_it_validates_and_keeps_the_old_one(
+        base: dict[str, Path], logs: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    from policy.predictor import PredictorError
+    from runtime.daemon.config import sim_config
+    from runtime.daemon.service import DaemonService, ModelNotFound, ModelRejected
+
+    out = tmp_path / "ft"
+    b = load_base(base["onnx"])
+    finetune(b, load_logs([logs[0]], b.encoder_config), config=FinetuneConfig(max_epochs=1), out_dir=out)
+    svc = DaemonService(sim_config({"model": {"path": str(base["onnx"])}, "log": {"dir": str(tmp_path / "dlog")}}))
+    with pytest.raises(ModelNotFound):
+        svc.rollback_model()  # nothing to fall back to yet
+    info = svc.swap_model(str(out / "model.onnx"))
+    assert info["path"] == str((out / "model.onnx").resolve()) and info["fallback"]["path"] == str(base["onnx"].resolve())
+    assert [e["kind"] for e in info["lineage"]] == ["train", "export", "finetune", "export"]
+    broken = tmp_path / "broken.onnx"
+    broken.write_bytes((out / "model.onnx").read_bytes()[:-100])  # truncated: does not validate
+    with pytest.raises(ModelRejected):
+        svc.swap_model(str(broken))
+    assert svc.model_info()["path"] == info["path"]  # refused: the fine-tuned model stays, with its fallback
+    assert svc.rollback_model()["path"] == str(base["onnx"].resolve())
+    assert svc.rollback_model()["path"] == info["path"]  # and forward again
+    fine = svc.model
+    svc._model_failed(fine, PredictorError("inference failed on a batch of (1, 2, 24, 32)"))  # what the worker does
+    assert svc.model_info()["path"] == str(base["onnx"].resolve()) and svc.previous_model is fine
