@@ -2,15 +2,21 @@
 
     vtgrasp experiment representations --data DIR --out REPORT.md [--representations none,constant,z,thickness,normal]
                                        [--views full,crop] [--task-channel off,on] [--group-by family]
-                                       [--test-groups ... | --test-data HELD_OUT_DIR]
+                                       [--test-groups ... | --test-data HELD_OUT_DIR] [--seeds 0,1,2]
     vtgrasp experiment dexnet --data DEXNET_DIR --out REPORT.md [--max-files N] [--max-datapoints N]
 
 ``representations`` trains depth-only ("none") and every tactile representation, for each view and with and without the task
 channel, all on the same held-out groups (object families by default: chosen once by the seed, ``--test-groups``, or every
 attempt of a second dataset of other families, ``--test-data``), and
 writes a markdown report: the command, the data, a table of test metrics with each representation's error relative to
-depth-only (same view and task setting), the best depth+touch ratio against the paper's claim (<= 0.8), and one error-vs-steps
-plot per view and task setting (SVG, beside the report). Checkpoints go to ``--runs``; all numbers also to REPORT.json.
+depth-only (same view and task setting), the best depth+touch ratio against the paper's claim (<= 0.8), per setting and
+overall (against the best depth-only run of any view), and one error-vs-steps plot per view and task setting (SVG, beside
+the report). ``--seeds`` trains every configuration once per seed and reports means (and the claim per seed).
+Checkpoints go to ``--runs``; all numbers also to REPORT.json.
+
+The report is one section ("## Tactile representations") between two HTML comment markers: when REPORT.md exists, only
+that section is replaced (or appended when the file has none), so a shared results file (docs/results.md) keeps the
+sections other people write.
 
 ``dexnet`` is the paper's preliminary result on the Dex-Net 2.0 tensors (policy.dexnet): depth vs depth + simulated touch.
 
@@ -20,6 +26,7 @@ Exit codes: 0 done; 2 bad usage or unreadable data.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shlex
@@ -57,6 +64,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     rep.add_argument("--task-channel", default="off,on", help="comma-separated: off, on")
     rep.add_argument("--out", required=True, metavar="REPORT.md", help="markdown report (plots and REPORT.json beside it)")
     rep.add_argument("--runs", metavar="DIR", default="runs/experiment-representations", help="checkpoints of every run")
+    rep.add_argument("--seeds", metavar="S1,S2",
+                     help="train every configuration once per seed (split, initialisation, batch order) and report means; "
+                          "default: --seed alone")
     rep.set_defaults(func=_representations)
 
     dex = ex.add_parser("dexnet", help="Dex-Net 2.0 tensors: depth vs depth + simulated touch (the paper's Fig. 6)")
@@ -144,6 +154,11 @@ def _representations(args: argparse.Namespace) -> int:
         test_groups = list(split.test_groups)
     print(f"held-out {args.group_by} groups: {', '.join(test_groups)}", file=sys.stderr, flush=True)
 
+    seeds = [int(x) for x in args.seeds.split(",") if x.strip()] if args.seeds else [cfg.seed]
+    if not seeds:
+        from hal.errors import ConfigError
+
+        raise ConfigError("seeds", f"must be a comma-separated list of integers, got {args.seeds!r}")
     rows: list[dict[str, Any]] = []
     curves: dict[tuple[str, bool], dict[str, list[tuple[float, float]]]] = {}
     for view in views:
@@ -162,21 +177,37 @@ def _representations(args: argparse.Namespace) -> int:
                 data.source = {**data.source, "command": "experiment representations", "run": name}
                 present = sorted(set(run_test_groups if run_test_groups is not None else test_groups)
                                  & set(data.groups.astype(str).tolist()))
-                res = train_model(data, config=cfg, out_dir=runs / name, test_groups=present,
-                                  progress=progress_printer(f"[{name}] "))
-                tr = res.metadata["training"]
-                test = tr["test_metrics"] or {}
-                row = {
-                    "run": name, "view": view, "task_channel": task, "representation": rep,
-                    "channels": list(data.channel_names), "n_train": tr["split"]["train"]["n"], "n_test": test.get("n"),
-                    "error_rate": test.get("error_rate"), "balanced_accuracy": test.get("balanced_accuracy"),
-                    "roc_auc": test.get("roc_auc"), "calibration_error": test.get("calibration_error"),
-                    "task_error_rate": (test.get("task_success") or {}).get("error_rate"),
-                    "best_step": tr["best_step"], "wall_s": tr["wall_s"], "checkpoint": str(runs / name),
-                }
+                per_seed = []
+                for seed in seeds:
+                    run_dir = runs / name if len(seeds) == 1 else runs / name / f"seed-{seed}"
+                    tag = name if len(seeds) == 1 else f"{name} seed {seed}"
+                    res = train_model(data, config=dataclasses.replace(cfg, seed=seed), out_dir=run_dir,
+                                      test_groups=present, progress=progress_printer(f"[{tag}] "))
+                    tr = res.metadata["training"]
+                    test = tr["test_metrics"] or {}
+                    per_seed.append({
+                        "seed": seed, "n_train": tr["split"]["train"]["n"], "n_test": test.get("n"),
+                        "error_rate": test.get("error_rate"), "balanced_accuracy": test.get("balanced_accuracy"),
+                        "roc_auc": test.get("roc_auc"), "calibration_error": test.get("calibration_error"),
+                        "task_error_rate": (test.get("task_success") or {}).get("error_rate"),
+                        "best_step": tr["best_step"], "wall_s": tr["wall_s"], "checkpoint": str(run_dir),
+                    })
+                    if seed == seeds[0]:
+                        curves.setdefault((view, task), {})[rep] = [(float(h["step"]), float(h["val_error_rate"]))
+                                                                    for h in res.history]
+                row: dict[str, Any] = {"run": name, "view": view, "task_channel": task, "representation": rep,
+                                       "channels": list(data.channel_names), "n_train": per_seed[0]["n_train"],
+                                       "n_test": per_seed[0]["n_test"], "seeds": per_seed}
+                for key in ("error_rate", "balanced_accuracy", "roc_auc", "calibration_error", "task_error_rate"):
+                    row[key] = _mean(s[key] for s in per_seed)
+                row["error_rate_sd"] = _sd([s["error_rate"] for s in per_seed])
+                row["wall_s"] = round(sum(s["wall_s"] for s in per_seed), 2)
+                row["checkpoint"] = per_seed[0]["checkpoint"]
                 rows.append(row)
-                curves.setdefault((view, task), {})[rep] = [(float(h["step"]), float(h["val_error_rate"])) for h in res.history]
-    # Ratios to depth-only within each (view, task) setting; the claim is judged on the best depth+touch run per setting.
+    # Ratios to depth-only within each (view, task) setting (mean errors over the seeds; per seed in "ratios"); the claim is
+    # judged on the best depth+touch run per setting, and overall (per task setting) against the best depth-only run of any
+    # view: a full-view depth image is the scene before the grasp, the same for every attempt on it, so only the crop view
+    # shows a depth-only network where the grasp is.
     verdicts = []
     for view in views:
         for task in task_settings:
@@ -184,35 +215,97 @@ def _representations(args: argparse.Namespace) -> int:
             depth = next((r for r in same if r["representation"] == "none"), None)
             for r in same:
                 r["ratio_to_depth"] = (r["error_rate"] / depth["error_rate"]) if depth and depth["error_rate"] else None
+                r["ratios"] = _paired_ratios(r, depth)
             touch = [r for r in same if r["representation"] != "none" and r["error_rate"] is not None]
             if depth is not None and touch:
-                best = min(touch, key=lambda r: r["error_rate"])
-                verdicts.append({"view": view, "task_channel": task, "best": best["representation"],
-                                 "ratio": best["ratio_to_depth"], "depth_error": depth["error_rate"],
-                                 "best_error": best["error_rate"],
-                                 "holds": best["ratio_to_depth"] is not None and best["ratio_to_depth"] <= PAPER_RATIO})
+                verdicts.append({"view": view, "task_channel": task, **_verdict(depth, touch)})
+    overall = []
+    for task in task_settings:
+        depths = [r for r in rows if r["task_channel"] == task and r["representation"] == "none" and r["error_rate"] is not None]
+        touch = [r for r in rows if r["task_channel"] == task and r["representation"] != "none" and r["error_rate"] is not None]
+        if depths and touch:
+            depth = min(depths, key=lambda r: r["error_rate"])
+            overall.append({"task_channel": task, "depth_view": depth["view"], **_verdict(depth, touch)})
     plot_files = {}
     for (view, task), cs in curves.items():
         label = f"{view}{'_task' if task else ''}"
         plot_files[label] = write_error_plot(plots / f"error_vs_steps_{label}.svg", cs,
                                              title=f"validation error vs steps: {view} view{', task channel' if task else ''}")
     results = {"command": _command_line(args, "representations"), "data": str(args.data), "test_data": args.test_data,
-               "test_families": test_families, "group_by": args.group_by,
+               "test_families": test_families, "group_by": args.group_by, "seeds": seeds,
                "test_groups": test_groups, "train_config": cfg.to_dict(), "rows": rows, "verdicts": verdicts,
-               "wall_s": round(time.monotonic() - t0, 1), "plots": {k: str(v) for k, v in plot_files.items()}}
+               "overall": overall, "wall_s": round(time.monotonic() - t0, 1),
+               "plots": {k: str(v) for k, v in plot_files.items()}}
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(json_safe(results), indent=1), encoding="utf-8")
-    out.write_text(_report(results, out, plot_files), encoding="utf-8")
-    summary = {"report": str(out), "rows": len(rows), "verdicts": verdicts, "wall_s": results["wall_s"]}
+    section = _report(results, out, plot_files)
+    previous = out.read_text(encoding="utf-8") if out.is_file() else None
+    out.write_text(merge_section(previous, section, title="Results"), encoding="utf-8")
+    summary = {"report": str(out), "rows": len(rows), "verdicts": verdicts, "overall": overall, "wall_s": results["wall_s"]}
     print(json.dumps(json_safe(summary)))
     return EXIT_OK
 
 
+def _mean(values: Any) -> float | None:
+    vals = [float(v) for v in values if v is not None]
+    return sum(vals) / len(vals) if vals else None
+
+
+def _sd(values: list[Any]) -> float | None:
+    vals = [float(v) for v in values if v is not None]
+    if len(vals) < 2:
+        return None
+    m = sum(vals) / len(vals)
+    return (sum((v - m) ** 2 for v in vals) / (len(vals) - 1)) ** 0.5
+
+
+def _paired_ratios(row: dict[str, Any], depth: dict[str, Any] | None) -> list[float | None]:
+    """Per seed: this row's error over the depth-only error of the same seed (same split, same initialisation seed)."""
+    if depth is None:
+        return []
+    by_seed = {s["seed"]: s["error_rate"] for s in depth["seeds"]}
+    return [(s["error_rate"] / by_seed[s["seed"]]) if s["error_rate"] is not None and by_seed.get(s["seed"]) else None
+            for s in row["seeds"]]
+
+
+def _verdict(depth: dict[str, Any], touch: list[dict[str, Any]]) -> dict[str, Any]:
+    best = min(touch, key=lambda r: r["error_rate"])
+    ratio = best["error_rate"] / depth["error_rate"] if depth["error_rate"] else None
+    paired = [r for r in _paired_ratios(best, depth) if r is not None]
+    return {"best": best["representation"], "best_view": best["view"], "ratio": ratio, "depth_error": depth["error_rate"],
+            "best_error": best["error_rate"], "holds": ratio is not None and ratio <= PAPER_RATIO,
+            "seeds_holding": sum(r <= PAPER_RATIO for r in paired), "seeds": len(paired)}
+
+
+SECTION_BEGIN = "<!-- BEGIN vtgrasp experiment representations (generated: rerun the command below to update) -->"
+SECTION_END = "<!-- END vtgrasp experiment representations -->"
+
+
+def merge_section(previous: str | None, section: str, *, title: str) -> str:
+    """``previous`` (the report file's text, or None) with the generated section replaced, or appended when it has none,
+    so other sections of a shared results file are kept. A new file gets a ``# title`` heading."""
+    block = f"{SECTION_BEGIN}\n{section.rstrip()}\n{SECTION_END}\n"
+    if previous is None or not previous.strip():
+        return f"# {title}\n\n{block}"
+    if SECTION_BEGIN in previous and SECTION_END in previous.split(SECTION_BEGIN, 1)[1]:
+        head, rest = previous.split(SECTION_BEGIN, 1)
+        tail = rest.split(SECTION_END, 1)[1].lstrip("\n")
+        return head + block + ("\n" + tail if tail else "")
+    return previous.rstrip() + "\n\n" + block
+
+
+def _err(r: dict[str, Any]) -> str:
+    sd = r.get("error_rate_sd")
+    return _fmt(r["error_rate"]) + ("" if sd is None else f" ± {sd:.4f}")
+
+
 def _report(results: dict[str, Any], out: Path, plot_files: dict[str, Path]) -> str:
+    seeds = results.get("seeds") or [results["train_config"]["seed"]]
+    multi = len(seeds) > 1
     lines = [
-        "# Tactile representations: depth only vs depth + touch",
+        "## Tactile representations",
         "",
-        "Generated by:",
+        "Depth only vs depth + touch, every tactile representation. Generated by:",
         "",
         "```",
         results["command"],
@@ -224,7 +317,9 @@ def _report(results: dict[str, Any], out: Path, plot_files: dict[str, Path]) -> 
          if results.get("test_data") else
          f"Data: `{results['data']}`. Split by {results['group_by']}; held-out test groups (never in training or validation): "
          f"{', '.join(results['test_groups'])}.")
-        + f" Seed {results['train_config']['seed']}. Wall time {results['wall_s']} s.",
+        + (f" Seeds {', '.join(str(s) for s in seeds)} (split, initialisation, batch order): the metrics are means over the "
+           "seeds, `±` their standard deviation." if multi else f" Seed {seeds[0]}.")
+        + f" Wall time {results['wall_s']} s.",
         "",
         "| view | task channel | representation | channels | n train | n test | test error | ratio to depth only | "
         "balanced acc. | ROC AUC | calibration err. | task error |",
@@ -233,18 +328,31 @@ def _report(results: dict[str, Any], out: Path, plot_files: dict[str, Path]) -> 
     for r in results["rows"]:
         lines.append(
             f"| {r['view']} | {'on' if r['task_channel'] else 'off'} | {r['representation']} | {len(r['channels'])} | "
-            f"{r['n_train']} | {r['n_test']} | {_fmt(r['error_rate'])} | {_fmt(r.get('ratio_to_depth'), 3)} | "
+            f"{r['n_train']} | {r['n_test']} | {_err(r)} | {_fmt(r.get('ratio_to_depth'), 3)} | "
             f"{_fmt(r['balanced_accuracy'])} | {_fmt(r['roc_auc'], 3)} | {_fmt(r['calibration_error'])} | "
             f"{_fmt(r['task_error_rate'])} |"
         )
-    lines += ["", f"## The paper's claim (best depth+touch error <= {PAPER_RATIO} x depth-only error)", ""]
+
+    def seeds_note(v: dict[str, Any]) -> str:
+        return f" (per seed: holds in {v['seeds_holding']} of {v['seeds']})" if multi and v.get("seeds") else ""
+
+    lines += ["", f"### The paper's claim (best depth+touch error <= {PAPER_RATIO} x depth-only error)", ""]
+    for v in results.get("overall") or []:
+        lines.append(
+            f"- **Overall**, task channel {'on' if v['task_channel'] else 'off'}: best touch run **{v['best']}** "
+            f"({v['best_view']} view), error {_fmt(v['best_error'])} vs the best depth-only run ({v['depth_view']} view) "
+            f"{_fmt(v['depth_error'])}, ratio {_fmt(v['ratio'], 3)}: {'holds' if v['holds'] else 'does not hold'}"
+            f"{seeds_note(v)}."
+        )
     for v in results["verdicts"]:
         lines.append(
             f"- {v['view']} view, task channel {'on' if v['task_channel'] else 'off'}: best touch representation "
             f"**{v['best']}**, error {_fmt(v['best_error'])} vs depth only {_fmt(v['depth_error'])}, ratio "
-            f"{_fmt(v['ratio'], 3)}: {'holds' if v['holds'] else 'does not hold'}."
+            f"{_fmt(v['ratio'], 3)}: {'holds' if v['holds'] else 'does not hold'}{seeds_note(v)}."
         )
-    lines += ["", "## Validation error against training steps (cf. the paper's Fig. 6)", ""]
+    lines += ["", "### Validation error against training steps (cf. the paper's Fig. 6)", ""]
+    if multi:
+        lines += [f"Curves of seed {seeds[0]}.", ""]
     for label, path in plot_files.items():
         lines.append(f"![{label}]({path.relative_to(out.parent).as_posix()})")
         lines.append("")

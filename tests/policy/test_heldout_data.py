@@ -85,3 +85,37 @@ def test_experiment_with_held_out_dataset(two_datasets, capsys, tmp_path) -> Non
     assert results["test_families"] == ["bowl", "composite"]
     text = report.read_text()
     assert "--test-data" in text and "object families bowl, composite" in text
+
+
+def test_the_report_section_replaces_only_itself() -> None:
+    from runtime.commands.experiment import SECTION_BEGIN, SECTION_END, merge_section
+
+    new = merge_section(None, "## Tactile representations\n\nv1\n", title="Results")
+    assert new.startswith("# Results\n") and "v1" in new and new.count(SECTION_BEGIN) == 1
+    shared = new + "\n## Fine-tuning on a shifted domain\n\ntheirs\n"
+    again = merge_section(shared, "## Tactile representations\n\nv2\n", title="Results")
+    assert "v2" in again and "v1" not in again and again.endswith("## Fine-tuning on a shifted domain\n\ntheirs\n")
+    assert again.count(SECTION_BEGIN) == again.count(SECTION_END) == 1
+    other = "# Results\n\n## Fine-tuning on a shifted domain\n\ntheirs\n"
+    appended = merge_section(other, "## Tactile representations\n\nv3\n", title="Results")
+    assert appended.startswith(other.rstrip()) and appended.rstrip().endswith(SECTION_END) and "v3" in appended
+
+
+@pytest.mark.slow
+def test_experiment_with_seeds_keeps_other_sections(two_datasets, capsys, tmp_path) -> None:
+    report = tmp_path / "results.md"
+    report.write_text("# Results\n\n## Fine-tuning on a shifted domain\n\nkeep me\n")
+    code = main(["experiment", "representations", "--data", str(two_datasets["train"]), "--test-data",
+                 str(two_datasets["held"]), "--group-by", "object", "--out", str(report), "--runs", str(tmp_path / "runs"),
+                 "--representations", "none,z", "--views", "full", "--task-channel", "off", "--seeds", "0,1", *COMMON])
+    assert code == 0
+    summary = _json(capsys)
+    results = json.loads(report.with_suffix(".json").read_text())
+    assert results["seeds"] == [0, 1] and all(len(r["seeds"]) == 2 for r in results["rows"])
+    for r in results["rows"]:
+        errs = [s["error_rate"] for s in r["seeds"]]
+        assert r["error_rate"] == pytest.approx(sum(errs) / 2)
+        assert (tmp_path / "runs" / r["run"] / "seed-1" / "checkpoint.json").is_file()
+    assert len(summary["overall"]) == 1 and summary["overall"][0]["seeds"] == 2
+    text = report.read_text()
+    assert "keep me" in text and "## Tactile representations" in text and "--seeds 0,1" in text
