@@ -300,6 +300,7 @@ class _Runner:
                     backend.submit([self.pending.popleft() for _ in range(min(free, len(self.pending)))])
                 if self.t_first_ready is None and backend.workers_ready():
                     self.t_first_ready = time.monotonic()
+                    self.progress.started(self.t_first_ready)
                 events = backend.poll(self.pool.poll_interval_s)
                 self._handle(events, stopping=False)
                 now = time.monotonic()

@@ -25,7 +25,7 @@ class ProgressState:
     positives: int
     negatives: int
     workers_ready: int
-    elapsed_s: float
+    elapsed_s: float  # since the run started
     grasps_per_s: float | None  # over the last RATE_WINDOW_S (None until a scene finished)
     eta_s: float | None
     stopping: bool = False
@@ -42,7 +42,8 @@ class Progress:
     """Running counts of a collection and the window the rate is measured over."""
 
     def __init__(self, *, scenes_total: int, scenes_done: int, now: float | None = None) -> None:
-        self.t0 = time.monotonic() if now is None else now
+        self.t_run = time.monotonic() if now is None else now  # the run's start: elapsed time counts from here
+        self.t0 = self.t_run  # rates count from here (moved to the first worker's readiness by started())
         self.scenes_total = scenes_total
         self.scenes_done = scenes_done
         self.scenes_failed = 0
@@ -51,6 +52,10 @@ class Progress:
         self.positives = 0
         self.negatives = 0
         self._window: deque[tuple[float, int, int]] = deque()  # (time, scenes, grasps) of each finished scene
+
+    def started(self, now: float | None = None) -> None:
+        """The first worker is ready: rates are measured from here (start-up and warm-up are not collection)."""
+        self.t0 = time.monotonic() if now is None else now
 
     def scene_finished(self, *, grasps: int, positives: int, failed: bool = False, now: float | None = None) -> None:
         t = time.monotonic() if now is None else now
@@ -82,7 +87,7 @@ class Progress:
         return ProgressState(
             scenes_total=self.scenes_total, scenes_done=self.scenes_done, scenes_failed=self.scenes_failed,
             scenes_in_flight=in_flight, retried=self.retried, grasps=self.grasps, positives=self.positives,
-            negatives=self.negatives, workers_ready=workers_ready, elapsed_s=t - self.t0, grasps_per_s=gps, eta_s=eta,
+            negatives=self.negatives, workers_ready=workers_ready, elapsed_s=t - self.t_run, grasps_per_s=gps, eta_s=eta,
             stopping=stopping,
         )
 

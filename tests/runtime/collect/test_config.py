@@ -96,3 +96,12 @@ def test_progress_rate_eta_and_bar() -> None:
     late = p.state(in_flight=0, workers_ready=2, now=110.0 + 61.0)  # nothing finished in the last minute
     assert late.grasps_per_s == 0.0 and late.eta_s is None  # stalled: no rate, no ETA
     assert format_duration(3725) == "1:02:05" and format_duration(None) == "--:--"
+
+
+def test_progress_rates_count_from_the_first_ready_worker() -> None:
+    p = Progress(scenes_total=4, scenes_done=0, now=0.0)
+    p.started(now=30.0)  # 30 s of start-up and warm-up
+    p.scene_finished(grasps=4, positives=2, now=32.0)
+    s = p.state(in_flight=1, workers_ready=1, now=34.0)
+    assert s.grasps_per_s == pytest.approx(1.0) and s.elapsed_s == pytest.approx(34.0)
+    assert s.eta_s == pytest.approx(3 / 0.25)

@@ -23,6 +23,13 @@ from tests.runtime.collect.conftest import REFERENCE_SCENES, scene_ids, small_co
 pytestmark = pytest.mark.sim
 
 
+def _alive(pid: int) -> bool:
+    try:
+        return "zombie" not in Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return False
+
+
 @pytest.mark.slow
 def test_crashed_and_hung_workers_are_detected_and_their_scenes_retried(tmp_path: Path,
                                                                          reference: tuple[Path, dict[str, Any]]) -> None:
@@ -48,7 +55,7 @@ def test_crashed_and_hung_workers_are_detected_and_their_scenes_retried(tmp_path
     assert check_dataset(out).ok
     assert not (out / "shards").exists()  # merged and removed
     for pid in sabotaged.values():  # no worker survives the run
-        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text()
+        assert not _alive(pid)
     # the same seeds give the same records, whichever process collected them and whatever it did before
     assert snapshot_diff(snapshot(out), reference[1]) == []
 
