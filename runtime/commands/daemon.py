@@ -6,6 +6,8 @@
 - ``--bind HOST:PORT`` (default 127.0.0.1:8080), ``--token T`` (required off loopback), ``--model PATH``, ``--log-dir DIR``
   override the config.
 
+The service (devices, model, log) runs in a worker process and the HTTP API in the main one (runtime.daemon.remote), so the
+API answers while a device call holds the interpreter; ``--single-process`` keeps both in one process.
 Serves until SIGTERM or SIGINT, then finishes or aborts the job in flight safely, closes the devices and the log, exits 0.
 A missing or invalid model, or an invalid config, exits 2 before anything is opened.
 """
@@ -26,6 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=None, help="ONNX model to use instead of the config's")
     p.add_argument("--log-dir", default=None, help="dataset directory for the attempt log instead of the config's")
     p.add_argument("--seed", type=int, default=None, help="--sim: seed of the first scene")
+    p.add_argument("--single-process", action="store_true",
+                   help="run the service in the API's process (debugging; by default it has a worker process of its own)")
     p.set_defaults(func=daemon)
 
 
@@ -55,4 +59,4 @@ def daemon(args: argparse.Namespace) -> int:
     cfg = build_config(args)
     logging.getLogger("runtime.daemon").setLevel(logging.INFO)
     logging.getLogger(__name__).info("vtgrasp daemon on %s (%s)", cfg.api.bind, "sim" if cfg.uses_sim else "robot")
-    return serve(cfg)
+    return serve(cfg, split=not args.single_process)

@@ -26,14 +26,14 @@ import hmac
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 from fastapi import Depends, FastAPI, HTTPException, Path, Query, Request, Response
 from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field
 
-from runtime.daemon.service import DaemonService, ServiceError
+from runtime.daemon.service import ServiceError
 
 TaskName = Literal["carry", "pour", "handover", "open"]
 API_VERSION = "1"
@@ -98,6 +98,8 @@ class StatusView(BaseModel):
     session: str
     uptime_s: float
     start_error: str | None
+    age_s: float = 0.0  # how old this status is: 0 in one process; the worker's last snapshot when split (remote)
+    pid: int | None = None  # the process that owns the devices (the worker process when split)
 
 
 class HealthView(BaseModel):
@@ -132,8 +134,37 @@ def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {c: {"model": ErrorView, "description": texts[c]} for c in (400, *codes)}
 
 
-def create_app(service: DaemonService, *, token: str | None = None, manage_service: bool = True) -> FastAPI:
-    """The API in front of ``service``. With ``manage_service`` the app's lifespan starts and shuts the service down."""
+class ServiceAPI(Protocol):
+    """What the API needs of the service: :class:`~runtime.daemon.service.DaemonService` in this process, or
+    :class:`~runtime.daemon.remote.RemoteService` in front of a worker process. Every value is plain JSON-safe data."""
+
+    @property
+    def config(self) -> Any: ...
+
+    @property
+    def stopping(self) -> bool: ...
+
+    def start(self) -> Any: ...
+    def shutdown(self, *, timeout_s: float = 8.0) -> bool: ...
+    def status(self) -> dict[str, Any]: ...
+    def health_report(self) -> dict[str, Any]: ...
+    def submit(self, kind: str, **fields: Any) -> dict[str, Any]: ...
+    def job_info(self, job_id: str) -> dict[str, Any]: ...
+    def job_list(self, limit: int = 20) -> list[dict[str, Any]]: ...
+    def abort_job(self) -> dict[str, Any] | None: ...
+    def model_info(self) -> dict[str, Any]: ...
+    def swap_model(self, path: str) -> dict[str, Any]: ...
+    def rollback_model(self) -> dict[str, Any]: ...
+    def metrics_text(self) -> bytes: ...
+
+    @property
+    def metrics_content_type(self) -> str: ...
+
+
+def create_app(service: ServiceAPI, *, token: str | None = None, manage_service: bool = True) -> FastAPI:
+    """The API in front of ``service``. With ``manage_service`` the app's lifespan starts and shuts the service down.
+    Status and health are answered on the event loop (cheap reads); every other call runs in a worker thread, so a call
+    that waits for the worker (a model load, a remote call) never holds up the status endpoint."""
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -169,22 +200,21 @@ def create_app(service: DaemonService, *, token: str | None = None, manage_servi
 
     @app.get("/health", response_model=HealthView, responses=common, summary="device health")
     async def health() -> dict[str, Any]:
-        return service.health.to_dict()
+        return service.health_report()
 
     @app.post("/grasps", response_model=JobView, status_code=202, responses=_errors(401, 409, 422, 503),
               summary="start a grasp for a task")
     async def start_grasp(req: GraspRequest) -> dict[str, Any]:
         try:
-            job = service.submit_grasp(req.task, seed=req.seed, max_attempts=req.max_attempts)
+            return await asyncio.to_thread(service.submit, "grasp", task=req.task, seed=req.seed, max_attempts=req.max_attempts)
         except ServiceError as exc:
             if type(exc) is ServiceError:
                 raise HTTPException(status_code=422, detail=exc.message) from exc
             raise
-        return job.to_dict()
 
     @app.get("/grasps", response_model=list[JobView], responses=common, summary="recent jobs, newest first")
     async def list_jobs(limit: int = Query(default=20, ge=1, le=200)) -> list[dict[str, Any]]:
-        return [j.to_dict() for j in service.jobs(limit=limit)]
+        return await asyncio.to_thread(service.job_list, limit)
 
     @app.get("/grasps/{job_id}", response_model=JobView, responses=_errors(401, 404, 422), summary="one job (optionally wait)")
     async def get_job(
@@ -192,30 +222,31 @@ def create_app(service: DaemonService, *, token: str | None = None, manage_servi
         wait_s: float = Query(default=0.0, ge=0.0, le=service.config.api.max_wait_s,
                               description="wait up to this long for the job to finish"),
     ) -> dict[str, Any]:
-        job = service.job(job_id)
+        job = await asyncio.to_thread(service.job_info, job_id)
         deadline = time.monotonic() + wait_s
-        while not job.done.is_set() and not service.stopping and time.monotonic() < deadline:
+        while job["state"] != "done" and not service.stopping and time.monotonic() < deadline:
             await asyncio.sleep(0.05)
-        return job.to_dict()
+            job = await asyncio.to_thread(service.job_info, job_id)
+        return job
 
     @app.post("/abort", response_model=AbortView, responses=common, summary="abort the job in flight")
     async def abort() -> dict[str, Any]:
-        job = service.abort()
-        return {"aborting": job is not None, "job": None if job is None else job.to_dict()}
+        job = await asyncio.to_thread(service.abort_job)
+        return {"aborting": job is not None, "job": job}
 
     @app.post("/release", response_model=JobView, status_code=202, responses=_errors(401, 409, 503),
               summary="open the fingers (put down / hand over the held object)")
     async def release() -> dict[str, Any]:
-        return service.submit_release().to_dict()
+        return await asyncio.to_thread(service.submit, "release")
 
     @app.post("/recover", response_model=JobView, status_code=202, responses=_errors(401, 409, 503),
               summary="reconnect faulted devices; reset a gripper after a major fault")
     async def recover() -> dict[str, Any]:
-        return service.submit_recover().to_dict()
+        return await asyncio.to_thread(service.submit, "recover")
 
     @app.get("/model", response_model=ModelView, responses=common, summary="the model in use")
     async def model() -> dict[str, Any]:
-        return service.model_info()
+        return await asyncio.to_thread(service.model_info)
 
     @app.put("/model", response_model=ModelView, responses=_errors(401, 403, 404, 422), summary="load, validate and swap the model")
     async def swap_model(req: ModelSwapRequest) -> dict[str, Any]:
@@ -224,12 +255,12 @@ def create_app(service: DaemonService, *, token: str | None = None, manage_servi
     @app.post("/model/rollback", response_model=ModelView, responses=_errors(401, 404),
               summary="go back to the model in use before the last swap")
     async def rollback_model() -> dict[str, Any]:
-        return service.rollback_model()
+        return await asyncio.to_thread(service.rollback_model)
 
     @app.get("/metrics", responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text format"}, **common},
              response_class=Response, summary="Prometheus metrics")
     async def metrics() -> Response:
-        return Response(content=service.metrics.render(), media_type=service.metrics.content_type)
+        return Response(content=await asyncio.to_thread(service.metrics_text), media_type=service.metrics_content_type)
 
     return app
 

@@ -22,7 +22,7 @@ from typing import Any
 
 import uvicorn
 
-from runtime.daemon.app import create_app
+from runtime.daemon.app import ServiceAPI, create_app
 from runtime.daemon.config import DaemonConfig
 from runtime.daemon.service import DaemonService
 
@@ -34,7 +34,7 @@ HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 class DaemonServer(uvicorn.Server):
     """A uvicorn server that tells the service about a shutdown signal before uvicorn starts its own graceful shutdown."""
 
-    def __init__(self, config: uvicorn.Config, service: DaemonService) -> None:
+    def __init__(self, config: uvicorn.Config, service: Any) -> None:
         super().__init__(config)
         self.service = service
 
@@ -63,10 +63,19 @@ class DaemonServer(uvicorn.Server):
         return None
 
 
-def make_server(config: DaemonConfig, *, service: DaemonService | None = None, token: str | None = None,
-                log_level: str = "warning") -> DaemonServer:
-    """The service (validating the model: raises when it is missing or invalid) and its uvicorn server, not started."""
-    svc = service if service is not None else DaemonService(config)
+def make_server(config: DaemonConfig, *, service: ServiceAPI | None = None, token: str | None = None,
+                log_level: str = "warning", split: bool = False) -> DaemonServer:
+    """The service (validating the model: raises when it is missing or invalid) and its uvicorn server, not started.
+    ``split``: the service runs in a worker process of its own (:mod:`runtime.daemon.remote`), the API in this one."""
+    svc: ServiceAPI
+    if service is not None:
+        svc = service
+    elif split:
+        from runtime.daemon.remote import RemoteService
+
+        svc = RemoteService(config)
+    else:
+        svc = DaemonService(config)
     tok = token if token is not None else config.api.resolved_token()
     app = create_app(svc, token=tok)
     uv = uvicorn.Config(app, host=config.api.host, port=config.api.port, log_level=log_level, lifespan="on",
@@ -75,9 +84,10 @@ def make_server(config: DaemonConfig, *, service: DaemonService | None = None, t
     return DaemonServer(uv, svc)
 
 
-def serve(config: DaemonConfig, *, token: str | None = None, log_level: str = "warning") -> int:
-    """Run the daemon in this (main) thread until SIGTERM or SIGINT; returns the exit code."""
-    server = make_server(config, token=token, log_level=log_level)
+def serve(config: DaemonConfig, *, token: str | None = None, log_level: str = "warning", split: bool = True) -> int:
+    """Run the daemon in this (main) thread until SIGTERM or SIGINT; returns the exit code. By default the service runs in
+    a worker process (``split``), so the API answers whatever the devices are doing."""
+    server = make_server(config, token=token, log_level=log_level, split=split)
     server.run()
     return 0
 
@@ -85,9 +95,10 @@ def serve(config: DaemonConfig, *, token: str | None = None, log_level: str = "w
 class ServerThread:
     """The daemon's server in a background thread of this process (tests, benchmarks): ``url``, ``stop()``."""
 
-    def __init__(self, config: DaemonConfig, *, service: DaemonService | None = None, token: str | None = None) -> None:
-        self.server = make_server(config, service=service, token=token)
-        self.service = self.server.service
+    def __init__(self, config: DaemonConfig, *, service: ServiceAPI | None = None, token: str | None = None,
+                 split: bool = False) -> None:
+        self.server = make_server(config, service=service, token=token, split=split)
+        self.service: Any = self.server.service
         self.thread = threading.Thread(target=self.server.run, name="vtgrasp-uvicorn", daemon=True)
 
     def start(self, *, timeout_s: float = 30.0) -> ServerThread:

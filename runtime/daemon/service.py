@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 import queue
 import threading
 import time
@@ -137,16 +138,22 @@ class LoadedModel:
         }
 
 
+def check_model_file(path: str | Path) -> Path:
+    """The model path, or ConfigError (field ``model.path``) when no file is there."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError("model.path", f"no model file at {p}",
+                          hint="export one with policy/export.py (the shipped default needs collected sim data), or pass --model")
+    return p
+
+
 def load_model(path: str | Path, *, intra_op_threads: int = 1, warmup_runs: int = 2, task_maps_available: bool) -> LoadedModel:
     """Open and validate a model for this robot: a complete, checksummed vtgrasp ONNX file whose encoder config the
     encoder accepts, whose input shape the encoder builds, and whose task channel (if any) this robot can feed.
     Raises :class:`~hal.errors.ConfigError` (field ``model.path``) or a :class:`~policy.predictor.PredictorError`."""
     from policy.predictor import GraspPredictor
 
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError("model.path", f"no model file at {p}",
-                          hint="export one with policy/export.py (the shipped default needs collected sim data), or pass --model")
+    p = check_model_file(path)
     pred = GraspPredictor(p, intra_op_threads=intra_op_threads, warmup_runs=0)
     enc_dict = pred.encoder_config
     if enc_dict is None:
@@ -339,7 +346,8 @@ class DaemonService:
             "state": state, "reason": reason, "health": level.label, "health_reasons": reasons, "job": current,
             "holding": holding, "mode": self.mode, "model": self.model.version,
             "strategy": self.config.selection.strategy, "jobs": n_jobs, "session": self.session,
-            "uptime_s": round(time.time() - self.started_wall_s, 3), "start_error": self._start_error,
+            "uptime_s": round(time.time() - self.started_wall_s, 3), "start_error": self._start_error, "age_s": 0.0,
+            "pid": os.getpid(),
         }
 
     # ----------------------------------------------------------------------------------------------------------- requests
@@ -402,6 +410,39 @@ class DaemonService:
     def jobs(self, *, limit: int = 20) -> list[Job]:
         with self._lock:
             return list(self._jobs.values())[-limit:][::-1]
+
+    # ----------------------------------------------------------------------------------------------------------- the API's view
+    # Plain JSON-safe values only, so the same calls work across a process boundary (runtime.daemon.remote).
+
+    def health_report(self) -> dict[str, Any]:
+        return self.health.to_dict()
+
+    def submit(self, kind: str, **fields: Any) -> dict[str, Any]:
+        """Submit a job of ``kind`` ("grasp": task, seed, max_attempts; "release"; "recover"); returns it as a dict."""
+        if kind == "grasp":
+            return self.submit_grasp(str(fields["task"]), seed=fields.get("seed"), max_attempts=fields.get("max_attempts")).to_dict()
+        if kind == "release":
+            return self.submit_release().to_dict()
+        if kind == "recover":
+            return self.submit_recover().to_dict()
+        raise ServiceError(f"unknown job kind {kind!r}; one of {list(JOB_KINDS)}")
+
+    def job_info(self, job_id: str) -> dict[str, Any]:
+        return self.job(job_id).to_dict()
+
+    def job_list(self, limit: int = 20) -> list[dict[str, Any]]:
+        return [j.to_dict() for j in self.jobs(limit=limit)]
+
+    def abort_job(self) -> dict[str, Any] | None:
+        job = self.abort()
+        return None if job is None else job.to_dict()
+
+    def metrics_text(self) -> bytes:
+        return self.metrics.render()
+
+    @property
+    def metrics_content_type(self) -> str:
+        return self.metrics.content_type
 
     def model_info(self) -> dict[str, Any]:
         with self._lock:

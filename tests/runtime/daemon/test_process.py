@@ -36,7 +36,8 @@ class Daemon:
         cmd = [sys.executable, "-m", "runtime.cli", "daemon", "--sim", "--bind", f"127.0.0.1:{self.port}", "--model", str(model),
                "--log-dir", str(log_dir), *extra]
         self.log = open(out, "wb")  # noqa: SIM115 (closed in stop)
-        self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT)
+        # a session of its own: the API process and its worker process form one process group, killed together below
+        self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
         self.client = httpx.Client(base_url=self.url, timeout=10.0)
 
     def wait_ready(self) -> None:
@@ -57,7 +58,7 @@ class Daemon:
     def close(self) -> None:
         self.client.close()
         if self.proc.poll() is None:
-            self.proc.kill()
+            os.killpg(self.proc.pid, signal.SIGKILL)
             self.proc.wait(10)
         self.log.close()
 
@@ -69,6 +70,17 @@ def shared(daemon_models: dict[str, Path], tmp_path_factory: pytest.TempPathFact
     yield state
     for dmn in state["daemons"]:
         dmn.close()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (exited, not yet reaped by its parent) is not alive
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
 
 
 def _logged(daemon: Daemon) -> list[int]:
@@ -91,9 +103,12 @@ def test_sigkill_while_logging_loses_no_logged_attempt(shared: dict[str, Any], d
     job = dmn.client.post("/grasps", json={"task": "carry", "max_attempts": 6, "seed": 104}).json()
     eventually(lambda: len(dmn.client.get(f"/grasps/{job['id']}").json()["logged_attempt_ids"]) >= 1, timeout_s=60)
     reported = _logged(dmn)
-    dmn.proc.send_signal(signal.SIGKILL)
+    worker = dmn.client.get("/status").json()["pid"]
+    assert worker != dmn.proc.pid  # the service (and the log writer) live in the worker process
+    os.killpg(dmn.proc.pid, signal.SIGKILL)  # the API process and the worker, mid-job, without warning
     dmn.proc.wait(10)
     assert dmn.proc.returncode == -signal.SIGKILL
+    eventually(lambda: not _alive(worker), timeout_s=10)
     report = check_dataset(shared["log_dir"])
     assert report.ok, report.problems
     with DatasetReader(shared["log_dir"]) as r:
@@ -112,14 +127,26 @@ def test_restart_on_the_same_log_then_sigterm_mid_grasp_exits_0_within_10_s(shar
     dmn.wait_ready()
     code, out = dmn.cli("grasp", "--task", "handover")
     assert out["outcome"] in ("success", "failure") and out["task"] == "handover" and isinstance(out["attempts"], list)
+    # the API in front of the worker process answers like the in-process one, errors included
+    c = dmn.client
+    st = c.get("/status").json()
+    assert st["pid"] != dmn.proc.pid and 0.0 <= st["age_s"] < 2.0 and st["model"].startswith("commit.onnx@")
+    assert c.get("/grasps/nope").status_code == 404
+    assert c.put("/model", json={"path": str(shared["dir"] / "none.onnx")}).status_code == 404
+    assert c.post("/grasps", json={"task": "pour", "seed": -3}).status_code == 422
+    assert c.get("/health").json()["devices"]["camera"]["level"] in ("ok", "degraded")
+    assert 'vtgrasp_grasps_total{outcome="' in c.get("/metrics").text
+    assert c.get("/grasps").json()[0]["task"] == "handover"
     job = dmn.client.post("/grasps", json={"task": "open", "seed": 105}).json()
     eventually(lambda: dmn.client.get(f"/grasps/{job['id']}").json()["state"] == "running", timeout_s=30, poll_s=0.01)
+    worker = dmn.client.get("/status").json()["pid"]
     t0 = time.monotonic()
     os.kill(dmn.proc.pid, signal.SIGTERM)
     rc = dmn.proc.wait(30)
     took = time.monotonic() - t0
     assert rc == 0, dmn.out.read_text()[-3000:]
     assert took < 10.0, f"took {took:.1f} s to stop"
+    assert not _alive(worker)  # the worker process stopped with it
     text = dmn.out.read_text()
     assert "shutdown requested" in text and "worker stopped" in text
     report = check_dataset(shared["log_dir"])

@@ -1,0 +1,251 @@
+"""Runtime benchmark: touch-verified grasp selection vs the top vision candidate, in closed loop in simulation, on the same
+held-out seeded scenes in the same run; decision latency; status-endpoint latency under load during grasps.
+
+    .venv/bin/python benchmarks/bench_runtime.py [--trials 100] [--model MODEL.onnx | --train-from DATASET]
+                                                [--collect-scenes 60] [--status-grasps 4]
+
+1. The model: ``--model`` (default: the shipped models/vtgrasp-default.onnx when it exists); else one trained here on
+   ``--train-from`` (a dataset of ``vtgrasp collect``); else one trained here on ``--collect-scenes`` scenes collected now
+   (``runtime.collect``, train split: objects never used by the trials). Training needs torch (the training extra).
+2. Trials: held-out scenes (split "test": held-out object shapes), cluttered (3 to 5 objects), D435 depth noise. On each
+   scene, first the vision baseline (commit the top-ranked candidate), then touch-verified selection (close, sense, score;
+   commit when the model says so, else release and try the next, up to ``--max-attempts``). Both rank candidates the same
+   way, from the same planner seed. The score is the oracle's verdict on the first committed lift; a scene where nothing
+   is committed counts as a failure. Scenes where the simulation diverged in either run are left out of both.
+3. Decision latency: the tactile frame read -> decision returned (kinematics, encoder, ONNX inference) of every closed
+   grasp of the touch runs.
+4. Status latency: the daemon (HTTP API, uvicorn, in this process) runs ``--status-grasps`` grasps while a client thread
+   sends GET /status at 100 requests/s; the latency of each request as the client sees it.
+
+Prints a comparison, then ends with one JSON line: touch_success_rate, vision_success_rate, trials, decision_ms_p50,
+decision_ms_p99, status_ms_p50, status_ms_p99 (and more).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from runtime.daemon.config import DEFAULT_MODEL_PATH  # noqa: E402
+
+TASKS = ("carry", "pour", "handover", "open")
+
+
+def pct(xs: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(xs, dtype=np.float64), q)) if xs else float("nan")
+
+
+# ------------------------------------------------------------------------------------------------------------------ model
+
+
+def train_model(dataset: Path, out: Path, *, epochs: int, seed: int) -> Path:
+    """Train the grasp-success CNN on ``dataset`` with the default encoder (constant contacts, full view) and export it."""
+    from perception.encoder import EncoderConfig
+    from policy.export import export_checkpoint
+    from policy.inputs import load_training_data
+    from policy.train import TrainConfig
+    from policy.train import train_model as train
+
+    t0 = time.perf_counter()
+    data = load_training_data(dataset, EncoderConfig(), group_by="scene")
+    print(f"training on {len(data)} attempts ({int(data.y.sum())} positive) from {dataset}", flush=True)
+    run = out / "run"
+    train(data, config=TrainConfig(max_epochs=epochs, seed=seed), out_dir=run)
+    path = out / "bench-model.onnx"
+    export_checkpoint(run, path)
+    print(f"trained and exported {path} in {time.perf_counter() - t0:.0f} s", flush=True)
+    return path
+
+
+def collect(out: Path, scenes: int, seed: int) -> Path:
+    from runtime.collect import CollectConfig, PoolConfig
+    from runtime.collect.driver import run_collection
+
+    t0 = time.perf_counter()
+    report = run_collection(out, CollectConfig(scenes=scenes, seed=seed, split="train"), pool=PoolConfig(workers=0),
+                            handle_sigint=False)
+    print(f"collected {scenes} training scenes in {time.perf_counter() - t0:.0f} s: {report}", flush=True)
+    return out
+
+
+# ------------------------------------------------------------------------------------------------------------------ trials
+
+
+def run_trials(model: Path, trials: int, seed0: int, max_attempts: int, n_objects: tuple[int, int]) -> dict[str, Any]:
+    from hal.sim.config import SimWorldConfig
+    from hal.sim.trial import SimRig
+    from hal.sim.world import SimulationDivergedError
+    from perception.planner import AntipodalPlanner
+    from policy.executor import AttemptExecutor, HalBundle
+    from policy.predictor import GraspPredictor
+    from policy.selection import GraspSelector, ModelScorer, SelectionConfig, SimGroundTruth
+
+    rig = SimRig(SimWorldConfig(split="test", n_objects=n_objects)).connect()
+    gt = SimGroundTruth(rig.world, rig.camera, rig.oracle)
+    executor = AttemptExecutor(HalBundle(rig.gripper, rig.tactile, rig.camera, rig.arm))
+    planner = AntipodalPlanner()
+    scorer = ModelScorer(GraspPredictor(model))
+    touch = GraspSelector(executor, planner, scorer, SelectionConfig(strategy="touch", max_attempts=max_attempts),
+                          task_maps=gt, ground_truth=gt)
+    vision = GraspSelector(executor, planner, scorer, SelectionConfig(strategy="vision"), task_maps=gt, ground_truth=gt)
+    rows: list[dict[str, Any]] = []
+    decisions: list[float] = []
+    t_all = time.perf_counter()
+    for i in range(trials):
+        seed = seed0 + i
+        task = TASKS[i % len(TASKS)]
+        row: dict[str, Any] = {"seed": seed, "task": task}
+        try:
+            for name, sel in (("vision", vision), ("touch", touch)):
+                rig.world.reset(seed)
+                res = sel.run(task, seed=seed)
+                row[name] = bool(res.oracle_success) if res.committed else False
+                row[f"{name}_task"] = res.oracle_task_success
+                row[f"{name}_attempts"] = len([a for a in res.attempts if a.skipped is None])
+                row[f"{name}_candidates"] = res.n_candidates
+                if name == "touch":
+                    decisions += [a.decision_s for a in res.attempts if a.outcome is not None]
+        except SimulationDivergedError as exc:
+            row["invalid"] = str(exc)
+        rows.append(row)
+        if (i + 1) % 10 == 0:
+            ok = [r for r in rows if "invalid" not in r]
+            print(f"  {i + 1}/{trials} scenes ({time.perf_counter() - t_all:.0f} s): vision {sum(r['vision'] for r in ok)}/{len(ok)}, "
+                  f"touch {sum(r['touch'] for r in ok)}/{len(ok)}", flush=True)
+    rig.close()
+    return {"rows": rows, "decisions_s": decisions}
+
+
+# ------------------------------------------------------------------------------------------------------------------ status
+
+
+def status_latency(model: Path, grasps: int, rate_hz: float, log_dir: Path) -> dict[str, Any]:
+    import httpx
+
+    from runtime.daemon.config import sim_config
+    from runtime.daemon.server import ServerThread
+
+    cfg = sim_config({"model": {"path": str(model)}, "log": {"dir": str(log_dir), "durable": True},
+                      "api": {"bind": "127.0.0.1:0"}, "sim": {"seed": 70000}})
+    lat: list[float] = []
+    busy_lat: list[float] = []
+    with ServerThread(cfg) as server:
+        server.service.wait_ready(300)
+        url = server.url
+        with httpx.Client(base_url=url, timeout=10.0) as c:
+            while c.get("/status").json()["state"] != "ready":
+                time.sleep(0.2)
+            stop = threading.Event()
+
+            def hammer() -> None:
+                with httpx.Client(base_url=url, timeout=10.0) as h:
+                    period = 1.0 / rate_hz
+                    nxt = time.perf_counter()
+                    while not stop.is_set():
+                        t0 = time.perf_counter()
+                        st = h.get("/status").json()
+                        dt = time.perf_counter() - t0
+                        lat.append(dt)
+                        if st["state"] == "busy":
+                            busy_lat.append(dt)
+                        nxt += period
+                        time.sleep(max(0.0, nxt - time.perf_counter()))
+
+            th = threading.Thread(target=hammer, daemon=True)
+            th.start()
+            t0 = time.perf_counter()
+            outcomes = []
+            for k in range(grasps):
+                job = c.post("/grasps", json={"task": TASKS[k % 4]}).json()
+                while job["state"] != "done":
+                    job = c.get(f"/grasps/{job['id']}", params={"wait_s": 5}).json()
+                outcomes.append(job["outcome"])
+            wall = time.perf_counter() - t0
+            stop.set()
+            th.join(5)
+    return {"all_s": lat, "busy_s": busy_lat, "wall_s": wall, "outcomes": outcomes, "rate_hz": len(lat) / wall if wall else 0}
+
+
+# ------------------------------------------------------------------------------------------------------------------ main
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--seed0", type=int, default=50000, help="first scene seed of the trials")
+    ap.add_argument("--model", default=None)
+    ap.add_argument("--train-from", default=None, help="train the model on this dataset")
+    ap.add_argument("--collect-scenes", type=int, default=60, help="without a model or dataset: collect this many scenes")
+    ap.add_argument("--epochs", type=int, default=25)
+    ap.add_argument("--max-attempts", type=int, default=3)
+    ap.add_argument("--objects", default="3,5", help="objects per scene, LOW,HIGH (clutter)")
+    ap.add_argument("--status-grasps", type=int, default=4)
+    ap.add_argument("--status-rate-hz", type=float, default=100.0)
+    ap.add_argument("--work-dir", default=None, help="where collected data and trained models go (default: a temp dir)")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(prefix="bench-runtime-"))
+    work.mkdir(parents=True, exist_ok=True)
+
+    if args.model:
+        model, model_src = Path(args.model), "given"
+    elif DEFAULT_MODEL_PATH.is_file():
+        model, model_src = DEFAULT_MODEL_PATH, "shipped default"
+    else:
+        data = Path(args.train_from) if args.train_from else collect(work / "train-data", args.collect_scenes, seed=11)
+        model, model_src = train_model(data, work, epochs=args.epochs, seed=0), f"trained here on {data}"
+    print(f"model: {model} ({model_src})", flush=True)
+
+    lo, hi = (int(x) for x in args.objects.split(","))
+    t0 = time.perf_counter()
+    trials = run_trials(model, args.trials, args.seed0, args.max_attempts, (lo, hi))
+    trials_wall = time.perf_counter() - t0
+    ok = [r for r in trials["rows"] if "invalid" not in r]
+    n = len(ok)
+    vision = sum(r["vision"] for r in ok) / n if n else float("nan")
+    touch = sum(r["touch"] for r in ok) / n if n else float("nan")
+    dec_ms = [1e3 * d for d in trials["decisions_s"]]
+    print(f"\nclosed-loop sim, {n} held-out scenes ({len(trials['rows']) - n} invalid), {lo}-{hi} objects, D435 noise:")
+    print(f"  vision only (top candidate):   first committed lift held {vision:.3f}")
+    print(f"  touch-verified (<= {args.max_attempts} closes): first committed lift held {touch:.3f}  "
+          f"(+{100 * (touch - vision):.1f} points; {statistics.mean(r['touch_attempts'] for r in ok) if ok else 0:.2f} "
+          f"closes per scene)")
+    print(f"  decision latency (tactile frame -> decision), {len(dec_ms)} closes: p50 {pct(dec_ms, 50):.2f} ms, "
+          f"p99 {pct(dec_ms, 99):.2f} ms")
+
+    st = status_latency(model, args.status_grasps, args.status_rate_hz, work / "status-log")
+    all_ms = [1e3 * x for x in st["all_s"]]
+    busy_ms = [1e3 * x for x in st["busy_s"]]
+    print(f"  GET /status at {st['rate_hz']:.0f} req/s over {st['wall_s']:.0f} s of grasps ({st['outcomes']}): "
+          f"p50 {pct(all_ms, 50):.2f} ms, p99 {pct(all_ms, 99):.2f} ms; while busy ({len(busy_ms)}): "
+          f"p50 {pct(busy_ms, 50):.2f} ms, p99 {pct(busy_ms, 99):.2f} ms")
+    doc = {
+        "touch_success_rate": round(touch, 4), "vision_success_rate": round(vision, 4), "trials": n,
+        "invalid_trials": len(trials["rows"]) - n, "improvement_points": round(100 * (touch - vision), 2),
+        "decision_ms_p50": round(pct(dec_ms, 50), 3), "decision_ms_p99": round(pct(dec_ms, 99), 3), "decisions": len(dec_ms),
+        "status_ms_p50": round(pct(all_ms, 50), 3), "status_ms_p99": round(pct(all_ms, 99), 3),
+        "status_busy_ms_p99": round(pct(busy_ms, 99), 3), "status_requests": len(all_ms),
+        "status_rate_hz": round(st["rate_hz"], 1), "touch_closes_per_trial": round(
+            statistics.mean(r["touch_attempts"] for r in ok), 3) if ok else None,
+        "trials_wall_s": round(trials_wall, 1), "model": str(model), "model_source": model_src,
+        "objects": [lo, hi], "max_attempts": args.max_attempts,
+    }
+    print(json.dumps(doc))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
