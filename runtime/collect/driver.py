@@ -298,6 +298,7 @@ class _Runner:
                 free = backend.free_slots()
                 if free and self.pending:
                     backend.submit([self.pending.popleft() for _ in range(min(free, len(self.pending)))])
+                    self._emit()  # what is in flight changed
                 if self.t_first_ready is None and backend.workers_ready():
                     self.t_first_ready = time.monotonic()
                     self.progress.started(self.t_first_ready)
