@@ -31,6 +31,7 @@ from policy.dataset import DatasetWriter, WriterConfig, merge_into, shard_path
 from policy.dataset.schema import DB_NAME, SHARDS_DIR
 from runtime.collect.backend import Backend, SceneEvent
 from runtime.collect.config import CollectConfig, PoolConfig, RayConfig
+from runtime.collect.errors import CollectError
 from runtime.collect.pool import remove_if_empty
 from runtime.collect.scene import SceneCollector, SceneSummary, SceneTask, collect_and_write
 
@@ -99,7 +100,12 @@ class RayBackend(Backend):
     def start(self) -> None:
         ray = self.ray
         if not ray.is_initialized():
-            ray.init(address=self.rc.address, log_to_driver=False, configure_logging=False)
+            try:
+                ray.init(address=self.rc.address, log_to_driver=False, configure_logging=False)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                raise CollectError(f"cannot connect to the Ray cluster at {self.rc.address!r}: {exc}",
+                                   hint="start one (`ray start --head`) or give its address: --ray HOST:6379 or "
+                                        "ray://HOST:10001") from exc
             self._we_initialised = True
         cpus = float(ray.cluster_resources().get("CPU", 1.0))
         self._max_in_flight = self.rc.max_in_flight or max(1, int(cpus // self.rc.cpus_per_task))
