@@ -51,8 +51,8 @@ def pct(xs: list[float], q: float) -> float:
 # ------------------------------------------------------------------------------------------------------------------ model
 
 
-def train_model(dataset: Path, out: Path, *, epochs: int, seed: int) -> Path:
-    """Train the grasp-success CNN on ``dataset`` with the default encoder (constant contacts, full view) and export it."""
+def train_model(dataset: Path, out: Path, *, epochs: int, seed: int, encoder: dict[str, Any]) -> Path:
+    """Train the grasp-success CNN on ``dataset`` with the encoder config ``encoder`` (split by object) and export it."""
     from perception.encoder import EncoderConfig
     from policy.export import export_checkpoint
     from policy.inputs import load_training_data
@@ -60,10 +60,11 @@ def train_model(dataset: Path, out: Path, *, epochs: int, seed: int) -> Path:
     from policy.train import train_model as train
 
     t0 = time.perf_counter()
-    data = load_training_data(dataset, EncoderConfig(), group_by="scene")
-    print(f"training on {len(data)} attempts ({int(data.y.sum())} positive) from {dataset}", flush=True)
+    data = load_training_data(dataset, EncoderConfig.from_dict(encoder), group_by="object")
+    print(f"training on {len(data)} attempts ({int(data.y.sum())} positive) from {dataset}, encoder {encoder}", flush=True)
     run = out / "run"
-    train(data, config=TrainConfig(max_epochs=epochs, seed=seed), out_dir=run)
+    result = train(data, config=TrainConfig(max_epochs=epochs, seed=seed), out_dir=run)
+    print(f"  test metrics: {getattr(result, 'test_metrics', None)}", flush=True)
     path = out / "bench-model.onnx"
     export_checkpoint(run, path)
     print(f"trained and exported {path} in {time.perf_counter() - t0:.0f} s", flush=True)
@@ -84,49 +85,102 @@ def collect(out: Path, scenes: int, seed: int) -> Path:
 # ------------------------------------------------------------------------------------------------------------------ trials
 
 
-def run_trials(model: Path, trials: int, seed0: int, max_attempts: int, n_objects: tuple[int, int]) -> dict[str, Any]:
-    from hal.sim.config import SimWorldConfig
-    from hal.sim.trial import SimRig
-    from hal.sim.world import SimulationDivergedError
-    from perception.planner import AntipodalPlanner
-    from policy.executor import AttemptExecutor, HalBundle
-    from policy.predictor import GraspPredictor
-    from policy.selection import GraspSelector, ModelScorer, SelectionConfig, SimGroundTruth
+class TrialRig:
+    """One simulated world for all trials; every run gets a fresh camera (its noise stream and frame counter start over,
+    so the vision and the touch run of a scene see the same frame, the same candidates and the same ranking)."""
 
-    rig = SimRig(SimWorldConfig(split="test", n_objects=n_objects)).connect()
-    gt = SimGroundTruth(rig.world, rig.camera, rig.oracle)
-    executor = AttemptExecutor(HalBundle(rig.gripper, rig.tactile, rig.camera, rig.arm))
-    planner = AntipodalPlanner()
-    scorer = ModelScorer(GraspPredictor(model))
-    touch = GraspSelector(executor, planner, scorer, SelectionConfig(strategy="touch", max_attempts=max_attempts),
-                          task_maps=gt, ground_truth=gt)
-    vision = GraspSelector(executor, planner, scorer, SelectionConfig(strategy="vision"), task_maps=gt, ground_truth=gt)
+    def __init__(self, n_objects: tuple[int, int], *, extrinsics_error_m: float = 0.0, extrinsics_error_rad: float = 0.0) -> None:
+        from hal.sim.config import SimWorldConfig
+        from hal.sim.trial import SimRig
+
+        self.rig = SimRig(SimWorldConfig(split="test", n_objects=n_objects), camera=False).connect()
+        self.extrinsics_error_m = extrinsics_error_m
+        self.extrinsics_error_rad = extrinsics_error_rad
+
+    def believed_pose(self, T_world_camera: Any, seed: int) -> Any:
+        """The camera pose the robot believes (hand-eye calibration error): the true pose moved by a fixed distance and
+        turned by a fixed angle, in directions drawn from the scene seed."""
+        from hal.geometry import make_pose
+
+        rng = np.random.default_rng([seed, 0xCA11B])
+        d = rng.normal(size=3)
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        a = self.extrinsics_error_rad
+        K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        R = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+        return np.asarray(T_world_camera) @ make_pose(R, self.extrinsics_error_m * d / np.linalg.norm(d))
+
+    def run(self, seed: int, task: str, selection: dict[str, Any], scorer: Any) -> Any:
+        from hal.registry import create
+        from perception.planner import AntipodalPlanner
+        from policy.executor import AttemptExecutor, HalBundle
+        from policy.selection import GraspSelector, SelectionConfig, SimGroundTruth
+
+        r = self.rig
+        r.world.reset(seed)
+        camera = create("camera", {"type": "sim"}, world=r.world)
+        camera.connect()
+        seen = camera
+        if self.extrinsics_error_m > 0 or self.extrinsics_error_rad > 0:
+            from runtime.daemon.devices import CalibratedCamera
+
+            seen = CalibratedCamera(camera, T_world_camera=self.believed_pose(camera.T_world_camera, seed))
+        try:
+            gt = SimGroundTruth(r.world, camera, r.oracle)
+            executor = AttemptExecutor(HalBundle(r.gripper, r.tactile, seen, r.arm))
+            sel = GraspSelector(executor, self.planner(AntipodalPlanner), scorer, SelectionConfig(**selection), task_maps=gt,
+                                ground_truth=gt)
+            return sel.run(task, seed=seed)
+        finally:
+            camera.close()
+
+    _planner: Any = None
+
+    def planner(self, cls: Any) -> Any:
+        if self._planner is None:
+            self._planner = cls()
+        return self._planner
+
+    def close(self) -> None:
+        self.rig.close()
+
+
+def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[float], max_attempts: int,
+               label: str, on_exhausted: str = "best") -> dict[str, Any]:
+    """Per scene: the vision run, then one touch run per threshold. Returns the rows and the touch decision latencies."""
+    from hal.sim.world import SimulationDivergedError
+
     rows: list[dict[str, Any]] = []
-    decisions: list[float] = []
+    decisions: dict[float, list[float]] = {t: [] for t in thresholds}
     t_all = time.perf_counter()
-    for i in range(trials):
-        seed = seed0 + i
+    for i, seed in enumerate(seeds):
         task = TASKS[i % len(TASKS)]
         row: dict[str, Any] = {"seed": seed, "task": task}
         try:
-            for name, sel in (("vision", vision), ("touch", touch)):
-                rig.world.reset(seed)
-                res = sel.run(task, seed=seed)
-                row[name] = bool(res.oracle_success) if res.committed else False
-                row[f"{name}_task"] = res.oracle_task_success
-                row[f"{name}_attempts"] = len([a for a in res.attempts if a.skipped is None])
-                row[f"{name}_candidates"] = res.n_candidates
-                if name == "touch":
-                    decisions += [a.decision_s for a in res.attempts if a.outcome is not None]
+            res = trig.run(seed, task, {"strategy": "vision"}, scorer)
+            row["vision"] = bool(res.oracle_success) if res.committed else False
+            row["candidates"] = res.n_candidates
+            for thr in thresholds:
+                res = trig.run(seed, task, {"strategy": "touch", "max_attempts": max_attempts, "threshold": thr,
+                                            "on_exhausted": on_exhausted}, scorer)
+                row[f"touch@{thr}"] = bool(res.oracle_success) if res.committed else False
+                row[f"closes@{thr}"] = len([a for a in res.attempts if a.outcome is not None])
+                decisions[thr] += [a.decision_s for a in res.attempts if a.outcome is not None]
         except SimulationDivergedError as exc:
             row["invalid"] = str(exc)
         rows.append(row)
-        if (i + 1) % 10 == 0:
+        if (i + 1) % 10 == 0 or i + 1 == len(seeds):
             ok = [r for r in rows if "invalid" not in r]
-            print(f"  {i + 1}/{trials} scenes ({time.perf_counter() - t_all:.0f} s): vision {sum(r['vision'] for r in ok)}/{len(ok)}, "
-                  f"touch {sum(r['touch'] for r in ok)}/{len(ok)}", flush=True)
-    rig.close()
+            touch = ", ".join(f"touch@{t} {sum(r[f'touch@{t}'] for r in ok)}" for t in thresholds)
+            print(f"  {label}: {i + 1}/{len(seeds)} scenes ({time.perf_counter() - t_all:.0f} s): vision "
+                  f"{sum(r['vision'] for r in ok)}, {touch} of {len(ok)}", flush=True)
     return {"rows": rows, "decisions_s": decisions}
+
+
+def rates(rows: list[dict[str, Any]], key: str) -> float:
+    ok = [r for r in rows if "invalid" not in r]
+    return sum(r[key] for r in ok) / len(ok) if ok else float("nan")
 
 
 # ------------------------------------------------------------------------------------------------------------------ status
@@ -140,9 +194,10 @@ def status_latency(model: Path, grasps: int, rate_hz: float, log_dir: Path) -> d
 
     cfg = sim_config({"model": {"path": str(model)}, "log": {"dir": str(log_dir), "durable": True},
                       "api": {"bind": "127.0.0.1:0"}, "sim": {"seed": 70000}})
+    # as `vtgrasp daemon` runs: the API in this process, the service (devices, sim, model, log) in a worker process
     lat: list[float] = []
     busy_lat: list[float] = []
-    with ServerThread(cfg) as server:
+    with ServerThread(cfg, split=True) as server:
         server.service.wait_ready(300)
         url = server.url
         with httpx.Client(base_url=url, timeout=10.0) as c:
@@ -190,8 +245,18 @@ def main() -> int:
     ap.add_argument("--train-from", default=None, help="train the model on this dataset")
     ap.add_argument("--collect-scenes", type=int, default=60, help="without a model or dataset: collect this many scenes")
     ap.add_argument("--epochs", type=int, default=25)
+    ap.add_argument("--view", default="crop", choices=("full", "crop"), help="encoder view of a model trained here")
+    ap.add_argument("--size", default="64x64", help="encoder output HxW of a model trained here")
     ap.add_argument("--max-attempts", type=int, default=3)
+    ap.add_argument("--on-exhausted", default="best", choices=("fail", "best"),
+                    help="touch: when every close is rejected, lift nothing or the best-scored one")
+    ap.add_argument("--thresholds", default="0.5,0.6,0.7,0.8", help="touch thresholds to choose from on validation scenes")
+    ap.add_argument("--val-trials", type=int, default=20, help="validation scenes for the threshold choice")
+    ap.add_argument("--val-seed0", type=int, default=40000)
     ap.add_argument("--objects", default="3,5", help="objects per scene, LOW,HIGH (clutter)")
+    ap.add_argument("--extrinsics-error-mm", type=float, default=0.0,
+                    help="hand-eye calibration error: the camera pose the robot believes is this far off (direction per scene)")
+    ap.add_argument("--extrinsics-error-deg", type=float, default=0.0, help="... and turned by this angle")
     ap.add_argument("--status-grasps", type=int, default=4)
     ap.add_argument("--status-rate-hz", type=float, default=100.0)
     ap.add_argument("--work-dir", default=None, help="where collected data and trained models go (default: a temp dir)")
@@ -206,23 +271,46 @@ def main() -> int:
         model, model_src = DEFAULT_MODEL_PATH, "shipped default"
     else:
         data = Path(args.train_from) if args.train_from else collect(work / "train-data", args.collect_scenes, seed=11)
-        model, model_src = train_model(data, work, epochs=args.epochs, seed=0), f"trained here on {data}"
+        h, w = (int(x) for x in args.size.split("x"))
+        enc = {"representation": "constant", "view": args.view, "output_height_px": h, "output_width_px": w}
+        model, model_src = train_model(data, work, epochs=args.epochs, seed=0, encoder=enc), f"trained here on {data}"
     print(f"model: {model} ({model_src})", flush=True)
 
     lo, hi = (int(x) for x in args.objects.split(","))
+    from policy.predictor import GraspPredictor
+    from policy.selection import ModelScorer
+
+    scorer = ModelScorer(GraspPredictor(model))
+    trig = TrialRig((lo, hi), extrinsics_error_m=args.extrinsics_error_mm / 1e3,
+                    extrinsics_error_rad=np.deg2rad(args.extrinsics_error_deg))
+    thresholds = [float(x) for x in args.thresholds.split(",")]
+    # the touch threshold is chosen on validation scenes (seeds apart from the trials'), never on the trials themselves
+    if len(thresholds) > 1 and args.val_trials > 0:
+        val = run_trials(trig, scorer, list(range(args.val_seed0, args.val_seed0 + args.val_trials)), thresholds,
+                         args.max_attempts, "validation", args.on_exhausted)
+        chosen = max(thresholds, key=lambda t: (rates(val["rows"], f"touch@{t}"), -t))
+        val_rates = {t: rates(val["rows"], f"touch@{t}") for t in thresholds}
+        print(f"threshold chosen on {args.val_trials} validation scenes: {chosen} (touch success by threshold: {val_rates}; "
+              f"vision {rates(val['rows'], 'vision'):.2f})", flush=True)
+    else:
+        chosen = thresholds[0]
     t0 = time.perf_counter()
-    trials = run_trials(model, args.trials, args.seed0, args.max_attempts, (lo, hi))
+    trials = run_trials(trig, scorer, list(range(args.seed0, args.seed0 + args.trials)), [chosen], args.max_attempts, "trials",
+                        args.on_exhausted)
+    trig.close()
     trials_wall = time.perf_counter() - t0
     ok = [r for r in trials["rows"] if "invalid" not in r]
     n = len(ok)
-    vision = sum(r["vision"] for r in ok) / n if n else float("nan")
-    touch = sum(r["touch"] for r in ok) / n if n else float("nan")
-    dec_ms = [1e3 * d for d in trials["decisions_s"]]
-    print(f"\nclosed-loop sim, {n} held-out scenes ({len(trials['rows']) - n} invalid), {lo}-{hi} objects, D435 noise:")
+    vision = rates(trials["rows"], "vision")
+    touch = rates(trials["rows"], f"touch@{chosen}")
+    closes = statistics.mean(r[f"closes@{chosen}"] for r in ok) if ok else 0.0
+    dec_ms = [1e3 * d for d in trials["decisions_s"][chosen]]
+    print(f"\nclosed-loop sim, {n} held-out scenes ({len(trials['rows']) - n} invalid), {lo}-{hi} objects, D435 noise, "
+          f"hand-eye error {args.extrinsics_error_mm} mm / {args.extrinsics_error_deg} deg:")
     print(f"  vision only (top candidate):   first committed lift held {vision:.3f}")
-    print(f"  touch-verified (<= {args.max_attempts} closes): first committed lift held {touch:.3f}  "
-          f"(+{100 * (touch - vision):.1f} points; {statistics.mean(r['touch_attempts'] for r in ok) if ok else 0:.2f} "
-          f"closes per scene)")
+    print(f"  touch-verified (threshold {chosen}, <= {args.max_attempts} closes, then {args.on_exhausted}): "
+          f"first committed lift held {touch:.3f}  "
+          f"({100 * (touch - vision):+.1f} points; {closes:.2f} closes per scene)")
     print(f"  decision latency (tactile frame -> decision), {len(dec_ms)} closes: p50 {pct(dec_ms, 50):.2f} ms, "
           f"p99 {pct(dec_ms, 99):.2f} ms")
 
@@ -238,10 +326,11 @@ def main() -> int:
         "decision_ms_p50": round(pct(dec_ms, 50), 3), "decision_ms_p99": round(pct(dec_ms, 99), 3), "decisions": len(dec_ms),
         "status_ms_p50": round(pct(all_ms, 50), 3), "status_ms_p99": round(pct(all_ms, 99), 3),
         "status_busy_ms_p99": round(pct(busy_ms, 99), 3), "status_requests": len(all_ms),
-        "status_rate_hz": round(st["rate_hz"], 1), "touch_closes_per_trial": round(
-            statistics.mean(r["touch_attempts"] for r in ok), 3) if ok else None,
+        "status_rate_hz": round(st["rate_hz"], 1), "touch_closes_per_trial": round(closes, 3), "threshold": chosen,
         "trials_wall_s": round(trials_wall, 1), "model": str(model), "model_source": model_src,
-        "objects": [lo, hi], "max_attempts": args.max_attempts,
+        "objects": [lo, hi], "max_attempts": args.max_attempts, "on_exhausted": args.on_exhausted,
+        "extrinsics_error_mm": args.extrinsics_error_mm,
+        "extrinsics_error_deg": args.extrinsics_error_deg,
     }
     print(json.dumps(doc))
     return 0

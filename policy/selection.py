@@ -7,7 +7,8 @@ One loop for sim and robot; only the HAL (and the optional sim ground truth) beh
         -> encode -> predict grasp success (and task success) with the ONNX model
         -> prediction clears the threshold: commit, lift, judge the hold (gripper object detection and taxels; in sim also
            the oracle) and stop;
-           otherwise: open, retreat and try the next candidate, up to ``max_attempts`` closed grasps.
+           otherwise: open, retreat and try the next candidate, up to ``max_attempts`` closed grasps
+           (then, with ``on_exhausted="best"``, close once more on the best-scored rejected grasp and lift it).
 
 Strategies: ``"touch"`` (the above) and ``"vision"`` (the baseline: commit the top vision candidate without asking the
 model; the model, when there is one, still scores it so the log has its prediction).
@@ -47,6 +48,7 @@ from policy.executor import AttemptExecutor, AttemptOutcome, Decision, GraspObse
 log = logging.getLogger(__name__)
 
 STRATEGIES = ("touch", "vision")
+ON_EXHAUSTED = ("fail", "best")
 TASKS = ("carry", "pour", "handover", "open")  # the paper's tasks (hal.sim.config.TASKS, without importing the simulator)
 OUTCOMES = ("success", "failure", "aborted", "error")
 
@@ -64,6 +66,10 @@ class SelectionConfig:
     task_map_window_px: int = 4  # the task map is read as its maximum within this many pixels of each projected contact
     retry_separation_m: float = 0.015  # skip candidates whose grasp centre is this close to a rejected one's (0: never)
     max_skipped_candidates: int = 8  # approach failures (unreachable, blocked) tolerated per request before giving up
+    # when max_attempts closed grasps were all rejected: "fail" (lift nothing; the request fails) or "best" (close once
+    # more on the rejected grasp the model liked best and lift it, when its P(success) >= min_fallback_probability)
+    on_exhausted: str = "fail"
+    min_fallback_probability: float = 0.3
 
     def __post_init__(self) -> None:
         check_choice("strategy", self.strategy, STRATEGIES)
@@ -76,6 +82,8 @@ class SelectionConfig:
         check_range("task_threshold", self.task_threshold, 0.0, 1.0)
         check_range("task_weight", self.task_weight, 0.0, 1.0)
         check_positive("retry_separation_m", self.retry_separation_m, allow_zero=True)
+        check_choice("on_exhausted", self.on_exhausted, ON_EXHAUSTED)
+        check_range("min_fallback_probability", self.min_fallback_probability, 0.0, 1.0)
 
 
 # ------------------------------------------------------------------------------------------------------------------------------
@@ -199,6 +207,7 @@ class AttemptResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     outcome: AttemptOutcome | None = None  # the executor's full record (not serialised)
     logged_attempt_id: int | None = None  # set by the caller once the attempt is in the dataset
+    fallback: bool = False  # the best rejected grasp, closed again and lifted after every attempt was rejected
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -208,7 +217,14 @@ class AttemptResult:
             "oracle_task_success": self.oracle_task_success, "n_contacts": self.n_contacts,
             "object_detected": self.object_detected, "skipped": self.skipped, "decision_ms": round(1e3 * self.decision_s, 3),
             "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()}, "logged_attempt_id": self.logged_attempt_id,
+            "fallback": self.fallback,
         }
+
+
+def _centre(a: AttemptResult) -> NDArray[np.float64]:
+    c = a.candidate.candidate.grasp_center_world
+    assert c is not None  # GraspCandidate always computes it
+    return c
 
 
 def _r(x: float | None, n: int = 4) -> float | None:
@@ -405,87 +421,106 @@ class GraspSelector:
                         on_attempt: Callable[[AttemptResult], None] | None) -> None:
         cfg = self.config
         thr = self.threshold()
-        rejected_centres: list[NDArray[np.float64]] = []
+        rejected: list[AttemptResult] = []
         skipped = 0
-        closed = 0
         for rc in ranked:
-            if closed >= limit:
-                result.reason = f"no grasp cleared the threshold {thr:.2f} in {closed} attempts"
-                return
+            if len(rejected) >= limit:
+                break
             if should_abort():
                 raise SelectionAborted
             centre = rc.candidate.grasp_center_world
             assert centre is not None
-            if cfg.retry_separation_m > 0 and any(float(np.linalg.norm(centre - c)) < cfg.retry_separation_m
-                                                   for c in rejected_centres):
+            if cfg.retry_separation_m > 0 and any(
+                    float(np.linalg.norm(centre - _centre(r))) < cfg.retry_separation_m for r in rejected):
                 continue
-            attempt = AttemptResult(index=len(result.attempts), candidate=rc)
-            aborted_here = False
-            decided = False
-
-            def decide(obs: GraspObservation, attempt: AttemptResult = attempt) -> Decision:
-                nonlocal aborted_here, decided
-                decided = True
-                if self.ground_truth is not None:
-                    self.ground_truth.closed()
-                attempt.n_contacts = obs.n_contacts
-                attempt.object_detected = obs.gripper_after.object_detected
-                p = t_p = None
-                if self.scorer is not None:
-                    p, t_p = self.scorer.score(obs, task_map)
-                attempt.success_probability, attempt.task_probability = p, t_p
-                if should_abort():
-                    aborted_here = True  # not lifted: the object still rests on the table, opening is safe
-                    return Decision(commit=False, success_probability=p, task_probability=t_p)
-                if cfg.strategy == "vision":
-                    commit = True
-                else:
-                    assert p is not None
-                    commit = p >= thr
-                    if commit and t_p is not None and task is not None and task_map is not None:
-                        commit = t_p >= cfg.task_threshold
-                return Decision(commit=commit, success_probability=p, task_probability=t_p)
-
-            try:
-                out = self.executor.run(result.frame, rc.candidate.T_world_wrist, decide, release_after_lift=False)  # type: ignore[arg-type]
-            except (ConfigError, DeviceTimeoutError) as exc:
-                if decided or not self._approach_failed(exc):
-                    raise
+            attempt = self._attempt(result, rc, task, task_map, thr, should_abort, on_attempt)
+            if attempt is None:
                 skipped += 1
-                attempt.skipped = f"approach failed: {exc}"
-                log.info("candidate %d skipped: %s", rc.rank, exc)
-                self._recover_after_approach(moved=isinstance(exc, DeviceTimeoutError))
-                result.attempts.append(attempt)
-                if on_attempt is not None:
-                    on_attempt(attempt)
                 if skipped > cfg.max_skipped_candidates:
                     result.reason = f"{skipped} candidates could not be reached"
                     return
                 continue
-            closed += 1
-            attempt.outcome = out
-            attempt.timings_s = dict(out.timings_s)
-            # tactile frame in -> decision out: the kinematics after the frame, then the decide() call itself
-            attempt.decision_s = out.timings_s.get("kinematics_s", 0.0) + out.decision.decision_s
-            attempt.committed = out.decision.commit
-            attempt.lifted = out.lifted
-            attempt.held = out.held
-            if out.lifted and self.ground_truth is not None:
-                verdict = self.ground_truth.lifted(task=task, lift_m=self.executor.config.lift_height_m)
-                attempt.oracle_success, attempt.oracle_task_success = verdict.success, verdict.task_success
+            if attempt.lifted:
+                return
+            rejected.append(attempt)
+        n = len(rejected)
+        result.reason = f"no grasp cleared the threshold {thr:.2f} in {n} attempts" if n else "no candidate could be reached"
+        scored = [a for a in rejected if a.success_probability is not None]
+        if cfg.on_exhausted == "best" and scored:
+            best = max(scored, key=lambda a: float(a.success_probability or 0.0))
+            if float(best.success_probability or 0.0) >= cfg.min_fallback_probability and not should_abort():
+                again = self._attempt(result, best.candidate, task, task_map, thr, should_abort, on_attempt, fallback=True)
+                if again is not None and again.lifted:
+                    return
+        if not result.committed:
+            result.outcome = "failure"
+
+    def _attempt(self, result: SelectionResult, rc: RankedCandidate, task: str | None, task_map: NDArray[np.float32] | None,
+                 thr: float, should_abort: Callable[[], bool], on_attempt: Callable[[AttemptResult], None] | None, *,
+                 fallback: bool = False) -> AttemptResult | None:
+        """Close on one candidate and decide. Returns the attempt (lifted, or rejected and released), or None when the
+        approach failed (skipped, released). ``fallback``: lift whatever the model says (the best of the rejected ones)."""
+        cfg = self.config
+        attempt = AttemptResult(index=len(result.attempts), candidate=rc, fallback=fallback)
+        aborted_here = False
+        decided = False
+
+        def decide(obs: GraspObservation) -> Decision:
+            nonlocal aborted_here, decided
+            decided = True
+            if self.ground_truth is not None:
+                self.ground_truth.closed()
+            attempt.n_contacts = obs.n_contacts
+            attempt.object_detected = obs.gripper_after.object_detected
+            p = t_p = None
+            if self.scorer is not None:
+                p, t_p = self.scorer.score(obs, task_map)
+            attempt.success_probability, attempt.task_probability = p, t_p
+            if should_abort():
+                aborted_here = True  # not lifted: the object still rests on the table, opening is safe
+                return Decision(commit=False, success_probability=p, task_probability=t_p)
+            if cfg.strategy == "vision" or fallback:
+                commit = True
+            else:
+                assert p is not None
+                commit = p >= thr
+                if commit and t_p is not None and task is not None and task_map is not None:
+                    commit = t_p >= cfg.task_threshold
+            return Decision(commit=commit, success_probability=p, task_probability=t_p)
+
+        try:
+            out = self.executor.run(result.frame, rc.candidate.T_world_wrist, decide, release_after_lift=False)  # type: ignore[arg-type]
+        except (ConfigError, DeviceTimeoutError) as exc:
+            if decided or not self._approach_failed(exc):
+                raise
+            attempt.skipped = f"approach failed: {exc}"
+            log.info("candidate %d skipped: %s", rc.rank, exc)
+            self._recover_after_approach(moved=isinstance(exc, DeviceTimeoutError))
             result.attempts.append(attempt)
             if on_attempt is not None:
                 on_attempt(attempt)
-            if aborted_here:
-                raise SelectionAborted
-            if out.lifted:
-                result.chosen = attempt
-                result.holding = bool(out.held)
-                result.outcome = "success" if out.held else "failure"
-                result.reason = None if out.held else "the object was not held after the lift"
-                return
-            rejected_centres.append(centre)
-        result.reason = (f"no grasp cleared the threshold {thr:.2f}" if closed else "no candidate could be reached")
+            return None
+        attempt.outcome = out
+        attempt.timings_s = dict(out.timings_s)
+        # tactile frame in -> decision out: the kinematics after the frame, then the decide() call itself
+        attempt.decision_s = out.timings_s.get("kinematics_s", 0.0) + out.decision.decision_s
+        attempt.committed = out.decision.commit
+        attempt.lifted = out.lifted
+        attempt.held = out.held
+        if out.lifted and self.ground_truth is not None:
+            verdict = self.ground_truth.lifted(task=task, lift_m=self.executor.config.lift_height_m)
+            attempt.oracle_success, attempt.oracle_task_success = verdict.success, verdict.task_success
+        result.attempts.append(attempt)
+        if on_attempt is not None:
+            on_attempt(attempt)
+        if aborted_here:
+            raise SelectionAborted
+        if out.lifted:
+            result.chosen = attempt
+            result.holding = bool(out.held)
+            result.outcome = "success" if out.held else "failure"
+            result.reason = None if out.held else "the object was not held after the lift"
+        return attempt
 
     def _approach_failed(self, exc: HalError) -> bool:
         """An error of the arm before the fingers closed: a goal outside its workspace, or a move that stopped short."""

@@ -1,20 +1,25 @@
-"""The daemon's YAML config: validated keyword-only dataclasses, every error naming its field (``devices.gripper.port``).
+"""The daemon's YAML config: validated keyword-only dataclasses, every error naming its field (``gripper.port``).
 
+    gripper:    {type: robotiq, port: /dev/serial/by-id/...}     # the four devices: backends by type string (hal.registry),
+    tactile:    {type: takktile, bus: "can:slcan:/dev/ttyACM0"}  # the rest of each section is that backend's config
+    camera:     {type: realsense, serial: "...", T_world_camera: [[...]]}
+    arm:        {type: ur, host: 192.168.1.10}
+    hand_eye:   {...}                                   # written by `vtgrasp calibrate hand-eye --write` (eye-in-hand: T_wrist_camera)
+    camera_override: {T_world_camera: null, intrinsics: null}   # for camera backends without their own calibration
     api:        {bind: "127.0.0.1:8080", token: null, token_file: null, model_dir: null}
-    devices:    {gripper: {type: robotiq, port: ...}, tactile: {type: takktile, bus: ...}, camera: {type: realsense, ...},
-                 arm: {type: ur, host: ...}}             # backends by type string (hal.registry); the rest is their config
-    camera:     {T_world_camera: null, intrinsics: null} # overrides of the camera's own extrinsics / intrinsics
     model:      {path: models/vtgrasp-default.onnx, intra_op_threads: 1, warmup_runs: 2}
-    planner:    {type: antipodal, ...}                    # perception.planner
+    planner:    {type: antipodal, ...}                  # perception.planner
     selection:  {strategy: touch, threshold: null, max_attempts: 3, ...}   # policy.selection.SelectionConfig
-    executor:   {lift_height_m: 0.5, ...}                 # policy.executor.ExecutorConfig
-    health:     {probe_period_s: 0.5, ...}                # watchdogs (runtime.daemon.health)
+    executor:   {lift_height_m: 0.5, ...}               # policy.executor.ExecutorConfig
+    health:     {probe_period_s: 0.5, ...}              # watchdogs (runtime.daemon.health)
     log:        {dir: /var/lib/vtgrasp/grasps, durable: true}
-    sim:        {world: {split: test, ...}, seed: 0, hold_s: 0.3}          # used when a device has type "sim"
+    sim:        {world: {split: test, ...}, seed: 0, hold_s: 0.3}    # used when a device has type "sim"
 
-:func:`load_config` reads a file; :func:`sim_config` is the built-in ``vtgrasp daemon --sim`` config. Relative paths in a file
-are relative to the file's directory. Every backend section is checked against its backend's own config class at load time
-(importing the backend, so a missing vendor package is reported here, with its install hint), but no device is opened.
+The device sections sit at the top level, as `vtgrasp calibrate hand-eye --config` expects them, so the calibration is
+written straight into the daemon's config. :func:`load_config` reads a file; :func:`sim_config` is the built-in
+``vtgrasp daemon --sim`` config. Relative paths in a file are relative to the file's directory. Every device section is
+checked against its backend's own config class at load time (importing the backend, so a missing vendor package is
+reported here, with its install hint), but no device is opened. docs/deploy.md is the reference.
 """
 
 from __future__ import annotations
@@ -244,9 +249,18 @@ class SimConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class DaemonConfig:
-    devices: Mapping[str, Mapping[str, Any]]
+    # the four devices, each a backend's config with its `type` (hal.registry): the same sections `vtgrasp calibrate
+    # hand-eye --config` reads and writes (it stores the eye-to-hand result as camera.T_world_camera)
+    gripper: Mapping[str, Any] | None = None
+    tactile: Mapping[str, Any] | None = None
+    camera: Mapping[str, Any] | None = None
+    arm: Mapping[str, Any] | None = None
+    # written by `vtgrasp calibrate hand-eye --write`: the summary of the calibration, and for an eye-in-hand camera its
+    # pose on the wrist (T_wrist_camera), which the daemon then uses: T_world_camera = T_world_wrist @ T_wrist_camera
+    hand_eye: Mapping[str, Any] | None = None
+    # overrides of the camera's extrinsics / intrinsics for backends that carry none of their own
+    camera_override: CameraCalibration = field(default_factory=CameraCalibration)
     api: ApiConfig = field(default_factory=ApiConfig)
-    camera: CameraCalibration = field(default_factory=CameraCalibration)
     model: ModelConfig = field(default_factory=ModelConfig)
     planner: Mapping[str, Any] = field(default_factory=lambda: {"type": "antipodal"})
     selection: SelectionConfig = field(default_factory=SelectionConfig)
@@ -261,15 +275,20 @@ class DaemonConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.tare_on_start, bool):
             raise ConfigError("tare_on_start", f"must be true or false, got {self.tare_on_start!r}")
-        if not isinstance(self.devices, Mapping):
-            raise ConfigError("devices", "must map gripper, tactile, camera and arm to backend configs")
-        for cat in self.devices:
-            if cat not in CATEGORIES:
-                raise ConfigError(f"devices.{cat}", "unknown device", hint=f"the daemon needs exactly {list(CATEGORIES)}")
         for cat in CATEGORIES:
-            if cat not in self.devices:
-                raise ConfigError(f"devices.{cat}", "is required", hint=f"one of types {sorted(BACKENDS[cat])}")
+            if getattr(self, cat) is None:
+                raise ConfigError(cat, "is required", hint=f"a mapping with a 'type', one of {sorted(BACKENDS[cat])}")
             self.validate_device(cat)
+        if self.hand_eye is not None:
+            if not isinstance(self.hand_eye, Mapping):
+                raise ConfigError("hand_eye", "must be the mapping `vtgrasp calibrate hand-eye --write` stores")
+            if self.hand_eye.get("T_wrist_camera") is not None:
+                try:
+                    as_pose(np.asarray(self.hand_eye["T_wrist_camera"], dtype=np.float64), name="hand_eye.T_wrist_camera")
+                except (TypeError, ValueError) as exc:
+                    raise ConfigError("hand_eye.T_wrist_camera", f"must be a 4x4 pose: {exc}") from exc
+                if self.camera_override.T_world_camera is not None:
+                    raise ConfigError("camera_override.T_world_camera", "conflicts with hand_eye.T_wrist_camera (eye-in-hand)")
         if not isinstance(self.planner, Mapping) or "type" not in self.planner:
             raise ConfigError("planner.type", "is required", hint="e.g. antipodal")
         if self.uses_sim:
@@ -279,20 +298,33 @@ class DaemonConfig:
             raise ConfigError("api.token", f"binding to {host} (off loopback) requires a token",
                               hint="set api.token_file (or pass --token), or bind 127.0.0.1")
 
+    @property
+    def devices(self) -> dict[str, Mapping[str, Any]]:
+        """The four device sections by category."""
+        out: dict[str, Mapping[str, Any]] = {}
+        for cat in CATEGORIES:
+            section = getattr(self, cat)
+            assert section is not None
+            out[cat] = section
+        return out
+
+    @property
+    def T_wrist_camera(self) -> Any:
+        """The eye-in-hand camera's pose on the wrist from the hand-eye calibration, or None."""
+        if self.hand_eye is None or self.hand_eye.get("T_wrist_camera") is None:
+            return None
+        return as_pose(np.asarray(self.hand_eye["T_wrist_camera"], dtype=np.float64))
+
     def validate_device(self, category: str) -> Any:
         """The backend's validated config object (imports the backend module, opens nothing)."""
-        section = self.devices[category]
+        section = getattr(self, category)
         if not isinstance(section, Mapping):
-            raise ConfigError(f"devices.{category}", f"must be a mapping with a 'type', got {type(section).__name__}")
+            raise ConfigError(category, f"must be a mapping with a 'type', got {type(section).__name__}")
         if "type" not in section:
-            raise ConfigError(f"devices.{category}.type", "is required", hint=f"one of {sorted(BACKENDS[category])}")
+            raise ConfigError(f"{category}.type", "is required", hint=f"one of {sorted(BACKENDS[category])}")
         fields = dict(section)
         type_name = str(fields.pop("type"))
-        try:
-            cls = resolve(category, type_name)
-        except ConfigError as exc:
-            raise ConfigError(f"devices.{exc.field}", str(exc).split(": ", 1)[-1], hint=exc.hint) from exc
-        return config_from_dict(cls.config_class, fields, path=f"devices.{category}")
+        return config_from_dict(resolve(category, type_name).config_class, fields, path=category)
 
     def device_type(self, category: str) -> str:
         return str(self.devices[category]["type"])
@@ -368,7 +400,7 @@ def read_config_file(path: str | Path) -> tuple[dict[str, Any], Path]:
     except yaml.YAMLError as exc:
         raise ConfigError("--config", f"{p} is not valid YAML: {exc}") from exc
     if data is None:
-        raise ConfigError("devices", f"{p} is empty", hint="see docs/deploy.md for a complete example")
+        raise ConfigError("gripper", f"{p} is empty", hint="see docs/deploy.md for a complete example")
     if not isinstance(data, Mapping):
         raise ConfigError("config", f"the top level of {p} must be a mapping, got {type(data).__name__}")
     return dict(data), p.resolve().parent
@@ -380,7 +412,7 @@ SIM_DEVICES: dict[str, dict[str, Any]] = {c: {"type": "sim"} for c in CATEGORIES
 def sim_config(overrides: Mapping[str, Mapping[str, Any]] | None = None) -> DaemonConfig:
     """The built-in ``vtgrasp daemon --sim`` config: every device simulated, the shipped default model, held-out scenes.
     ``overrides``: {section: {field: value}} merged in before validation (``{"model": {"path": ...}}``)."""
-    return config_from_mapping(merge_overrides({"devices": SIM_DEVICES}, overrides))
+    return config_from_mapping(merge_overrides(dict(SIM_DEVICES), overrides))
 
 
 __all__ = [

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -26,12 +27,23 @@ log = logging.getLogger(__name__)
 
 
 class CalibratedCamera(DepthCamera):
-    """Frames of ``inner`` with the configured intrinsics and/or ``T_world_camera`` in place of the device's own."""
+    """Frames of ``inner`` with the configured intrinsics and/or extrinsics in place of the device's own.
 
-    def __init__(self, inner: DepthCamera, *, T_world_camera: Pose | None = None, intrinsics: CameraIntrinsics | None = None) -> None:
+    Extrinsics: a fixed ``T_world_camera`` (eye-to-hand), or for a camera on the wrist (eye-in-hand) ``T_wrist_camera`` with
+    ``wrist_pose`` (the arm's measured wrist pose, read when the frame is taken): T_world_camera = T_world_wrist @ T_wrist_camera.
+    """
+
+    def __init__(self, inner: DepthCamera, *, T_world_camera: Pose | None = None, intrinsics: CameraIntrinsics | None = None,
+                 T_wrist_camera: Pose | None = None, wrist_pose: Callable[[], Pose] | None = None) -> None:
+        if (T_wrist_camera is None) != (wrist_pose is None):
+            raise ConfigError("hand_eye.T_wrist_camera", "an eye-in-hand camera needs both its wrist pose and the arm")
+        if T_wrist_camera is not None and T_world_camera is not None:
+            raise ConfigError("camera_override.T_world_camera", "give a fixed camera pose or an eye-in-hand one, not both")
         self.inner = inner
         self._T = None if T_world_camera is None else np.asarray(T_world_camera, dtype=np.float64)
         self._K = intrinsics
+        self._T_wc = None if T_wrist_camera is None else np.asarray(T_wrist_camera, dtype=np.float64)
+        self._wrist_pose = wrist_pose
 
     def __str__(self) -> str:
         return str(self.inner)
@@ -58,15 +70,19 @@ class CalibratedCamera(DepthCamera):
 
     @property
     def T_world_camera(self) -> Pose:
+        if self._T_wc is not None:
+            assert self._wrist_pose is not None
+            return np.asarray(self._wrist_pose(), dtype=np.float64) @ self._T_wc
         return self._T if self._T is not None else self.inner.T_world_camera
 
     def capture(self, *, timeout_s: float = 1.0) -> DepthFrame:
+        T = self.T_world_camera if self._T_wc is not None else self._T  # eye-in-hand: the wrist when the frame is taken
         frame = self.inner.capture(timeout_s=timeout_s)
         changes: dict[str, Any] = {}
         if self._K is not None:
             changes["intrinsics"] = self._K
-        if self._T is not None:
-            changes["T_world_camera"] = self._T
+        if T is not None:
+            changes["T_world_camera"] = T
         return dataclasses.replace(frame, **changes) if changes else frame
 
 
@@ -97,18 +113,21 @@ class DaemonHal:
         for cat in CATEGORIES:
             section = dict(cfg.devices[cat])
             kw = deps if section["type"] == "sim" else {}
-            try:
-                dev = create(cat, section, **kw)
-            except ConfigError as exc:
-                raise ConfigError(f"devices.{exc.field}" if not exc.field.startswith("devices.") else exc.field,
-                                  str(exc).split(": ", 1)[-1], hint=exc.hint) from exc
+            dev = create(cat, section, **kw)
             if cat == "camera":
                 self._raw_camera = dev
-                cal = cfg.camera
-                if cal.T_world_camera is not None or cal.intrinsics is not None:
+                cal = cfg.camera_override
+                T_wc = cfg.T_wrist_camera
+                if cal.T_world_camera is not None or cal.intrinsics is not None or T_wc is not None:
                     K = None if cal.intrinsics is None else CameraIntrinsics.from_dict(dict(cal.intrinsics))
-                    dev = CalibratedCamera(dev, T_world_camera=cal.pose(), intrinsics=K)
+                    dev = CalibratedCamera(dev, T_world_camera=cal.pose(), intrinsics=K, T_wrist_camera=T_wc,
+                                           wrist_pose=None if T_wc is None else self._wrist_pose)
             self.devices[cat] = dev
+
+    def _wrist_pose(self) -> Pose:
+        arm = self.devices["arm"]
+        assert isinstance(arm, Arm)
+        return arm.wrist_pose()
 
     def identity(self, name: str) -> str:
         return str(self.devices[name])

@@ -191,3 +191,16 @@ def test_a_task_model_scores_with_the_task_map(rig: Any, models: dict[str, Path]
     assert closed and closed[0].task_probability is not None and 0.0 < closed[0].task_probability < 1.0
     with pytest.raises(ConfigError, match="task"):
         sel.run("fly", seed=0)
+
+
+def test_when_every_grasp_is_rejected_the_best_one_can_be_lifted_after_all(rig: Any, models: dict[str, Path]) -> None:
+    sel = _selector(rig, models["plain"], threshold=1.0, max_attempts=1, on_exhausted="best", min_fallback_probability=0.0)
+    rig.world.reset(SEEDS[1])
+    result = sel.run("carry", seed=SEEDS[1])
+    closed = [a for a in result.attempts if a.outcome is not None]
+    assert len(closed) == 2 and not closed[0].committed and closed[1].fallback and closed[1].lifted
+    assert closed[1].candidate.rank == closed[0].candidate.rank  # the same grasp, closed again
+    assert result.chosen is closed[1] and result.outcome == ("success" if closed[1].held else "failure")
+    strict = _selector(rig, models["plain"], threshold=1.0, max_attempts=1, on_exhausted="best", min_fallback_probability=0.99)
+    rig.world.reset(SEEDS[1])
+    assert not strict.run("carry", seed=SEEDS[1]).committed  # the model's best is below the fallback floor: nothing lifted

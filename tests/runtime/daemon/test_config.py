@@ -19,18 +19,16 @@ from runtime.daemon.config import (
 )
 
 ROBOT: dict[str, Any] = {
-    "devices": {
-        "gripper": {"type": "robotiq", "port": "/dev/serial/by-id/usb-FTDI-if00-port0", "poll_hz": 50},
-        "tactile": {"type": "takktile", "bus": "can:slcan:/dev/ttyACM0"},
-        "camera": {"type": "sim"},
-        "arm": {"type": "sim"},
-    },
+    "gripper": {"type": "robotiq", "port": "/dev/serial/by-id/usb-FTDI-if00-port0", "poll_hz": 50},
+    "tactile": {"type": "takktile", "bus": "can:slcan:/dev/ttyACM0"},
+    "camera": {"type": "sim"},
+    "arm": {"type": "sim"},
     "model": {"path": "models/my.onnx"},
     "log": {"dir": "grasps"},
     "selection": {"threshold": 0.6, "max_attempts": 4},
     "executor": {"mode": "pinch", "lift_height_m": 0.3},
-    "camera": {"T_world_camera": [[1, 0, 0, 0.1], [0, 1, 0, 0], [0, 0, 1, 0.8], [0, 0, 0, 1]],
-               "intrinsics": {"width": 640, "height": 480, "K": [[615, 0, 320], [0, 615, 240], [0, 0, 1]]}},
+    "camera_override": {"T_world_camera": [[1, 0, 0, 0.1], [0, 1, 0, 0], [0, 0, 1, 0.8], [0, 0, 0, 1]],
+                        "intrinsics": {"width": 640, "height": 480, "K": [[615, 0, 320], [0, 615, 240], [0, 0, 1]]}},
 }
 
 
@@ -52,7 +50,8 @@ def test_a_complete_config_loads_with_paths_relative_to_the_file(tmp_path: Path)
     assert cfg.selection.threshold == 0.6 and cfg.executor.lift_height_m == 0.3 and cfg.executor.mode.name == "PINCH"
     assert cfg.api.host == "127.0.0.1" and cfg.api.port == 8080  # loopback by default
     assert cfg.validate_device("gripper").poll_hz == 50
-    assert cfg.camera.pose()[2, 3] == 0.8 and cfg.source == "sim" and not cfg.all_sim and cfg.uses_sim
+    assert cfg.camera_override.pose()[2, 3] == 0.8 and cfg.source == "sim" and not cfg.all_sim and cfg.uses_sim
+    assert set(cfg.devices) == {"gripper", "tactile", "camera", "arm"} and cfg.T_wrist_camera is None
 
 
 def _with(path: str, value: Any) -> dict[str, Any]:
@@ -71,12 +70,13 @@ def _with(path: str, value: Any) -> dict[str, Any]:
 
 
 @pytest.mark.parametrize("path,value,field", [
-    ("devices.gripper.prot", "/dev/ttyUSB0", "devices.gripper.prot"),  # typo: unknown field, with a hint
-    ("devices.gripper.timeout_s", -1, "devices.gripper.timeout_s"),
-    ("devices.tactile.bus", "usb:3", "devices.tactile.bus"),
-    ("devices.arm", ..., "devices.arm"),
-    ("devices.camera.type", "kinect", "devices.camera.type"),
-    ("devices.wrist", {"type": "sim"}, "devices.wrist"),
+    ("gripper.prot", "/dev/ttyUSB0", "gripper.prot"),  # typo: unknown field, with a hint
+    ("gripper.timeout_s", -1, "gripper.timeout_s"),
+    ("tactile.bus", "usb:3", "tactile.bus"),
+    ("arm", ..., "arm"),
+    ("camera.type", "kinect", "camera.type"),
+    ("wrist", {"type": "sim"}, "wrist"),
+    ("hand_eye", {"T_wrist_camera": [[1, 0], [0, 1]]}, "hand_eye.T_wrist_camera"),
     ("api.bind", "127.0.0.1:99999", "api.bind"),
     ("api.bind", "0.0.0.0:8080", "api.token"),  # off loopback without a token
     ("api.token", "short", "api.token"),
@@ -84,8 +84,9 @@ def _with(path: str, value: Any) -> dict[str, Any]:
     ("executor.lift_height_m", 3.0, "executor.lift_height_m"),
     ("health.probe_period_s", 0, "health.probe_period_s"),
     ("health.stale_after_s", 0.2, "health.stale_after_s"),  # below the probe period
-    ("camera.intrinsics", {"width": 640, "height": 480, "K": [[0, 0, 0], [0, 0, 0], [0, 0, 1]]}, "camera.intrinsics.K"),
-    ("camera.T_world_camera", [[1, 0], [0, 1]], "camera.T_world_camera"),
+    ("camera_override.intrinsics", {"width": 640, "height": 480, "K": [[0, 0, 0], [0, 0, 0], [0, 0, 1]]},
+     "camera_override.intrinsics.K"),
+    ("camera_override.T_world_camera", [[1, 0], [0, 1]], "camera_override.T_world_camera"),
     ("planner", {"friction_coefficient": 0.5}, "planner.type"),
     ("sim.world", {"split": "both"}, "sim.world.split"),
     ("log.durable", "yes", "log.durable"),
@@ -96,7 +97,7 @@ def test_errors_name_the_field(tmp_path: Path, path: str, value: Any, field: str
 
 def test_unknown_field_suggests_the_close_one(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as info:
-        load_config(write(tmp_path, _with("devices.gripper.prot", "/dev/ttyUSB0")))
+        load_config(write(tmp_path, _with("gripper.prot", "/dev/ttyUSB0")))
     assert "did you mean 'port'" in str(info.value)
 
 
@@ -172,3 +173,19 @@ def test_cli_exits_2_on_a_missing_model(tmp_path: Path, capsys: pytest.CaptureFi
     code = main(["daemon", "--sim", "--model", str(tmp_path / "none.onnx"), "--log-dir", str(tmp_path / "log"),
                  "--bind", "127.0.0.1:0"])
     assert code == 2 and "model.path" in capsys.readouterr().err
+
+
+def test_a_hand_eye_result_written_by_the_calibration_is_read(tmp_path: Path) -> None:
+    """`vtgrasp calibrate hand-eye --write` stores eye-to-hand as camera.T_world_camera (the camera backend's own field)
+    and eye-in-hand as hand_eye.T_wrist_camera; the daemon's config takes both layouts as they are written."""
+    import copy
+
+    T = [[1, 0, 0, 0.0], [0, 1, 0, -0.04], [0, 0, 1, 0.07], [0, 0, 0, 1]]
+    doc = copy.deepcopy(ROBOT)
+    del doc["camera_override"]
+    doc["hand_eye"] = {"setup": "eye_in_hand", "method": "park", "n_samples": 12, "residual": {"translation_rms_m": 0.001},
+                       "T_wrist_camera": T}
+    cfg = load_config(write(tmp_path, doc))
+    assert cfg.T_wrist_camera[1, 3] == -0.04
+    doc["camera_override"] = {"T_world_camera": T}
+    assert field_of(tmp_path, doc) == "camera_override.T_world_camera"  # fixed and eye-in-hand at once

@@ -74,12 +74,10 @@ def rig(daemon_models: dict[str, Path], tmp_path_factory: pytest.TempPathFactory
         emu.place_object(OBJECT_COUNT)
         coupler = Coupler(emu, bridge).start()
         cfg = config_from_mapping({
-            "devices": {
-                "gripper": {"type": "robotiq", "port": emu.port, "timeout_s": 0.05, "retries": 1},
-                "tactile": {"type": "takktile", "bus": bridge.bus_string},
-                "camera": {"type": "sim"},
-                "arm": {"type": "sim"},
-            },
+            "gripper": {"type": "robotiq", "port": emu.port, "timeout_s": 0.05, "retries": 1},
+            "tactile": {"type": "takktile", "bus": bridge.bus_string},
+            "camera": {"type": "sim"},
+            "arm": {"type": "sim"},
             "model": {"path": str(daemon_models["commit"])},
             "log": {"dir": str(log_dir), "durable": False},
             "api": {"bind": "127.0.0.1:0"},
