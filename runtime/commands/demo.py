@@ -1,4 +1,9 @@
-"""`vtgrasp demo`: the main job on its embedded default (what `make demo` runs)."""
+"""`vtgrasp demo`: the main job on its embedded default (what `make demo` runs).
+
+The robot-side daemon's service in sim mode, with the shipped default model (models/vtgrasp-default.onnx), grasps objects for a task in
+a few seeded scenes: plan -> close in pinch mode -> read the taxels -> encode -> predict -> commit or try the next candidate. It prints a
+summary (attempts, success, task success, latencies) and writes pictures of the visuotactile inputs of every attempt.
+"""
 
 from __future__ import annotations
 
@@ -7,14 +12,24 @@ import json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="run the main job on its embedded default")
+    p = sub.add_parser("demo", help="the sim daemon with the default model grasping in a few seeded scenes")
+    p.add_argument("--scenes", type=int, default=4, help="seeded scenes, tasks carry, pour, handover, open in turn (default 4)")
+    p.add_argument("--seed", type=int, default=0, help="first scene seed (default 0)")
+    p.add_argument("--model", default=None, help="ONNX model (default: models/vtgrasp-default.onnx)")
+    p.add_argument("--out", default="runs/demo", help="where the grasp log and the pictures go (default runs/demo)")
+    p.add_argument("--no-pictures", action="store_true")
     p.set_defaults(func=demo)
 
 
 def demo(args: argparse.Namespace) -> int:
-    from perception.kinematics import GripperKinematics, fingertip_gap_m
+    from runtime.daemon.demo import run_sim_demo
 
-    kin = GripperKinematics()
-    rows = [{"count": c, "fingertip_gap_m": round(fingertip_gap_m(kin, c), 4)} for c in (0, 40, 80, 120, 140)]
-    print(json.dumps({"demo": "pinch closure kinematics", "taxels": kin.n_taxels, "closure": rows}))
+    summary = run_sim_demo(scenes=args.scenes, seed=args.seed, model_path=args.model, out_dir=args.out,
+                           pictures=not args.no_pictures)
+    for row in summary["grasps"]:
+        print(f"scene seed {row['seed']:>3} task {row['task']:<8} {row['outcome']:<8} attempts {row['attempts']} "
+              f"oracle success {row['success']} task success {row['task_success']} "
+              f"decision ms {[round(d, 1) for d in row['decision_ms']]}")
+    print(f"pictures: {len(summary['pictures'])} under {args.out}/pictures; grasp log (dataset format): {summary['log_dir']}")
+    print(json.dumps({k: v for k, v in summary.items() if k not in ("grasps", "pictures")}))
     return 0
