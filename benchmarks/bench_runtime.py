@@ -86,14 +86,19 @@ def collect(out: Path, scenes: int, seed: int) -> Path:
 
 
 class TrialRig:
-    """One simulated world for all trials; every run gets a fresh camera (its noise stream and frame counter start over,
-    so the vision and the touch run of a scene see the same frame, the same candidates and the same ranking)."""
+    """One simulated world for all trials; every run gets fresh devices (gripper, taxels, camera, arm), as the collection
+    does, so the vision and the touch run of a scene start from the same state and see the same frame, the same candidates
+    and the same ranking: they can only differ where the model's decision differs (or where the physics is chaotic)."""
 
     def __init__(self, n_objects: tuple[int, int], *, extrinsics_error_m: float = 0.0, extrinsics_error_rad: float = 0.0) -> None:
         from hal.sim.config import SimWorldConfig
-        from hal.sim.trial import SimRig
+        from hal.sim.oracle import Oracle
+        from hal.sim.world import SimWorld
+        from perception.planner import AntipodalPlanner
 
-        self.rig = SimRig(SimWorldConfig(split="test", n_objects=n_objects), camera=False).connect()
+        self.world = SimWorld(SimWorldConfig(split="test", n_objects=n_objects))
+        self.oracle = Oracle(self.world)
+        self.planner = AntipodalPlanner()
         self.extrinsics_error_m = extrinsics_error_m
         self.extrinsics_error_rad = extrinsics_error_rad
 
@@ -113,37 +118,30 @@ class TrialRig:
 
     def run(self, seed: int, task: str, selection: dict[str, Any], scorer: Any) -> Any:
         from hal.registry import create
-        from perception.planner import AntipodalPlanner
         from policy.executor import AttemptExecutor, HalBundle
         from policy.selection import GraspSelector, SelectionConfig, SimGroundTruth
 
-        r = self.rig
-        r.world.reset(seed)
-        camera = create("camera", {"type": "sim"}, world=r.world)
-        camera.connect()
-        seen = camera
-        if self.extrinsics_error_m > 0 or self.extrinsics_error_rad > 0:
-            from runtime.daemon.devices import CalibratedCamera
-
-            seen = CalibratedCamera(camera, T_world_camera=self.believed_pose(camera.T_world_camera, seed))
+        self.world.reset(seed)
+        devices = {c: create(c, {"type": "sim"}, world=self.world) for c in ("gripper", "tactile", "camera", "arm")}
+        for d in devices.values():
+            d.connect()
         try:
-            gt = SimGroundTruth(r.world, camera, r.oracle)
-            executor = AttemptExecutor(HalBundle(r.gripper, r.tactile, seen, r.arm))
-            sel = GraspSelector(executor, self.planner(AntipodalPlanner), scorer, SelectionConfig(**selection), task_maps=gt,
-                                ground_truth=gt)
+            camera = devices["camera"]
+            seen = camera
+            if self.extrinsics_error_m > 0 or self.extrinsics_error_rad > 0:
+                from runtime.daemon.devices import CalibratedCamera
+
+                seen = CalibratedCamera(camera, T_world_camera=self.believed_pose(camera.T_world_camera, seed))
+            gt = SimGroundTruth(self.world, camera, self.oracle)
+            executor = AttemptExecutor(HalBundle(devices["gripper"], devices["tactile"], seen, devices["arm"]))
+            sel = GraspSelector(executor, self.planner, scorer, SelectionConfig(**selection), task_maps=gt, ground_truth=gt)
             return sel.run(task, seed=seed)
         finally:
-            camera.close()
-
-    _planner: Any = None
-
-    def planner(self, cls: Any) -> Any:
-        if self._planner is None:
-            self._planner = cls()
-        return self._planner
+            for d in devices.values():
+                d.close()
 
     def close(self) -> None:
-        self.rig.close()
+        self.world.close()
 
 
 def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[float], max_attempts: int,
@@ -186,14 +184,14 @@ def rates(rows: list[dict[str, Any]], key: str) -> float:
 # ------------------------------------------------------------------------------------------------------------------ status
 
 
-def status_latency(model: Path, grasps: int, rate_hz: float, log_dir: Path) -> dict[str, Any]:
+def status_latency(model: Path, grasps: int, rate_hz: float, log_dir: Path, *, worker_nice: int) -> dict[str, Any]:
     import httpx
 
     from runtime.daemon.config import sim_config
     from runtime.daemon.server import ServerThread
 
     cfg = sim_config({"model": {"path": str(model)}, "log": {"dir": str(log_dir), "durable": True},
-                      "api": {"bind": "127.0.0.1:0"}, "sim": {"seed": 70000}})
+                      "api": {"bind": "127.0.0.1:0", "worker_nice": worker_nice}, "sim": {"seed": 70000}})
     # as `vtgrasp daemon` runs: the API in this process, the service (devices, sim, model, log) in a worker process
     lat: list[float] = []
     busy_lat: list[float] = []
@@ -250,8 +248,8 @@ def main() -> int:
     ap.add_argument("--max-attempts", type=int, default=3)
     ap.add_argument("--on-exhausted", default="best", choices=("fail", "best"),
                     help="touch: when every close is rejected, lift nothing or the best-scored one")
-    ap.add_argument("--thresholds", default="0.5,0.6,0.7,0.8", help="touch thresholds to choose from on validation scenes")
-    ap.add_argument("--val-trials", type=int, default=20, help="validation scenes for the threshold choice")
+    ap.add_argument("--thresholds", default="0.5,0.6,0.7,0.8,0.9", help="touch thresholds to choose from on validation scenes")
+    ap.add_argument("--val-trials", type=int, default=30, help="validation scenes for the threshold choice")
     ap.add_argument("--val-seed0", type=int, default=40000)
     ap.add_argument("--objects", default="3,5", help="objects per scene, LOW,HIGH (clutter)")
     ap.add_argument("--extrinsics-error-mm", type=float, default=0.0,
@@ -260,6 +258,7 @@ def main() -> int:
     ap.add_argument("--status-grasps", type=int, default=4)
     ap.add_argument("--status-rate-hz", type=float, default=100.0)
     ap.add_argument("--work-dir", default=None, help="where collected data and trained models go (default: a temp dir)")
+    ap.add_argument("--latency-only", action="store_true", help="skip the success-rate trials (status and decision latency only)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(prefix="bench-runtime-"))
@@ -284,6 +283,8 @@ def main() -> int:
     trig = TrialRig((lo, hi), extrinsics_error_m=args.extrinsics_error_mm / 1e3,
                     extrinsics_error_rad=np.deg2rad(args.extrinsics_error_deg))
     thresholds = [float(x) for x in args.thresholds.split(",")]
+    if args.latency_only:
+        args.trials, args.val_trials, thresholds = 10, 0, thresholds[:1]  # a few closes for the decision latency
     # the touch threshold is chosen on validation scenes (seeds apart from the trials'), never on the trials themselves
     if len(thresholds) > 1 and args.val_trials > 0:
         val = run_trials(trig, scorer, list(range(args.val_seed0, args.val_seed0 + args.val_trials)), thresholds,
@@ -314,19 +315,24 @@ def main() -> int:
     print(f"  decision latency (tactile frame -> decision), {len(dec_ms)} closes: p50 {pct(dec_ms, 50):.2f} ms, "
           f"p99 {pct(dec_ms, 99):.2f} ms")
 
-    st = status_latency(model, args.status_grasps, args.status_rate_hz, work / "status-log")
-    all_ms = [1e3 * x for x in st["all_s"]]
-    busy_ms = [1e3 * x for x in st["busy_s"]]
-    print(f"  GET /status at {st['rate_hz']:.0f} req/s over {st['wall_s']:.0f} s of grasps ({st['outcomes']}): "
-          f"p50 {pct(all_ms, 50):.2f} ms, p99 {pct(all_ms, 99):.2f} ms; while busy ({len(busy_ms)}): "
-          f"p50 {pct(busy_ms, 50):.2f} ms, p99 {pct(busy_ms, 99):.2f} ms")
+    status = {}
+    for nice in (0, 10):  # the sim daemon's default niceness of the worker process is 10; 0 for comparison
+        st = status_latency(model, args.status_grasps, args.status_rate_hz, work / f"status-log-{nice}", worker_nice=nice)
+        all_ms = [1e3 * x for x in st["all_s"]]
+        busy_ms = [1e3 * x for x in st["busy_s"]]
+        status[nice] = {"p50": pct(all_ms, 50), "p99": pct(all_ms, 99), "busy_p99": pct(busy_ms, 99), "n": len(all_ms),
+                        "rate": st["rate_hz"]}
+        print(f"  GET /status at {st['rate_hz']:.0f} req/s over {st['wall_s']:.0f} s of grasps ({st['outcomes']}), worker nice "
+              f"{nice}: p50 {pct(all_ms, 50):.2f} ms, p99 {pct(all_ms, 99):.2f} ms; while busy ({len(busy_ms)}): "
+              f"p50 {pct(busy_ms, 50):.2f} ms, p99 {pct(busy_ms, 99):.2f} ms", flush=True)
+    sd = status[10]
     doc = {
         "touch_success_rate": round(touch, 4), "vision_success_rate": round(vision, 4), "trials": n,
         "invalid_trials": len(trials["rows"]) - n, "improvement_points": round(100 * (touch - vision), 2),
         "decision_ms_p50": round(pct(dec_ms, 50), 3), "decision_ms_p99": round(pct(dec_ms, 99), 3), "decisions": len(dec_ms),
-        "status_ms_p50": round(pct(all_ms, 50), 3), "status_ms_p99": round(pct(all_ms, 99), 3),
-        "status_busy_ms_p99": round(pct(busy_ms, 99), 3), "status_requests": len(all_ms),
-        "status_rate_hz": round(st["rate_hz"], 1), "touch_closes_per_trial": round(closes, 3), "threshold": chosen,
+        "status_ms_p50": round(sd["p50"], 3), "status_ms_p99": round(sd["p99"], 3), "status_busy_ms_p99": round(sd["busy_p99"], 3),
+        "status_requests": sd["n"], "status_rate_hz": round(sd["rate"], 1),
+        "status_ms_p99_worker_nice0": round(status[0]["p99"], 3), "touch_closes_per_trial": round(closes, 3), "threshold": chosen,
         "trials_wall_s": round(trials_wall, 1), "model": str(model), "model_source": model_src,
         "objects": [lo, hi], "max_attempts": args.max_attempts, "on_exhausted": args.on_exhausted,
         "extrinsics_error_mm": args.extrinsics_error_mm,

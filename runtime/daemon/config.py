@@ -90,6 +90,9 @@ class ApiConfig:
     max_wait_s: float = 30.0
     # seconds uvicorn waits for open requests to finish on SIGTERM before cancelling them
     graceful_shutdown_s: float = 2.0
+    # niceness added to the worker process (0..19). The API process then wins the CPU when the worker saturates it (the
+    # simulator's software renderer takes every core for each frame); keep 0 on a robot whose control loops need the CPU
+    worker_nice: int = 0
 
     def __post_init__(self) -> None:
         host, _ = parse_bind(self.bind, field_name="bind")
@@ -99,6 +102,8 @@ class ApiConfig:
             raise ConfigError("token_file", "give token or token_file, not both")
         check_positive("max_wait_s", self.max_wait_s)
         check_positive("graceful_shutdown_s", self.graceful_shutdown_s)
+        if isinstance(self.worker_nice, bool) or not isinstance(self.worker_nice, int) or not 0 <= self.worker_nice <= 19:
+            raise ConfigError("worker_nice", f"must be an integer in 0..19, got {self.worker_nice!r}")
 
     @property
     def host(self) -> str:
@@ -407,12 +412,14 @@ def read_config_file(path: str | Path) -> tuple[dict[str, Any], Path]:
 
 
 SIM_DEVICES: dict[str, dict[str, Any]] = {c: {"type": "sim"} for c in CATEGORIES}
+SIM_WORKER_NICE = 10
 
 
 def sim_config(overrides: Mapping[str, Mapping[str, Any]] | None = None) -> DaemonConfig:
-    """The built-in ``vtgrasp daemon --sim`` config: every device simulated, the shipped default model, held-out scenes.
+    """The built-in ``vtgrasp daemon --sim`` config: every device simulated, the shipped default model, held-out scenes,
+    the worker process niced (the software renderer saturates the CPU for every frame; the API must still answer).
     ``overrides``: {section: {field: value}} merged in before validation (``{"model": {"path": ...}}``)."""
-    return config_from_mapping(merge_overrides(dict(SIM_DEVICES), overrides))
+    return config_from_mapping(merge_overrides({**SIM_DEVICES, "api": {"worker_nice": SIM_WORKER_NICE}}, overrides))
 
 
 __all__ = [

@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import multiprocessing.connection
+import os
 import signal
 import threading
 import time
@@ -85,6 +86,8 @@ def worker_main(config: DaemonConfig, commands: multiprocessing.connection.Conne
     """The worker process: the service, answering the API process's requests until shutdown or until the pipe closes."""
     logging.basicConfig(level=log_level, format="%(asctime)s %(levelname)s %(name)s [worker]: %(message)s")
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if config.api.worker_nice:
+        os.nice(config.api.worker_nice)  # before any thread starts: the device, render and reader threads inherit it
     try:
         service = DaemonService(config)
     except (HalError, OSError, ValueError) as exc:
@@ -229,7 +232,10 @@ class RemoteService:
 
     def status(self) -> dict[str, Any]:
         snap = self._snapshot()
-        return {**snap["status"], "age_s": round(max(0.0, time.monotonic() - snap["t"]), 4)}
+        out = {**snap["status"], "age_s": round(max(0.0, time.monotonic() - snap["t"]), 4)}
+        if not self._proc.is_alive():  # the last snapshot of a worker that is gone must not read as a live state
+            out.update(state="stopped", reason=f"the worker process exited (exit code {self._proc.exitcode})")
+        return out
 
     def health_report(self) -> dict[str, Any]:
         return dict(self._snapshot()["health"])
