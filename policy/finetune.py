@@ -13,8 +13,9 @@ What :func:`finetune` guarantees:
 - **Inputs as the base model sees them.** Every logged attempt is encoded with the encoder config stored in the base model
   (:func:`policy.inputs.encode_attempt`, the daemon's own steps), never with flags given now.
 - **A held-out split of the logs** by object (default), object family, daemon session or scene: no group is in more than one
-  of train / validation / held-out test. The before/after report is on the held-out logs only, base and fine-tuned model
-  scored on the same attempts. Sim data (``sim``) only ever joins the training part, with its own loss weight.
+  of train / validation / held-out test; or whole logs held out (``held_out_logs``: another session or day, the others
+  are then split into train / validation). The before/after report is on the held-out logs only, base and fine-tuned
+  model scored on the same attempts. Sim data (``sim``) only ever joins the training part, with its own loss weight.
 - **The training loop is** :func:`policy.train.train_model` (its fine-tuning hooks: start from the base network, an explicit
   split, per-sample weights), with early stopping on the validation logs and the best weights kept. Batch-norm statistics
   stay those of the base model (a few hundred grasps give noisy statistics, and a network rebuilt from ONNX has them folded
@@ -94,10 +95,17 @@ class FinetuneConfig:
     held_out_fraction: float = 0.25  # share of the log attempts (whole groups) held out for the before/after report
     val_fraction: float = 0.2  # share of the log attempts (whole groups) for validation (early stopping)
     held_out_groups: tuple[str, ...] = ()  # explicit held-out groups ("object:mug-12", "family:tool"); overrides the fraction
-    max_epochs: int = 30  # upper bound; early stopping on the validation logs usually ends sooner
-    patience_epochs: int = 6  # epochs without a validation-loss improvement before stopping
+    # whole logs held out for the report (paths as given to load_logs: another session, another day); the other logs are
+    # then split into train / validation only. Overrides held_out_fraction; excludes held_out_groups
+    held_out_logs: tuple[str, ...] = ()
+    max_epochs: int = 40  # upper bound; early stopping on the validation logs usually ends sooner
+    # epochs without a validation-loss improvement before stopping: more than from scratch, because a validation part of
+    # a hundred logged grasps is noisy and stopping on its first bump left the model next to the base (measured on the
+    # proxy logs: patience 6 stopped at epochs 1-7 and helped less, docs/results.md)
+    patience_epochs: int = 10
     batch_size: int = 32  # smaller than training from scratch: a few hundred samples still give ten steps per epoch
-    learning_rate: float = 3e-4  # a third of the from-scratch default: start from the base weights, do not wander off
+    # the from-scratch default: on the proxy logs 5e-4 and 3e-4 under-adapted within the patience and 3e-3 overshot
+    learning_rate: float = 1e-3
     weight_decay: float = 1e-4
     sim_weight: float = 0.5  # loss weight of each sim sample next to 1 for each logged one (when sim data is given)
     freeze: tuple[str, ...] = ()  # parts kept as the base has them: any of FREEZABLE ("stem", "features", "trunk")
@@ -114,8 +122,11 @@ class FinetuneConfig:
         check_positive("learning_rate", self.learning_rate)
         check_positive("weight_decay", self.weight_decay, allow_zero=True)
         check_range("sim_weight", self.sim_weight, 0.0, 100.0)
-        if not isinstance(self.freeze, tuple) or not isinstance(self.held_out_groups, tuple):
-            raise ConfigError("freeze", "freeze and held_out_groups must be tuples")
+        for name in ("freeze", "held_out_groups", "held_out_logs"):
+            if not isinstance(getattr(self, name), tuple):
+                raise ConfigError(name, f"must be a tuple, got {getattr(self, name)!r}")
+        if self.held_out_logs and self.held_out_groups:
+            raise ConfigError("held_out_logs", "hold out whole logs or groups, not both")
         for f in self.freeze:
             check_choice("freeze", f, tuple(FREEZABLE))
 
@@ -126,7 +137,8 @@ class FinetuneConfig:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["freeze"], d["held_out_groups"] = list(self.freeze), list(self.held_out_groups)
+        for name in ("freeze", "held_out_groups", "held_out_logs"):
+            d[name] = list(getattr(self, name))
         return d
 
 
@@ -376,8 +388,10 @@ class LogData:
         total["label_sources"] = dict(sources)
         return total
 
-    def uids_sha256(self) -> str:
-        return hashlib.sha256("\n".join(sorted(self.uids)).encode("utf-8")).hexdigest()
+    def uids_sha256(self, index: NDArray[np.int64] | None = None) -> str:
+        """SHA-256 of the sorted attempt uids (of the samples at ``index``, default all): names the logged attempts used."""
+        uids = self.uids if index is None else [self.uids[int(i)] for i in index]
+        return hashlib.sha256("\n".join(sorted(uids)).encode("utf-8")).hexdigest()
 
 
 def _group(attempt: Any, obs: Any, group_by: str) -> str:
@@ -505,6 +519,30 @@ class FinetuneResult:
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
+def _split_logs(logs: LogData, cfg: FinetuneConfig) -> Split:
+    """Train / validation / held-out indices of the logs' samples (see FinetuneConfig)."""
+    groups = logs.data.groups
+    try:
+        if not cfg.held_out_logs:
+            return split_by_group(groups, val_fraction=cfg.val_fraction, test_fraction=cfg.held_out_fraction, seed=cfg.seed,
+                                  test_groups=list(cfg.held_out_groups) or None)
+        paths = [e["path"] for e in logs.logs]
+        missing = [p for p in cfg.held_out_logs if str(p) not in paths]
+        if missing:
+            raise ConfigError("held_out_logs", f"{missing} are not among the loaded logs {paths}")
+        held = np.isin(logs.log_index, [paths.index(str(p)) for p in cfg.held_out_logs])
+        rest = np.flatnonzero(~held).astype(np.int64)
+        test = np.flatnonzero(held).astype(np.int64)
+        if not rest.size or not test.size:
+            raise ConfigError("held_out_logs", "needs usable attempts both in the held-out logs and in the others")
+        inner = split_by_group(groups[rest], val_fraction=cfg.val_fraction, test_fraction=0.0, seed=cfg.seed)
+    except ConfigError as exc:
+        raise FinetuneError(f"cannot hold out part of the logs: {exc}",
+                            hint=f"log grasps on more objects, or group by another unit (now: {cfg.group_by})") from exc
+    return Split(rest[inner.train], rest[inner.val], test, inner.train_groups, inner.val_groups,
+                 tuple(sorted({str(g) for g in groups[test]})))
+
+
 def _freeze(model: GraspCNN, parts: Sequence[str]) -> list[str]:
     prefixes = tuple(p for part in parts for p in FREEZABLE[part])
     frozen = []
@@ -580,12 +618,7 @@ def finetune(
         raise FinetuneError(f"the logs were encoded with another encoder config than the base model's: {'; '.join(diffs)}")
     if tuple(data.X.shape[1:]) != base.model.config.input_shape:
         raise FinetuneError(f"the logs' inputs are {data.X.shape[1:]}, the base model takes {base.model.config.input_shape}")
-    try:
-        split = split_by_group(data.groups, val_fraction=cfg.val_fraction, test_fraction=cfg.held_out_fraction, seed=cfg.seed,
-                               test_groups=list(cfg.held_out_groups) or None)
-    except ConfigError as exc:
-        raise FinetuneError(f"cannot hold out part of the logs: {exc}",
-                            hint=f"log grasps on more objects, or group by another unit (now: {cfg.group_by})") from exc
+    split = _split_logs(logs, cfg)
     combined, weights, full_split = data, None, split
     n_sim = 0
     if sim is not None and len(sim) and cfg.sim_weight > 0:
@@ -640,11 +673,14 @@ def finetune(
         "base": base.identity(),
         "logs": [{"path": e["path"], "dataset_uid": e["dataset_uid"], "attempts": e["attempts"], "used": e["used"],
                   "corrupt": e["corrupt"], "unlabelled": e["unlabelled"], "label_sources": e["label_sources"]} for e in logs.logs],
-        "attempts_used": len(logs),
+        "attempts_used": len(logs),  # loaded and encoded, held-out ones included
         "attempt_uids_sha256": logs.uids_sha256(),
+        "attempts_trained_on": int(split.train.size + split.val.size),  # train + validation parts (never the held-out)
+        "trained_uids_sha256": logs.uids_sha256(np.concatenate([split.train, split.val])),
         "sim_data": None if sim is None else {**{k: v for k, v in dict(sim.source).items() if k in ("path", "dataset_uid", "used")},
                                               "samples": n_sim, "weight": cfg.sim_weight},
-        "held_out": {"group_by": cfg.group_by, "groups": len(split.test_groups), "attempts": int(split.test.size)},
+        "held_out": {"group_by": cfg.group_by, "groups": len(split.test_groups), "attempts": int(split.test.size),
+                     "logs": list(cfg.held_out_logs)},
         "freeze": list(cfg.freeze),
         "error_rate_before": report["held_out"]["before"]["error_rate"],
         "error_rate_after": report["held_out"]["after"]["error_rate"],

@@ -1,15 +1,17 @@
 """`vtgrasp finetune`: fine-tune a trained model on logged grasps (the daemon's logs) and export it (training extra: torch).
 
     vtgrasp finetune --logs DIR [DIR ...] --base MODEL.onnx|RUN --out DIR [--sim-data DIR [--sim-weight 0.5] [--max-sim N]]
-                     [--epochs 30] [--freeze stem,features,trunk] [--group-by object|family|session|scene]
-                     [--held-out G1,G2 | --held-out-fraction 0.25] [--label-source SRC ...] [--lr 3e-4] [--seed 0]
+                     [--epochs 40] [--freeze stem,features,trunk] [--group-by object|family|session|scene]
+                     [--held-out G1,G2 | --held-out-logs DIR ... | --held-out-fraction 0.25] [--label-source SRC ...]
+                     [--lr 1e-3] [--seed 0]
 
 Loads every logged attempt (corrupt and unlabelled ones are skipped and counted), encodes it with the encoder config stored
 in the base model, holds out part of the logs by object (or family, daemon session, scene), fine-tunes with early stopping on
 a validation part, and writes into DIR: the checkpoint (weights.pt, checkpoint.json), history.json, model.onnx (metadata with
 the lineage: base model, logs used; parity-checked against torch) and report.json (base vs fine-tuned on the held-out logs).
-Progress goes to stderr; one JSON object on stdout. Load DIR/model.onnx into a running daemon with
-``vtgrasp model-swap`` / ``PUT /model``: the daemon validates it and keeps the previous model as its fallback.
+Progress goes to stderr; one JSON object on stdout. Load DIR/model.onnx into a running daemon with ``PUT /model
+{"path": "DIR/model.onnx"}``: the daemon swaps only when the model validates, and keeps the previous one as its fallback
+(``POST /model/rollback``; also taken automatically when the new model's inference fails).
 
 Exit codes: 0 fine-tuned, exported and checked; 1 the exported model failed the parity check (it is removed); 2 bad usage,
 an unreadable base model or log, or nothing to fine-tune on (no usable attempt, too few groups for a held-out split).
@@ -38,18 +40,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sim-data", metavar="DIR", help="also train on this sim dataset (training part only)")
     p.add_argument("--sim-weight", type=float, default=0.5, help="loss weight of a sim sample next to 1 for a logged one")
     p.add_argument("--max-sim", type=int, metavar="N", help="use at most N sim attempts (first ones by id)")
-    p.add_argument("--epochs", type=int, default=30, help="maximum epochs (early stopping on the validation logs)")
-    p.add_argument("--patience", type=int, default=6, help="epochs without validation improvement before stopping")
+    p.add_argument("--epochs", type=int, default=40, help="maximum epochs (early stopping on the validation logs)")
+    p.add_argument("--patience", type=int, default=10, help="epochs without validation improvement before stopping")
     p.add_argument("--freeze", default="", metavar="PARTS",
                    help="comma-separated parts kept as the base has them: stem, features, trunk (batch-norm statistics always are)")
     p.add_argument("--group-by", choices=("object", "family", "session", "scene"), default="object",
                    help="held-out unit of the logs (no group in more than one of train / validation / held-out)")
     p.add_argument("--held-out", metavar="G1,G2", help="hold out exactly these groups (e.g. family:tool or session:ab12)")
+    p.add_argument("--held-out-logs", nargs="+", metavar="DIR", default=[],
+                   help="hold out these whole logs (another session or day) for the report; --logs are then only trained on")
     p.add_argument("--held-out-fraction", type=float, default=0.25, help="share of the logged attempts held out for the report")
     p.add_argument("--val-fraction", type=float, default=0.2, help="share of the logged attempts used for early stopping")
     p.add_argument("--label-source", action="append", choices=("sim_oracle", "gripper_detection", "human"), metavar="SRC",
                    help="use only attempts whose current label comes from SRC (repeatable; default: every labelled attempt)")
-    p.add_argument("--lr", type=float, default=3e-4, help="learning rate (AdamW)")
+    p.add_argument("--lr", type=float, default=1e-3, help="learning rate (AdamW)")
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--seed", type=int, default=0, help="split of the logs, batch order")
     p.add_argument("--threads", type=int, default=1, help="torch threads (1: robust on a busy shared machine)")
@@ -77,13 +81,15 @@ def _finetune(args: argparse.Namespace) -> int:
         config = FinetuneConfig(
             seed=args.seed, group_by=args.group_by, held_out_fraction=args.held_out_fraction, val_fraction=args.val_fraction,
             held_out_groups=tuple(g for g in (args.held_out or "").split(",") if g), max_epochs=args.epochs,
+            held_out_logs=tuple(args.held_out_logs),
             patience_epochs=args.patience, batch_size=args.batch_size, learning_rate=args.lr, sim_weight=args.sim_weight,
             freeze=tuple(f for f in args.freeze.split(",") if f and f != "none"), threads=args.threads,
         )
         base = load_base(args.base)
         print(f"base {base.path} ({base.kind}), encoder {base.encoder_config.get('representation')}/"
               f"{base.encoder_config.get('view')} {base.model.config.input_shape}", file=sys.stderr, flush=True)
-        logs = load_logs(args.logs, base.encoder_config, group_by=args.group_by, label_sources=args.label_source)
+        logs = load_logs([*args.logs, *args.held_out_logs], base.encoder_config, group_by=args.group_by,
+                         label_sources=args.label_source)
         counts = logs.counts()
         print(f"logs: {counts['used']} of {counts['attempts']} attempts used; skipped {counts['corrupt']} corrupt, "
               f"{counts['unlabelled']} unlabelled, {counts['filtered_label_source']} of other label sources, "

@@ -171,6 +171,7 @@ def test_finetune_cli_end_to_end(base: dict[str, Path], logs: tuple[Path, dict[s
     assert [(lg["path"], lg["used"], lg["unlabelled"]) for lg in ft["logs"]] == [
         (str(log_dir), res["counts"]["used"], len(truth["unlabelled"]))]
     assert ft["attempts_used"] == res["counts"]["used"] and len(ft["attempt_uids_sha256"]) == 64
+    assert ft["attempts_trained_on"] == split["train"]["n"] + split["val"]["n"]
     assert meta["lineage"][3]["weights_sha256"] == file_sha256(out / "weights.pt")
     assert ckpt["lineage"] == meta["lineage"][:3]
     assert pred.metadata["training"]["finetune"]["held_out"] == res["held_out"]
@@ -205,6 +206,21 @@ def test_sim_data_joins_training_only_and_frozen_parts_stay(base: dict[str, Path
             assert same, f"{name} is frozen (or a batch-norm statistic) and changed"
     assert not torch.equal(before["trunk.1.weight"], after["trunk.1.weight"])
     assert r.report["frozen_parameters"] and all(n.startswith("features.") for n in r.report["frozen_parameters"])
+
+
+def test_a_whole_log_can_be_the_held_out_part(base: dict[str, Path], logs: tuple[Path, dict[str, Any]], tmp_path: Path,
+                                              capsys) -> None:
+    other = tmp_path / "day2"
+    truth = write_log(other, requests=12, seed=11)  # another session: only scored, never trained on
+    code = main(["finetune", "--logs", str(logs[0]), "--held-out-logs", str(other), "--base", str(base["run"]),
+                 "--out", str(tmp_path / "o"), "--epochs", "2"])
+    assert code == 0
+    res = _json(capsys)
+    assert res["split"]["held_out"]["n"] == len(truth["ids"]) == 36
+    assert res["split"]["train"]["n"] + res["split"]["val"]["n"] == res["counts"]["used"] - 36
+    report = json.loads((tmp_path / "o" / "report.json").read_text())
+    assert report["config"]["held_out_logs"] == [str(other)]
+    assert [e["path"] for e in report["logs"]] == [str(logs[0]), str(other)]
 
 
 def test_nothing_to_finetune_on_exits_2(base: dict[str, Path], tmp_path: Path, capsys) -> None:
