@@ -17,10 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.errors import ConfigError, DeviceTimeoutError, NotConnectedError
+from hal.errors import ConfigError, DeviceTimeoutError
 from hal.geometry import Pose, as_pose, make_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from hal.interfaces import Arm
 from hal.sim.config import SimArmConfig
+from hal.sim.device import SimDeviceLifecycle
 from hal.sim.world import SimWorld, matrix_to_pose
 
 log = logging.getLogger(__name__)
@@ -58,7 +59,7 @@ def rotation_angle(R0: NDArray[np.float64], R1: NDArray[np.float64]) -> float:
     return math.acos(max(-1.0, min(1.0, c)))
 
 
-class SimArm(Arm):
+class SimArm(SimDeviceLifecycle, Arm):
     """A simulated wrist on a :class:`~hal.sim.world.SimWorld` (``SimArm(config, world=world)``)."""
 
     config_class = SimArmConfig
@@ -73,29 +74,11 @@ class SimArm(Arm):
     def __str__(self) -> str:
         return f"SimArm({self.config.name})"
 
-    def connect(self) -> None:
-        if self._connected:
-            return
-        self.world.require_scene()
-        self.world.add_hook(self._control, every_steps=self.config.control_period_steps)
-        self.world.add_reset_hook(self._on_reset)
-        self._connected = True
+    def _control_period_steps(self) -> int | None:
+        return self.config.control_period_steps
+
+    def _on_connect(self) -> None:
         self._on_reset()
-
-    def close(self) -> None:
-        if not self._connected:
-            return
-        self.world.remove_hook(self._control)
-        self.world.remove_reset_hook(self._on_reset)
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
-
-    def _require(self) -> None:
-        if not self._connected:
-            raise NotConnectedError("not connected", device=str(self), hint="call connect() or use `with`")
 
     def _on_reset(self) -> None:
         hand = self.world.hand

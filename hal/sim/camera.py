@@ -34,6 +34,7 @@ from hal.errors import ConfigError, DeviceInitError, NotConnectedError
 from hal.geometry import Pose, invert, look_at, make_pose
 from hal.interfaces import DepthCamera
 from hal.sim.config import TASKS, SimCameraConfig
+from hal.sim.device import SimDeviceLifecycle
 from hal.sim.world import SimWorld, matrix_to_pose, pose_to_matrix
 from hal.types import CameraIntrinsics, DepthFrame
 
@@ -53,7 +54,7 @@ EDGE_DROP_P = 0.5
 HOLE_P = 0.002
 
 
-class SimDepthCamera(DepthCamera):
+class SimDepthCamera(SimDeviceLifecycle, DepthCamera):
     """A depth (+ colour) camera in a :class:`~hal.sim.world.SimWorld` (``SimDepthCamera(config, world=world)``)."""
 
     config_class = SimCameraConfig
@@ -79,35 +80,16 @@ class SimDepthCamera(DepthCamera):
 
     # --- lifecycle -------------------------------------------------------------------------------------------------------
 
-    def connect(self) -> None:
-        if self._connected:
-            return
+    def _check_can_connect(self) -> None:
         if not self.world.config.render:
             raise DeviceInitError("the world was built without rendering (SimWorldConfig.render=False)", device=str(self),
                                   hint="use a world with render=True for cameras")
-        self.world.require_scene()
-        self.world.add_reset_hook(self._on_reset)
-        self._connected = True
-        try:
-            self._on_reset()
-        except Exception:
-            self.close()
-            raise
 
-    def close(self) -> None:
-        if not self._connected:
-            return
-        self.world.remove_reset_hook(self._on_reset)
-        self._connected = False
+    def _on_connect(self) -> None:
+        self._on_reset()
+
+    def _on_disconnect(self) -> None:
         self._camera = None
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
-
-    def _require(self) -> None:
-        if not self._connected:
-            raise NotConnectedError("not connected", device=str(self), hint="call connect() or use `with`")
 
     def _on_reset(self) -> None:
         c = self.config

@@ -38,10 +38,11 @@ from typing import Any
 
 import numpy as np
 
-from hal.errors import DeviceTimeoutError, NotConnectedError
+from hal.errors import DeviceTimeoutError
 from hal.gripper_mapping import PINCH_MAX_COUNT, PINCH_SCISSOR_RAD, finger_angles_deg, scissor_angle_deg
 from hal.interfaces import Gripper
 from hal.sim.config import SimGripperConfig
+from hal.sim.device import SimDeviceLifecycle
 from hal.sim.world import SimWorld
 from hal.types import (
     FINGERS_3F,
@@ -131,7 +132,7 @@ class _Finger:
     torque_nm: float = 0.0
 
 
-class SimGripper(Gripper):
+class SimGripper(SimDeviceLifecycle, Gripper):
     """A simulated Robotiq 3F on a :class:`~hal.sim.world.SimWorld` (``SimGripper(config, world=world)``)."""
 
     config_class = SimGripperConfig
@@ -164,29 +165,11 @@ class SimGripper(Gripper):
 
     # --- lifecycle -------------------------------------------------------------------------------------------------------
 
-    def connect(self) -> None:
-        if self._connected:
-            return
-        self.world.require_scene()
-        self.world.add_hook(self._control, every_steps=self.config.control_period_steps)
-        self.world.add_reset_hook(self._on_reset)
-        self._connected = True
+    def _control_period_steps(self) -> int | None:
+        return self.config.control_period_steps
+
+    def _on_connect(self) -> None:
         self._apply_drive_gains()
-
-    def close(self) -> None:
-        if not self._connected:
-            return
-        self.world.remove_hook(self._control)
-        self.world.remove_reset_hook(self._on_reset)
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
-
-    def _require(self) -> None:
-        if not self._connected:
-            raise NotConnectedError("not connected", device=str(self), hint="call connect() or use `with`")
 
     def _on_reset(self) -> None:
         """A new scene: the hand is at home, fully open; activation and mode persist, as on a robot between trials."""

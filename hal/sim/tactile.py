@@ -31,10 +31,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.errors import ConfigError, DeviceTimeoutError, NotConnectedError
+from hal.errors import ConfigError, DeviceTimeoutError
 from hal.interfaces import TactileArray
 from hal.layout import TaxelLayout, load_layout
 from hal.sim.config import SimTactileConfig
+from hal.sim.device import SimDeviceLifecycle
 from hal.sim.world import SimWorld
 from hal.takktile import mpl115a2
 from hal.takktile.processing import TaxelProcessor
@@ -52,7 +53,7 @@ class _Pad:
     y_m: NDArray[np.float64]
 
 
-class SimTactileArray(TactileArray):
+class SimTactileArray(SimDeviceLifecycle, TactileArray):
     """TakkTile taxels on a :class:`~hal.sim.world.SimWorld` (``SimTactileArray(config, world=world)``)."""
 
     config_class = SimTactileConfig
@@ -96,27 +97,8 @@ class SimTactileArray(TactileArray):
 
     # --- lifecycle -------------------------------------------------------------------------------------------------------
 
-    def connect(self) -> None:
-        if self._connected:
-            return
-        self.world.require_scene()
-        self.world.add_reset_hook(self._on_reset)
-        self._connected = True
+    def _on_connect(self) -> None:
         self._on_reset()
-
-    def close(self) -> None:
-        if not self._connected:
-            return
-        self.world.remove_reset_hook(self._on_reset)
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
-
-    def _require(self) -> None:
-        if not self._connected:
-            raise NotConnectedError("not connected", device=str(self), hint="call connect() or use `with`")
 
     def _on_reset(self) -> None:
         hand = self.world.hand
