@@ -31,7 +31,6 @@ from __future__ import annotations
 import logging
 import os
 import select
-import termios
 import threading
 import time
 import tty
@@ -100,10 +99,14 @@ class _SlcanPtyLink:
     MAX_PENDING = 64 * 1024
 
     def __init__(self) -> None:
-        self.master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # no echo, no line discipline: bytes as a USB-serial adapter passes them
-        self.port = os.ttyname(self._slave)
+        self.master, slave = os.openpty()
+        tty.setraw(slave)  # no echo, no line discipline: bytes as a USB-serial adapter passes them
+        self.port = os.ttyname(slave)
+        # The emulator keeps no slave end open: a read on the master then fails with EIO exactly while no host has the
+        # port open, which is how a host that died without 'C' is noticed (a real adapter's frames go nowhere then).
+        os.close(slave)
         os.set_blocking(self.master, False)
+        self.host_present = False
         self.is_open = False
         self.bitrate_code = "S8"
         self._inbuf = bytearray()
@@ -130,13 +133,15 @@ class _SlcanPtyLink:
     def _command(self, line: str) -> None:
         self.commands += 1
         c = line[:1]
+        # No tcflush of the host's input queue here: a host may be between select() and read() on it, and a flushed queue
+        # then reads as zero bytes, which pyserial reports as a disconnected device.
         if c in ("O", "L"):
-            termios.tcflush(self._slave, termios.TCIFLUSH)  # a new session: nothing stale for the host to read
             self._out.clear()
             self.is_open = True
             self._write("\r")
         elif c == "C":
             self.is_open = False
+            self._out.clear()
             self._write("\r")
         elif c in ("S", "s", "Z", "X", "W", "M", "m", "Q"):
             if c == "S":
@@ -182,8 +187,13 @@ class _SlcanPtyLink:
         if ready:
             try:
                 chunk = os.read(self.master, 4096)
-            except (BlockingIOError, OSError):
+            except BlockingIOError:
                 chunk = b""
+            except OSError:  # EIO: no host has the port open (a pty master reads as ready then)
+                self._host_gone()
+                time.sleep(min(max(0.0, timeout_s), 0.02))
+                return None
+            self.host_present = True
             self._inbuf += chunk
             while True:
                 idx = min((i for i in (self._inbuf.find(b"\r"), self._inbuf.find(b"\n")) if i >= 0), default=-1)
@@ -195,12 +205,20 @@ class _SlcanPtyLink:
                     self._command(line)
         return self._frames.popleft() if self._frames else None
 
+    def _host_gone(self) -> None:
+        """The host closed the port (or died) without 'C': stop sending, as an adapter's frames go nowhere then."""
+        if self.host_present or self.is_open:
+            log.debug("emulator: the slcan host closed %s", self.port)
+        self.host_present = False
+        self.is_open = False
+        self._out.clear()
+        self._inbuf.clear()
+
     def close(self) -> None:
-        for fd in (self.master, self._slave):
-            try:
-                os.close(fd)
-            except OSError as exc:
-                log.debug("emulator: closing pty fd %d: %s", fd, exc)
+        try:
+            os.close(self.master)
+        except OSError as exc:
+            log.debug("emulator: closing pty master %d: %s", self.master, exc)
 
 
 class TakkTileBridgeEmulator:

@@ -1,9 +1,13 @@
 """The hardware path: the daemon with the real Robotiq driver on the Robotiq emulator (another process, a pty), the real
 TakkTile CAN reader on the bridge emulator (python-can's virtual bus), and the simulated camera and arm.
 
-A coupler thread plays the object: when the emulated fingers have closed on it (the emulator stops them at count 120, object
-detected), three fingertip cells are pressed on the bridge; when they open, the cells are released. Fault injection on the
-emulators: Modbus silence mid-grasp, a gripper fault code, tactile frames dropped on the link, a stalled bridge.
+A coupler thread plays the object: while the emulated fingers close on it (the emulator stops them at count 120, object
+detected), three fingertip cells are pressed on the bridge, before the stop is reported, as a real object presses the cells
+before the fingers stall on it; when they open, the cells are released. Fault injection on the emulators: Modbus silence
+mid-grasp, a gripper fault code, tactile frames dropped on the link, a stalled bridge.
+
+The timeouts here are loose on purpose (the tests run on loaded machines): each test waits for states, never for a time, and
+an autouse fixture puts the rig back (faults cleared, object released) so one failure cannot cascade into the next test.
 """
 
 from __future__ import annotations
@@ -48,12 +52,13 @@ class Coupler:
     def _run(self) -> None:
         while not self._stop.is_set():
             if not self.silenced.is_set():
-                pos = self.emu.snapshot()["positions"]
-                fingers = min(pos["A"], pos["B"], pos["C"])
+                snap = self.emu.snapshot()
+                fingers = min(snap["positions"][f] for f in "ABC")
+                closing = min(snap["requested"][f] for f in "ABC") > OBJECT_COUNT
                 if self.silence_on_close and fingers > 20:
                     self.emu.go_silent()  # the cable is cut while the fingers close
                     self.silenced.set()
-                elif fingers > OBJECT_COUNT - 10 and not self._pressed:
+                elif closing and fingers > 20 and not self._pressed:
                     for cell in PRESSED:
                         self.bridge.press(cell, 8.0)
                     self._pressed = True
@@ -70,20 +75,23 @@ class Coupler:
 @pytest.fixture(scope="module")
 def rig(daemon_models: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     log_dir = tmp_path_factory.mktemp("hardware") / "grasps"
-    with EmulatorProcess("3f", config=EmulatorConfig.fast()) as emu, TakkTileBridgeEmulator(channel="daemon-hw-test") as bridge:
+    # strokes of 0.4..1.5 s: the fingers spend a few hundred ms closing, so the coupler presses the cells well before they stop
+    mechanics = EmulatorConfig(activation_time_s=0.08, mode_change_time_s=0.05, stroke_time_fast_s=0.4, stroke_time_slow_s=1.5,
+                               stall_time_s=0.015)
+    with EmulatorProcess("3f", config=mechanics) as emu, TakkTileBridgeEmulator(channel="daemon-hw-test") as bridge:
         emu.place_object(OBJECT_COUNT)
         coupler = Coupler(emu, bridge).start()
         cfg = config_from_mapping({
-            "gripper": {"type": "robotiq", "port": emu.port, "timeout_s": 0.05, "retries": 1},
+            "gripper": {"type": "robotiq", "port": emu.port, "timeout_s": 0.25, "retries": 1},
             "tactile": {"type": "takktile", "bus": bridge.bus_string},
             "camera": {"type": "sim"},
             "arm": {"type": "sim"},
             "model": {"path": str(daemon_models["commit"])},
             "log": {"dir": str(log_dir), "durable": False},
             "api": {"bind": "127.0.0.1:0"},
-            "executor": {"gripper_timeout_s": 2.0},
+            "executor": {"gripper_timeout_s": 6.0},
             "health": {"probe_period_s": 0.1, "camera_probe_period_s": 30.0, "reconnect_period_s": 0.5,
-                       "tactile_timeout_s": 0.3, "drop_window_frames": 100},
+                       "tactile_timeout_s": 1.0, "drop_window_frames": 100},
             "sim": {"seed": 105},
         })
         server = ServerThread(cfg).start()
@@ -96,6 +104,24 @@ def rig(daemon_models: dict[str, Path], tmp_path_factory: pytest.TempPathFactory
             client.close()
             server.stop()
             coupler.stop()
+
+
+@pytest.fixture(autouse=True)
+def back_to_ready(rig: dict[str, Any]) -> Iterator[None]:
+    """After each test: faults cleared, links restored, the object released, the daemon ready again."""
+    yield
+    c, emu, bridge, coupler = rig["client"], rig["emu"], rig["bridge"], rig["coupler"]
+    coupler.silence_on_close = False
+    emu.set_fault(0)
+    emu.come_back()
+    coupler.silenced.clear()
+    bridge.set_drop_probability(0.0)
+    eventually(lambda: _state(c) in ("ready", "degraded"), timeout_s=60)
+    if c.get("/status").json()["holding"]:
+        rel = c.post("/release")
+        assert rel.status_code == 202, rel.text
+        eventually(lambda: c.get(f"/grasps/{rel.json()['id']}").json()["state"] == "done", timeout_s=60)
+    eventually(lambda: _state(c) == "ready", timeout_s=60)
 
 
 def _grasp(c: httpx.Client, **body: Any) -> dict[str, Any]:
@@ -201,7 +227,7 @@ def test_dropped_tactile_frames_degrade_then_recover(rig: dict[str, Any]) -> Non
 
 def test_a_stalled_bridge_is_a_tactile_fault_until_frames_come_back(rig: dict[str, Any]) -> None:
     c, bridge = rig["client"], rig["bridge"]
-    bridge.stall(2.0)
+    bridge.stall(4.0)  # well past health.tactile_timeout_s (1 s)
     eventually(lambda: c.get("/health").json()["devices"]["tactile"]["level"] == "fault", timeout_s=10)
     assert "no new frame" in c.get("/status").json()["reason"]
     eventually(lambda: _state(c) == "ready", timeout_s=20)
