@@ -199,7 +199,8 @@ class TactileFrame:
 
     ``pressure_kpa`` is the compensated absolute pressure; ``delta_kpa`` is the pressure above the tared, drift-tracked
     baseline, which is what contact detection and the encoder use. Cells with ``valid == False`` (dead, missing, saturated,
-    not yet seen) carry NaN pressures and never report contact: a missing cell is never read as zero pressure.
+    not yet seen) carry NaN pressures and never report contact: a missing cell is never read as zero pressure. A cell pressed
+    past the top of its range stays valid and in contact, its pressure clipped at the top of the range (a lower bound).
     """
 
     seq: int

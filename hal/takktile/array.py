@@ -264,13 +264,16 @@ class TakkTileArray(TactileArray):
             return self._processor.coefficients
 
     def health(self) -> dict[str, Any]:
-        """Counters of the link and the reason each cell of the last frame is invalid (by taxel name)."""
+        """Counters of the link, the reason each cell of the last frame is invalid, and the overloaded ones (by taxel name)."""
         transport = self._transport
         status = self._status
         invalid: dict[str, str] = {}
+        overloaded: list[str] = []
         if status is not None:
             for t in self._layout.taxels:
-                if status[t.index] != CellStatus.OK:
+                if status[t.index] == CellStatus.OVERLOADED:
+                    overloaded.append(t.name)  # valid and in contact, its pressure a lower bound
+                elif status[t.index] != CellStatus.OK:
                     invalid[t.name] = CellStatus(int(status[t.index])).name.lower()
         return {
             "bus": str(self._spec),
@@ -280,4 +283,5 @@ class TakkTileArray(TactileArray):
             "last_error": None if self._last_error is None else str(self._last_error),
             "link": transport.stats() if transport is not None else {},
             "invalid_cells": invalid,
+            "overloaded_cells": overloaded,
         }

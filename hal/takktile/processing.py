@@ -5,9 +5,12 @@ Raw counts in (Padc, Tadc per cell, in layout order, plus which cells answered) 
 1. compensation to kPa and degrees C with each cell's factory coefficients (:mod:`hal.takktile.mpl115a2`, vectorised);
 2. calibration: absolute offset, residual temperature coefficient, gain (:mod:`hal.takktile.calibration`);
 3. validity: a cell that did not answer (MISSING), has no coefficients yet (NO_COEFFICIENTS), reads an implausible
-   temperature or the same counts for ``stuck_frames`` frames (DEAD), sits at an ADC rail or outside the rated pressure
-   range (SATURATED), or whose newest sample is too old (STALE) is invalid: NaN pressures, never contact. A missing cell is
-   never read as zero pressure;
+   temperature or the same counts for ``stuck_frames`` frames (DEAD), sits at an ADC rail that does not read as an overload
+   or below the rated pressure range (SATURATED), or whose newest sample is too old (STALE) is invalid: NaN pressures,
+   never contact. A missing cell is never read as zero pressure. A cell whose compensated pressure is above
+   ``saturation_high_kpa`` (rail or not: with the usual negative ``b1`` the compensation falls as Padc rises, so the
+   overload rail is Padc 0) is OVERLOADED: pressed harder than it can measure, which is the surest contact there is, so
+   it stays valid with its pressure clipped at ``saturation_high_kpa`` (a lower bound) and reports contact;
 4. baseline: the tare (median of N frames with the pads free) and, between contacts, a scalar Kalman filter per taxel
    that tracks slow drift of the baseline (random-walk state, process noise ``drift_kpa_per_sqrt_s**2`` per second,
    measurement noise ``measurement_noise_kpa**2``); the baseline is frozen while the taxel is in contact;
@@ -50,8 +53,9 @@ class CellStatus(IntEnum):
     MISSING = 1  # the cell did not answer in this cycle (NACK, lost CAN frame, absent from the bus)
     NO_COEFFICIENTS = 2  # its factory coefficients have not been read (yet)
     DEAD = 3  # implausible temperature (floating bus, 0x0000 / 0xFFFF) or counts stuck for stuck_frames frames
-    SATURATED = 4  # Padc at a converter rail, or the pressure outside the rated range
+    SATURATED = 4  # Padc at the low converter rail, or the pressure below the rated range: a fault, not a reading
     STALE = 5  # the newest sample of this cell is older than stale_after_s
+    OVERLOADED = 6  # pressed past the top of the range: valid, pressure clipped at saturation_high_kpa, in contact
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -69,7 +73,8 @@ class ProcessingConfig:
     # Kalman process noise of the baseline random walk: how fast the baseline may drift (kPa per sqrt(second));
     # 0.02 gives a tracking time constant of about 1 s at 100 Hz, much slower than a grasp's press
     drift_kpa_per_sqrt_s: float = 0.02
-    # pressures outside [low, high] are saturated (MPL115A2 rated range 50..115 kPa): invalid, not a huge contact
+    # MPL115A2 rated range 50..115 kPa: below low a cell is SATURATED (invalid); above high it is OVERLOADED (valid, clipped
+    # at high, in contact: a cell under a firm grasp of a few newtons reads past the top of its range)
     saturation_low_kpa: float = mpl115a2.PRESSURE_MIN_KPA
     saturation_high_kpa: float = mpl115a2.PRESSURE_MAX_KPA
     # die temperatures outside the operating range mean the counts are garbage (floating bus, 0x0000, 0xFFFF): DEAD
@@ -220,6 +225,8 @@ class TaxelProcessor:
             raise ConfigError("tare", f"expected arrays of shape [frames, {n}], got {pa.shape}, {ta.shape}, {ok.shape}")
         p = mpl115a2.pressure_kpa(pa, ta, self._coeff) + self.calibration.offset_kpa
         t = mpl115a2.temperature_c(ta)
+        with np.errstate(invalid="ignore"):
+            ok = ok & ~(p > self.config.saturation_high_kpa)  # an overloaded cell is pressed: no tare
         p = np.where(ok, p, np.nan)
         t = np.where(ok, t, np.nan)
         counts = ok.sum(axis=0)
@@ -295,23 +302,27 @@ class TaxelProcessor:
         temp = mpl115a2.temperature_c(ta)
         status = np.full(pr.shape, CellStatus.OK, dtype=np.uint8)
         # stuck counts: identical counts to the previous frame while present in both
-        same = pr & self._last_present & (pa == self._last_padc) & (ta == self._last_tadc)
+        p_off = p_cell + cal.offset_kpa
+        over = p_off > cfg.saturation_high_kpa
+        # (an overloaded cell held at a rail repeats its counts by nature: that is an overload, not a stuck converter)
+        same = pr & self._last_present & (pa == self._last_padc) & (ta == self._last_tadc) & ~over
         self._stuck = np.where(same, self._stuck + 1, 0)
         self._last_padc, self._last_tadc, self._last_present = pa.copy(), ta.copy(), pr.copy()
         dead = (temp < cfg.temperature_min_c) | (temp > cfg.temperature_max_c)
         if cfg.stuck_frames > 0:
             dead |= self._stuck >= cfg.stuck_frames
-        p_off = p_cell + cal.offset_kpa
-        sat = (pa == 0) | (pa >= mpl115a2.ADC_MAX) | ~(p_off >= cfg.saturation_low_kpa) | ~(p_off <= cfg.saturation_high_kpa)
+        sat = ~over & ((pa == 0) | (pa >= mpl115a2.ADC_MAX) | ~(p_off >= cfg.saturation_low_kpa))
+        p_off = np.where(over, cfg.saturation_high_kpa, p_off)
         no_coeff = ~np.isfinite(self._coeff.a0)
         # the order sets which reason is reported when several apply
+        status[over] = CellStatus.OVERLOADED
         status[sat] = CellStatus.SATURATED
         if stale is not None:
             status[stale] = CellStatus.STALE
         status[dead] = CellStatus.DEAD
         status[no_coeff] = CellStatus.NO_COEFFICIENTS
         status[~pr] = CellStatus.MISSING
-        valid = status == CellStatus.OK
+        valid = (status == CellStatus.OK) | (status == CellStatus.OVERLOADED)
         self.status = status
         # temperature reference: set at the first valid sample (or at tare)
         new_ref = valid & ~self._tref_set
@@ -351,12 +362,14 @@ class TaxelProcessor:
         for i in range(n):
             c = self._cells[i]
             p_i, t_i, present = int(pa[i]), int(ta[i]), bool(pr[i])
-            same = present and bool(self._last_present[i]) and p_i == self._last_padc[i] and t_i == self._last_tadc[i]
+            has_coeff = math.isfinite(float(c.a0))
+            p_off = (mpl115a2.pressure_kpa(p_i, t_i, c) if has_coeff else math.nan) + float(cal.offset_kpa[i])
+            over = p_off > cfg.saturation_high_kpa
+            same = (present and bool(self._last_present[i]) and p_i == self._last_padc[i] and t_i == self._last_tadc[i]
+                    and not over)
             self._stuck[i] = self._stuck[i] + 1 if same else 0
             self._last_padc[i], self._last_tadc[i], self._last_present[i] = p_i, t_i, present
             temp = mpl115a2.temperature_c(t_i)
-            has_coeff = math.isfinite(float(c.a0))
-            p_off = (mpl115a2.pressure_kpa(p_i, t_i, c) if has_coeff else math.nan) + float(cal.offset_kpa[i])
             dead = not (cfg.temperature_min_c <= temp <= cfg.temperature_max_c) or (
                 cfg.stuck_frames > 0 and self._stuck[i] >= cfg.stuck_frames
             )
@@ -368,7 +381,10 @@ class TaxelProcessor:
                 st = CellStatus.DEAD
             elif stale is not None and stale[i]:
                 st = CellStatus.STALE
-            elif p_i == 0 or p_i >= mpl115a2.ADC_MAX or not (cfg.saturation_low_kpa <= p_off <= cfg.saturation_high_kpa):
+            elif over:
+                st = CellStatus.OVERLOADED
+                p_off = cfg.saturation_high_kpa
+            elif p_i == 0 or p_i >= mpl115a2.ADC_MAX or not cfg.saturation_low_kpa <= p_off:
                 st = CellStatus.SATURATED
             else:
                 st = CellStatus.OK
@@ -380,7 +396,7 @@ class TaxelProcessor:
             kf.P[0, 0] = self._var[i]
             kf.Q[0, 0] = self._q * dt
             kf.predict()
-            if st != CellStatus.OK:
+            if st not in (CellStatus.OK, CellStatus.OVERLOADED):
                 self._contact[i] = False
                 self._baseline[i], self._var[i] = float(kf.x[0, 0]), float(kf.P[0, 0])
                 continue

@@ -75,9 +75,9 @@ def test_force_on_a_patch_to_delta_contact_and_saturation(rig: SimRig) -> None:
     f = a.sample_forces(forces)
     assert not f.contact[3]  # 0.1 N is below the 1 kPa threshold
     assert f.contact[7] and f.delta_kpa[7] == pytest.approx(2.0 * per_newton, abs=0.4)
-    assert not f.valid[12] and not f.contact[12] and np.isnan(f.pressure_kpa[12])  # saturated: invalid, never a contact
-    assert a.processor.status[12] == CellStatus.SATURATED
-    assert f.contact.sum() == 1
+    assert f.valid[12] and f.contact[12] and f.pressure_kpa[12] == pytest.approx(115.0, abs=1e-3)  # overloaded: clipped
+    assert a.processor.status[12] == CellStatus.OVERLOADED
+    assert f.contact.sum() == 2
     f = a.sample_forces(np.zeros(30))
     assert not f.contact.any() and f.valid.all()
     with pytest.raises(ConfigError, match="forces_n"):

@@ -88,17 +88,46 @@ def test_dead_cells_detected() -> None:
     assert f.valid[2]
 
 
-def test_saturation_is_invalid_not_a_huge_value() -> None:
-    p = TaxelProcessor(LAYOUT, COEFFS)
+@pytest.mark.parametrize("implementation", ["vectorised", "per_cell"])
+def test_low_saturation_is_invalid_and_an_overload_is_a_clipped_contact(implementation: str) -> None:
+    p = TaxelProcessor(LAYOUT, COEFFS, ProcessingConfig(implementation=implementation))
     padc, tadc = counts(101.3)
     p.process(padc, tadc, all_present(), timestamp_s=0.0, seq=1)
     padc, tadc = counts(101.3)
-    padc[4] = m.padc_for_pressure(118.0, int(tadc[4]), COEFFS[4])  # beyond the rated 115 kPa
-    padc[5] = 0  # converter rail
+    # with these (datasheet-like) coefficients b1 < 0: the compensation falls as Padc rises, so Padc 0 reads far above
+    # 115 kPa (an overload) and the top rail far below 50 kPa (a fault)
+    assert m.pressure_kpa(0, int(tadc[6]), COEFFS[6]) > 115.0 > 50.0 > m.pressure_kpa(m.ADC_MAX, int(tadc[5]), COEFFS[5])
+    padc[4] = m.padc_for_pressure(118.0, int(tadc[4]), COEFFS[4])  # beyond the rated 115 kPa: pressed hard
+    padc[5] = m.ADC_MAX  # the rail that reads below the range: a fault
+    padc[6] = 0  # the rail that reads above it: pressed harder still
     f = p.process(padc, tadc, all_present(), timestamp_s=0.01, seq=2)
-    assert p.status[4] == CellStatus.SATURATED and p.status[5] == CellStatus.SATURATED
-    assert not f.valid[4] and not f.contact[4] and math.isnan(f.pressure_kpa[4])
-    assert math.isfinite(f.temperature_c[4])  # the die temperature is still good
+    assert p.status[5] == CellStatus.SATURATED and not f.valid[5] and not f.contact[5] and math.isnan(f.pressure_kpa[5])
+    assert math.isfinite(f.temperature_c[5])  # the die temperature is still good
+    for i in (4, 6):
+        assert p.status[i] == CellStatus.OVERLOADED and f.valid[i] and f.contact[i]
+        assert f.pressure_kpa[i] == pytest.approx(ProcessingConfig().saturation_high_kpa, abs=1e-3)  # a lower bound
+        assert f.delta_kpa[i] == pytest.approx(115.0 - 101.3, abs=0.3)
+    assert f.contact.sum() == 2
+
+
+def test_a_cell_held_at_the_top_rail_is_not_taken_for_stuck() -> None:
+    p = TaxelProcessor(LAYOUT, COEFFS, ProcessingConfig(stuck_frames=5))
+    padc, tadc = counts(101.3)
+    p.process(padc, tadc, all_present(), timestamp_s=0.0, seq=0)
+    padc[2] = 0  # the overload rail (see above)
+    for k in range(1, 20):  # the same counts every frame while the object is held
+        f = p.process(padc, tadc, all_present(), timestamp_s=0.01 * k, seq=k)
+    assert p.status[2] == CellStatus.OVERLOADED and f.contact[2]
+    assert p.status[3] == CellStatus.DEAD  # a free cell repeating its counts exactly is still stuck
+
+
+def test_a_tare_ignores_overloaded_samples() -> None:
+    p = TaxelProcessor(LAYOUT, COEFFS)
+    padc, tadc = counts(101.3)
+    over = padc.copy()
+    over[1] = 0  # the overload rail
+    base = p.tare_raw(np.stack([over, over, padc]), np.stack([tadc] * 3), np.ones((3, N), dtype=bool))
+    assert base[1] == pytest.approx(101.3, abs=0.2)  # the one free sample, not the rail
 
 
 def test_stale_cells() -> None:
