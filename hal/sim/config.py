@@ -52,6 +52,10 @@ class SimWorldConfig:
     table_size_m: tuple[float, float, float] = (1.0, 1.2, 0.04)  # x (away from the robot), y, thickness
     table_center_xy_m: tuple[float, float] = (0.5, 0.0)  # the table top spans center +- size/2
     table_friction: float = 0.8
+    # the floor this far below the table top (collision only, never rendered: the depth images do not change): an object
+    # the hand knocks off the table lands there, a failed grasp; without a floor it fell for ever and tripped the
+    # divergence check below (max_body_distance_m), which turned a knocked-off object into an "invalid" trial
+    floor_below_table_m: float = 0.75
     # --- objects (paper: a random set of objects at random stable poses on the table) ---
     n_objects: tuple[int, int] = (1, 4)  # inclusive range of objects per scene
     spawn_center_xy_m: tuple[float, float] = (0.5, 0.0)  # where objects are dropped: the camera's view of the table
@@ -91,6 +95,7 @@ class SimWorldConfig:
             raise ConfigError("table_size_m", "must be positive")
         _check_vec("table_center_xy_m", self.table_center_xy_m, 2)
         check_range("table_friction", self.table_friction, 0.0, 5.0)
+        check_range("floor_below_table_m", self.floor_below_table_m, self.table_size_m[2], self.max_body_distance_m / 2)
         if (not isinstance(self.n_objects, tuple) or len(self.n_objects) != 2 or not all(isinstance(n, int) for n in self.n_objects)
                 or not 1 <= self.n_objects[0] <= self.n_objects[1] <= 12):
             raise ConfigError("n_objects", f"must be (low, high) integers with 1 <= low <= high <= 12, got {self.n_objects!r}")

@@ -238,6 +238,13 @@ class SimWorld:
         entity.set_pose(sapien.Pose([c.table_center_xy_m[0], c.table_center_xy_m[1], -sz / 2]))
         scene.add_entity(entity)
         self._table_id = entity.per_scene_id
+        floor = sapien.Entity()
+        floor.name = "floor"
+        fb = sapien.physx.PhysxRigidStaticComponent()
+        fb.attach(sapien.physx.PhysxCollisionShapePlane(material=mat))  # the plane's normal is its local +x
+        floor.add_component(fb)
+        floor.set_pose(sapien.Pose([0.0, 0.0, -c.floor_below_table_m], [0.7071068, 0.0, -0.7071068, 0.0]))  # +x -> +z
+        scene.add_entity(floor)
 
     def _build_object(self, scene: Any, index: int, spec: ObjectSpec, T: Pose) -> SimObject:
         sapien = self.sapien
