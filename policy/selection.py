@@ -263,10 +263,16 @@ class SelectionResult:
 
     @property
     def task_success(self) -> bool | None:
-        """Sim: the oracle's task verdict on the committed grasp; robot: unknown (None) until a person labels it."""
+        """Sim: the task was done, i.e. the committed grasp held the object *and* gripped it only on parts that suit the task
+        (the oracle's grip verdict alone, ``oracle_task_success``, is what the attempt log stores as the task label: it
+        says where the fingers were, whether or not the object then stayed in the hand); robot: unknown (None) until a
+        person labels it."""
         if self.chosen is None:
             return False if self.task is not None and self.outcome == "failure" else None
-        return self.chosen.oracle_task_success
+        grip = self.chosen.oracle_task_success
+        if grip is None or self.chosen.oracle_success is None:
+            return grip
+        return bool(grip and self.chosen.oracle_success)
 
     def to_dict(self) -> dict[str, Any]:
         return {

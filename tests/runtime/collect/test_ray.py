@@ -27,6 +27,7 @@ def local_ray() -> Iterator[Any]:
     ray.shutdown()
 
 
+@pytest.mark.timeout(900)  # about 10 s on two free cores; Ray's niced workers crawl on a CPU shared with unniced work
 def test_ray_run_matches_the_local_run(tmp_path: Path, local_ray: Any, reference: tuple[Path, dict[str, Any]]) -> None:
     out = tmp_path / "ray"
     cfg = small_config(scenes=REFERENCE_SCENES, grasps_per_scene=1)
