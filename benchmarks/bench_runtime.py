@@ -266,7 +266,7 @@ def main() -> int:
 
     if args.model:
         model, model_src = Path(args.model), "given"
-    elif DEFAULT_MODEL_PATH.is_file():
+    elif DEFAULT_MODEL_PATH.is_file() and not args.train_from:
         model, model_src = DEFAULT_MODEL_PATH, "shipped default"
     else:
         data = Path(args.train_from) if args.train_from else collect(work / "train-data", args.collect_scenes, seed=11)
@@ -312,6 +312,13 @@ def main() -> int:
     print(f"  touch-verified (threshold {chosen}, <= {args.max_attempts} closes, then {args.on_exhausted}): "
           f"first committed lift held {touch:.3f}  "
           f"({100 * (touch - vision):+.1f} points; {closes:.2f} closes per scene)")
+    # the headroom: a scene where the planner finds no candidate fails both ways, so touch can gain only where one exists
+    with_cand = [r for r in ok if r.get("candidates", 0) > 0]
+    vision_c = sum(r["vision"] for r in with_cand) / len(with_cand) if with_cand else float("nan")
+    touch_c = sum(r[f"touch@{chosen}"] for r in with_cand) / len(with_cand) if with_cand else float("nan")
+    ceiling = len(with_cand) / n if n else float("nan")
+    print(f"  scenes with at least one candidate: {len(with_cand)} of {n} (the most either strategy can reach: {ceiling:.3f}); "
+          f"on those, vision {vision_c:.3f}, touch {touch_c:.3f}")
     print(f"  decision latency (tactile frame -> decision), {len(dec_ms)} closes: p50 {pct(dec_ms, 50):.2f} ms, "
           f"p99 {pct(dec_ms, 99):.2f} ms")
 
@@ -337,6 +344,8 @@ def main() -> int:
         "objects": [lo, hi], "max_attempts": args.max_attempts, "on_exhausted": args.on_exhausted,
         "extrinsics_error_mm": args.extrinsics_error_mm,
         "extrinsics_error_deg": args.extrinsics_error_deg,
+        "scenes_with_candidate": len(with_cand), "success_ceiling": round(ceiling, 4),
+        "vision_success_rate_with_candidate": round(vision_c, 4), "touch_success_rate_with_candidate": round(touch_c, 4),
     }
     print(json.dumps(doc))
     return 0
