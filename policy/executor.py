@@ -56,11 +56,15 @@ class ExecutorConfig:
     # an approach that times out this close to the goal (the wrist stopped on first contact with the object, as the
     # simulated arm reports it) closes the fingers where the wrist is; further away, the timeout is raised. 0 = always raise
     blocked_approach_tolerance_m: float = 0.01
+    # a lift that times out this close to its goal counts as done (a held load makes the wrist sag or tilt a little, which
+    # the arm's own arrival check may refuse); further away, the timeout is raised. 0 = always raise
+    blocked_lift_tolerance_m: float = 0.01
 
     def __post_init__(self) -> None:
         for name in ("approach_speed_m_s", "lift_speed_m_s", "gripper_timeout_s", "move_timeout_s", "tactile_timeout_s"):
             check_positive(name, getattr(self, name))
-        for name in ("pregrasp_offset_m", "retreat_height_m", "lift_height_m", "blocked_approach_tolerance_m"):
+        for name in ("pregrasp_offset_m", "retreat_height_m", "lift_height_m", "blocked_approach_tolerance_m",
+                     "blocked_lift_tolerance_m"):
             check_positive(name, getattr(self, name), allow_zero=True)
         check_range("lift_height_m", self.lift_height_m, 0.0, 2.0)
         for name in ("close_position", "close_speed", "close_force"):
@@ -217,7 +221,18 @@ class AttemptExecutor:
     def lift_and_judge(self, timings: dict[str, float]) -> tuple[bool, GripperStatus, TactileFrame]:
         cfg = self.config
         t0 = time.perf_counter()
-        self.hal.arm.lift(cfg.lift_height_m, speed_m_s=cfg.lift_speed_m_s, timeout_s=cfg.move_timeout_s)
+        arm = self.hal.arm
+        goal = as_pose(arm.wrist_pose(), name="wrist_pose").copy()
+        goal[2, 3] += cfg.lift_height_m
+        try:
+            arm.lift(cfg.lift_height_m, speed_m_s=cfg.lift_speed_m_s, timeout_s=cfg.move_timeout_s)
+        except DeviceTimeoutError:
+            reached = as_pose(arm.wrist_pose(), name="wrist_pose")
+            gap = float(np.linalg.norm(reached[:3, 3] - goal[:3, 3]))
+            if gap > cfg.blocked_lift_tolerance_m:
+                raise
+            log.info("lift stopped %.1f mm from its goal (the load); judging the hold there", 1e3 * gap)
+            timings["lift_blocked_m"] = gap
         timings["lift_s"] = time.perf_counter() - t0
         status = self.hal.gripper.status()
         tactile = self._read_settled()

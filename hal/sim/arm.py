@@ -167,7 +167,8 @@ class SimArm(SimDeviceLifecycle, Arm):
         if not self.world.step_until(arrived, timeout_s=min(remaining, c.settle_timeout_s), check_every_steps=c.control_period_steps):
             T = self.wrist_pose()
             raise DeviceTimeoutError(
-                f"the wrist stopped {1000 * np.linalg.norm(T[:3, 3] - goal[:3, 3]):.1f} mm from the goal (blocked by contact?)",
+                f"the wrist stopped {1000 * np.linalg.norm(T[:3, 3] - goal[:3, 3]):.1f} mm and "
+                f"{np.degrees(rotation_angle(T[:3, :3], goal[:3, :3])):.2f} deg from the goal (blocked by contact?)",
                 device=str(self))
         return self.wrist_pose()
 

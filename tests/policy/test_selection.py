@@ -204,3 +204,32 @@ def test_when_every_grasp_is_rejected_the_best_one_can_be_lifted_after_all(rig: 
     strict = _selector(rig, models["plain"], threshold=1.0, max_attempts=1, on_exhausted="best", min_fallback_probability=0.99)
     rig.world.reset(SEEDS[1])
     assert not strict.run("carry", seed=SEEDS[1]).committed  # the model's best is below the fallback floor: nothing lifted
+
+
+def test_a_lift_that_stops_just_short_is_judged_and_one_that_stops_far_short_raises(
+        rig: Any, models: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    from hal.errors import DeviceTimeoutError
+
+    sel = _selector(rig, models["plain"], threshold=0.0)
+    real_lift = rig.arm.lift
+
+    def sagging_lift(height_m: float, **kw: Any) -> Any:
+        real_lift(height_m - 0.004, **kw)  # a held load: the wrist ends 4 mm low and the arm's arrival check refuses it
+        raise DeviceTimeoutError("the wrist stopped 4.0 mm from the goal", device="sim-arm")
+
+    monkeypatch.setattr(rig.arm, "lift", sagging_lift)
+    rig.world.reset(SEEDS[1])
+    result = sel.run("carry", seed=SEEDS[1])
+    chosen = result.chosen
+    assert chosen is not None and chosen.lifted and isinstance(chosen.oracle_success, bool)
+    assert chosen.timings_s["lift_blocked_m"] == pytest.approx(0.004, abs=0.003)
+    rig.gripper.open(timeout_s=5.0)
+
+    def blocked_lift(height_m: float, **kw: Any) -> Any:
+        raise DeviceTimeoutError("the wrist did not move", device="sim-arm")  # 50 cm short: a real fault
+
+    monkeypatch.setattr(rig.arm, "lift", blocked_lift)
+    rig.world.reset(SEEDS[1])
+    with pytest.raises(DeviceTimeoutError, match="did not move"):
+        sel.run("carry", seed=SEEDS[1])
+    rig.gripper.open(timeout_s=5.0)
