@@ -14,7 +14,9 @@ Scene sampling (the paper: a random set of objects at random stable poses on the
 :class:`~hal.sim.objects.ObjectLibrary`, given a random rest orientation and yaw, placed without overlapping footprints and
 dropped a few millimetres onto the table. After settling, objects that fell off, still move, slid or rolled away, or
 interpenetrate are re-sampled and the scene is rebuilt, all from the same seed's random stream, so a seed always gives the
-same scene. A NaN or exploding simulation raises :class:`SimulationDivergedError` (the trial is invalid, not failed).
+same scene. A NaN or exploding simulation raises :class:`SimulationDivergedError` (the trial is invalid, not failed). A
+collision-only floor ``floor_below_table_m`` under the table catches what the hand knocks off (a failed grasp, not an
+exploded simulation); it is never rendered, so the depth images are those of a table in free space.
 """
 
 from __future__ import annotations
