@@ -213,8 +213,8 @@ class SimTactileConfig:
 
     The chain, per cell: ``p = ambient + preload + drift + transmission * F_patch / patch_area + noise`` (kPa), then the
     MPL115A2 compensation run backwards with the cell's own coefficients and die temperature to Padc/Tadc counts, rounded
-    to integers and clipped at the converter's rails (saturation). Those counts go through the same processing as a real
-    array's (tare, drift tracking, contact detection).
+    to integers and clipped at the converter's rails. Those counts go through the same processing as a real array's (tare,
+    drift tracking, contact detection; a cell pressed past 115 kPa reads as an overloaded contact, clipped).
     """
 
     name: str = "sim-takktile"
@@ -227,7 +227,7 @@ class SimTactileConfig:
     contact_spread_m: float = 0.002  # the rubber spreads a point load over at least this radius
     touching_within_m: float = 0.001  # contact points closer than this outline a contact patch even without force
     transmission: float = 0.15  # fraction of the pad pressure that reaches the barometer through the rubber: 2.3 kPa per N
-    # pressed on one cell's patch, so a cell saturates near 5 N (12 kPa of headroom above its baseline) and the 1 kPa
+    # pressed on one cell's patch, so a cell overloads near 5 N (12 kPa of headroom above its baseline) and the 1 kPa
     # contact threshold is about 0.4 N; a flat pad pressed with 20 N over 10 cm^2 reads about 3 kPa per cell
     ambient_kpa: float = 101.325
     preload_kpa: tuple[float, float] = (1.0, 3.0)  # per-cell rubber preload over ambient, drawn once per device
