@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Rebuild the shipped default model, models/vtgrasp-default.onnx, from scratch: collect -> train -> export -> evaluate.
 #
-# The exact commands and seeds of the shipped model (run from the repository root; about 25 minutes on 2 CPU cores:
-# ~10 + ~8 minutes of SAPIEN collection with 2 workers, under a minute of training, seconds for the rest). The
-# datasets of the shipped model were collected as 250 + 200 and 80 + 160 + 240 scenes (resumed runs); a scene's grasps
+# The exact commands and seeds of the shipped model (run from the repository root; about 6 minutes on 2 idle CPU cores, 25 on busy ones:
+# 3.5 + 2 minutes of SAPIEN collection with 2 workers on idle cores, under a minute of training, seconds for the rest). The
+# datasets of the shipped model were collected in one run each on 2026-12-13 (earlier ones in resumed parts); a scene's grasps
 # depend only on the run seed and the scene index, not on the worker count or on resuming, so this is the same data.
 #
 #   vtgrasp collect --out runs/data-train --scenes 450 --grasps-per-scene 6 --workers 2 --seed 1000 \
