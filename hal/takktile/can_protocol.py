@@ -23,8 +23,12 @@ bridge restarted and its coefficients must be learnt again. Coefficients are sen
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from enum import IntEnum
+
+# ERROR and CYCLE_END share one payload layout: four bytes, then a little-endian u32
+_FOUR_BYTES_U32 = struct.Struct("<4BI")
 
 PROTOCOL_VERSION = 1
 DEFAULT_BASE_ID = 0x540
@@ -146,15 +150,14 @@ class ErrorReport:
     detail: int = 0
 
     def encode(self) -> bytes:
-        return bytes([self.code & 0xFF, self.address & 0xFF, self.seq & 0xFF, self.boot_id & 0xFF]) + (
-            int(self.detail) & 0xFFFFFFFF
-        ).to_bytes(4, "little")
+        return _FOUR_BYTES_U32.pack(self.code & 0xFF, self.address & 0xFF, self.seq & 0xFF, self.boot_id & 0xFF,
+                                    int(self.detail) & 0xFFFFFFFF)
 
     @classmethod
     def decode(cls, data: bytes) -> ErrorReport:
         _need(data, 8, "ERROR")
-        return cls(code=data[0], address=data[1], seq=data[2], boot_id=data[3],
-                   detail=int.from_bytes(data[4:8], "little"))
+        code, address, seq, boot_id, detail = _FOUR_BYTES_U32.unpack_from(data)
+        return cls(code=code, address=address, seq=seq, boot_id=boot_id, detail=detail)
 
     @property
     def meaning(self) -> str:
@@ -230,15 +233,14 @@ class CycleEnd:
     bridge_time_us: int  # the bridge's clock at the sample (wraps at 2**32)
 
     def encode(self) -> bytes:
-        return bytes([self.seq & 0xFF, self.n_frames & 0xFF, self.n_cells & 0xFF, self.boot_id & 0xFF]) + (
-            int(self.bridge_time_us) & 0xFFFFFFFF
-        ).to_bytes(4, "little")
+        return _FOUR_BYTES_U32.pack(self.seq & 0xFF, self.n_frames & 0xFF, self.n_cells & 0xFF, self.boot_id & 0xFF,
+                                    int(self.bridge_time_us) & 0xFFFFFFFF)
 
     @classmethod
     def decode(cls, data: bytes) -> CycleEnd:
         _need(data, 8, "CYCLE_END")
-        return cls(seq=data[0], n_frames=data[1], n_cells=data[2], boot_id=data[3],
-                   bridge_time_us=int.from_bytes(data[4:8], "little"))
+        seq, n_frames, n_cells, boot_id, bridge_time_us = _FOUR_BYTES_U32.unpack_from(data)
+        return cls(seq=seq, n_frames=n_frames, n_cells=n_cells, boot_id=boot_id, bridge_time_us=bridge_time_us)
 
 
 Message = Status | Command | ErrorReport | CoefficientFrame | DataFrame | CycleEnd

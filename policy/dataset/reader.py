@@ -21,7 +21,7 @@ from collections import OrderedDict
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +33,9 @@ from policy.dataset.errors import CorruptRecordError, DatasetError
 from policy.dataset.migrate import Migration, open_current, read_meta, translate
 from policy.dataset.records import AttemptRecord, LabelRecord, ObservationRecord, SceneRecord
 from policy.dataset.store import iter_verified_rows
+
+if TYPE_CHECKING:  # annotations only (Python 3.10 has no typing.Unpack)
+    from typing_extensions import Unpack
 
 log = logging.getLogger(__name__)
 
@@ -158,6 +161,18 @@ class DatasetInfo:
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
+
+
+class AttemptFilters(TypedDict, total=False):
+    """The attempt filters every query of :class:`DatasetReader` takes (keyword arguments; see ``attempt_ids``)."""
+
+    ids: Iterable[int] | None
+    scene_id: str | None
+    observation_id: int | None
+    task: str | None
+    label_source: str | None
+    layout_id: str | None
+    labelled_only: bool
 
 
 @dataclass(frozen=True)
@@ -349,22 +364,9 @@ class DatasetReader:
         found = [int(r[0]) for r in self._query(sql, args)]
         return found if wanted is None or small else [i for i in found if i in wanted]
 
-    def attempts(
-        self,
-        *,
-        ids: Iterable[int] | None = None,
-        scene_id: str | None = None,
-        observation_id: int | None = None,
-        task: str | None = None,
-        label_source: str | None = None,
-        layout_id: str | None = None,
-        labelled_only: bool = False,
-    ) -> Iterator[AttemptRecord]:
+    def attempts(self, **filters: Unpack[AttemptFilters]) -> Iterator[AttemptRecord]:
         """Iterate the matching attempts as typed records, in id order; corrupt ones are skipped. Filters: see attempt_ids."""
-        found = self.attempt_ids(
-            ids=ids, scene_id=scene_id, observation_id=observation_id, task=task, label_source=label_source, layout_id=layout_id,
-            labelled_only=labelled_only,
-        )
+        found = self.attempt_ids(**filters)
         for start in range(0, len(found), _CHUNK):
             chunk = found[start : start + _CHUNK]
             labels = self._labels_for(chunk)
@@ -507,25 +509,12 @@ class DatasetReader:
 
     # --- fast columnar loading -----------------------------------------------------------------------------------------------
 
-    def arrays(
-        self,
-        *,
-        ids: Iterable[int] | None = None,
-        scene_id: str | None = None,
-        observation_id: int | None = None,
-        task: str | None = None,
-        label_source: str | None = None,
-        layout_id: str | None = None,
-        labelled_only: bool = False,
-    ) -> AttemptArrays:
+    def arrays(self, **filters: Unpack[AttemptFilters]) -> AttemptArrays:
         """All matching attempts as columnar arrays, checksums verified, corrupt rows skipped. Filters: see attempt_ids.
 
         Needs one taxel layout and one joint count among the matches (filter by ``layout_id`` otherwise).
         """
-        found = self.attempt_ids(
-            ids=ids, scene_id=scene_id, observation_id=observation_id, task=task, label_source=label_source, layout_id=layout_id,
-            labelled_only=labelled_only,
-        )
+        found = self.attempt_ids(**filters)
         good: list[tuple[int, tuple[Any, ...], tuple[Any, ...]]] = []
         for start in range(0, len(found), _CHUNK):
             chunk = found[start : start + _CHUNK]
@@ -558,13 +547,7 @@ class DatasetReader:
         drop_last: bool = False,
         with_depth: bool = True,
         group_by_observation: bool = True,
-        ids: Iterable[int] | None = None,
-        scene_id: str | None = None,
-        observation_id: int | None = None,
-        task: str | None = None,
-        label_source: str | None = None,
-        layout_id: str | None = None,
-        labelled_only: bool = False,
+        **filters: Unpack[AttemptFilters],
     ) -> Iterator[TrainingBatch]:
         """Training batches over the matching attempts (one epoch).
 
@@ -576,10 +559,7 @@ class DatasetReader:
         """
         if batch_size <= 0:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
-        arr = self.arrays(
-            ids=ids, scene_id=scene_id, observation_id=observation_id, task=task, label_source=label_source, layout_id=layout_id,
-            labelled_only=labelled_only,
-        )
+        arr = self.arrays(**filters)
         order = _batch_order(arr.observation_ids, shuffle=shuffle, seed=seed, window=self._window(arr.observation_ids),
                              grouped=group_by_observation)
         for start in range(0, len(order), batch_size):
