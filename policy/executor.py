@@ -188,15 +188,9 @@ class AttemptExecutor:
         pre[:3, 3] -= cfg.pregrasp_offset_m * (goal[:3, :3] @ APPROACH_AXIS_WRIST)
         t0 = time.perf_counter()
         arm.move_to(pre, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s)
-        try:
-            reached = arm.move_to(goal, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s)
-        except DeviceTimeoutError:
-            reached = as_pose(arm.wrist_pose(), name="wrist_pose")
-            gap = float(np.linalg.norm(reached[:3, 3] - goal[:3, 3]))
-            if gap > cfg.blocked_approach_tolerance_m:
-                raise
-            log.info("approach stopped %.1f mm short of the goal (contact); closing there", 1e3 * gap)
-            timings["approach_blocked_m"] = gap
+        reached = self._move_tolerating_a_short_stop(
+            lambda: arm.move_to(goal, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s), goal,
+            cfg.blocked_approach_tolerance_m, "approach", "contact; closing there", timings)
         timings["approach_s"] = time.perf_counter() - t0
         before = g.status()
         t0 = time.perf_counter()
@@ -218,21 +212,30 @@ class AttemptExecutor:
             T_camera_wrist=T_cw,
         )
 
+    def _move_tolerating_a_short_stop(self, move: Callable[[], Pose], goal: Pose, tolerance_m: float, what: str, why: str,
+                                      timings: dict[str, float]) -> Pose:
+        """Run ``move``; if it times out within ``tolerance_m`` of ``goal``, carry on from where the wrist stopped (recorded
+        as ``timings[f"{what}_blocked_m"]``); further away, the timeout is raised."""
+        try:
+            return as_pose(move(), name="wrist_pose")
+        except DeviceTimeoutError:
+            reached = as_pose(self.hal.arm.wrist_pose(), name="wrist_pose")
+            gap = float(np.linalg.norm(reached[:3, 3] - goal[:3, 3]))
+            if gap > tolerance_m:
+                raise
+            log.info("%s stopped %.1f mm short of its goal (%s)", what, 1e3 * gap, why)
+            timings[f"{what}_blocked_m"] = gap
+            return reached
+
     def lift_and_judge(self, timings: dict[str, float]) -> tuple[bool, GripperStatus, TactileFrame]:
         cfg = self.config
         t0 = time.perf_counter()
         arm = self.hal.arm
         goal = as_pose(arm.wrist_pose(), name="wrist_pose").copy()
         goal[2, 3] += cfg.lift_height_m
-        try:
-            arm.lift(cfg.lift_height_m, speed_m_s=cfg.lift_speed_m_s, timeout_s=cfg.move_timeout_s)
-        except DeviceTimeoutError:
-            reached = as_pose(arm.wrist_pose(), name="wrist_pose")
-            gap = float(np.linalg.norm(reached[:3, 3] - goal[:3, 3]))
-            if gap > cfg.blocked_lift_tolerance_m:
-                raise
-            log.info("lift stopped %.1f mm from its goal (the load); judging the hold there", 1e3 * gap)
-            timings["lift_blocked_m"] = gap
+        self._move_tolerating_a_short_stop(
+            lambda: arm.lift(cfg.lift_height_m, speed_m_s=cfg.lift_speed_m_s, timeout_s=cfg.move_timeout_s), goal,
+            cfg.blocked_lift_tolerance_m, "lift", "the load; judging the hold there", timings)
         timings["lift_s"] = time.perf_counter() - t0
         status = self.hal.gripper.status()
         tactile = self._read_settled()
