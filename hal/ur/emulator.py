@@ -34,7 +34,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -374,22 +374,27 @@ class URControllerEmulator:
             self.drop_rtde_clients()
         return f"ok {what}"
 
-    def _serve_dashboard(self, conn: socket.socket) -> None:
+    def _lines(self, conn: socket.socket) -> Iterator[str]:
+        """The newline-terminated lines a client sends, until it closes or the emulator stops (OSError passes through)."""
         conn.settimeout(0.5)
+        buffer = b""
+        while not self._stop.is_set():
+            try:
+                chunk = conn.recv(4096)
+            except TimeoutError:
+                continue
+            if not chunk:
+                return
+            buffer += chunk
+            while b"\n" in buffer:
+                line, buffer = buffer.split(b"\n", 1)
+                yield line.decode("ascii", "replace")
+
+    def _serve_dashboard(self, conn: socket.socket) -> None:
         try:
             conn.sendall(b"Connected: Universal Robots Dashboard Server\n")
-            buffer = b""
-            while not self._stop.is_set():
-                try:
-                    chunk = conn.recv(4096)
-                except TimeoutError:
-                    continue
-                if not chunk:
-                    return
-                buffer += chunk
-                while b"\n" in buffer:
-                    line, buffer = buffer.split(b"\n", 1)
-                    conn.sendall((self.dashboard_reply(line.decode("ascii", "replace")) + "\n").encode())
+            for line in self._lines(conn):
+                conn.sendall((self.dashboard_reply(line) + "\n").encode())
         except OSError as exc:
             log.info("emulator: dashboard client gone: %s", exc)
         finally:
@@ -411,20 +416,9 @@ class URControllerEmulator:
         return False
 
     def _serve_script(self, conn: socket.socket) -> None:
-        conn.settimeout(0.5)
-        buffer = b""
         try:
-            while not self._stop.is_set():
-                try:
-                    chunk = conn.recv(4096)
-                except TimeoutError:
-                    continue
-                if not chunk:
-                    return
-                buffer += chunk
-                while b"\n" in buffer:
-                    line, buffer = buffer.split(b"\n", 1)
-                    self.run_script_line(line.decode("ascii", "replace"))
+            for line in self._lines(conn):
+                self.run_script_line(line)
         except OSError as exc:
             log.info("emulator: script client gone: %s", exc)
         finally:
