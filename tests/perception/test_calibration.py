@@ -138,12 +138,10 @@ def test_rendered_images_calibrate(setup: str, truth: Pose) -> None:
     assert result.translation_rms_m < 3e-3 and result.rotation_rms_deg < 0.3
 
 
-class RigArm(Arm):
-    """A perfect arm for the collection test: it is wherever it was sent."""
+class _Switch:
+    """connect/close/is_connected of the rig's two stand-ins: nothing to open."""
 
-    def __init__(self) -> None:
-        self._T = WRIST_CENTER.copy()
-        self._on = False
+    _on = False
 
     def connect(self) -> None:
         self._on = True
@@ -154,6 +152,13 @@ class RigArm(Arm):
     @property
     def is_connected(self) -> bool:
         return self._on
+
+
+class RigArm(_Switch, Arm):
+    """A perfect arm for the collection test: it is wherever it was sent."""
+
+    def __init__(self) -> None:
+        self._T = WRIST_CENTER.copy()
 
     def __str__(self) -> str:
         return "rig-arm"
@@ -169,23 +174,12 @@ class RigArm(Arm):
         return None
 
 
-class RigCamera(DepthCamera):
+class RigCamera(_Switch, DepthCamera):
     """A fixed camera that renders the board the arm holds (eye-to-hand), through OpenCV."""
 
     def __init__(self, arm: RigArm) -> None:
         self.arm = arm
         self.seq = 0
-        self._on = False
-
-    def connect(self) -> None:
-        self._on = True
-
-    def close(self) -> None:
-        self._on = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._on
 
     def __str__(self) -> str:
         return "rig-camera"
