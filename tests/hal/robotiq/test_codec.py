@@ -19,9 +19,7 @@ from hal.types import (
     MotionState,
     ObjectDetection,
 )
-
-ACTIVATE = bytes.fromhex("09 10 03 E8 00 03 06 01 00 00 00 00 00 72 E1")
-CLOSE_BASIC = bytes.fromhex("09 10 03 E8 00 03 06 09 00 00 FF FF FF 42 29")
+from tests.hal.robotiq.manual_frames import ACTIVATE, CLOSE_BASIC
 
 
 def test_activation_command_is_the_manual_frame() -> None:

@@ -33,9 +33,8 @@ from hal.types import (
     ObjectDetection,
 )
 from tests.hal.conformance import check_gripper, check_gripper_status, check_lifecycle
+from tests.hal.robotiq.manual_frames import ACTIVATE, CLOSE_BASIC
 
-ACTIVATE = bytes.fromhex("09 10 03 E8 00 03 06 01 00 00 00 00 00 72 E1")
-CLOSE_BASIC = bytes.fromhex("09 10 03 E8 00 03 06 09 00 00 FF FF FF 42 29")
 Make = Callable[..., RobotiqGripper]
 
 

@@ -17,8 +17,8 @@ from hal.robotiq import rtu
 from hal.robotiq.codec import Status2F, Status3F
 from hal.robotiq.emulator import EmulatorConfig, EmulatorProcess, RobotiqEmulator
 from hal.robotiq.registers import words_to_bytes
+from tests.hal.robotiq.manual_frames import ACTIVATE
 
-ACTIVATE = bytes.fromhex("09 10 03 E8 00 03 06 01 00 00 00 00 00 72 E1")
 WRITE_REPLY = bytes.fromhex("09 10 03 E8 00 03 01 30")
 READ_STATUS = rtu.read_request(9, 0x07D0, 8)
 
