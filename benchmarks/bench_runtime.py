@@ -40,8 +40,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from runtime.daemon.config import DEFAULT_MODEL_PATH  # noqa: E402
+from hal.tasks import TASKS  # noqa: E402
 
-TASKS = ("carry", "pour", "handover", "open")
 
 
 def pct(xs: list[float], q: float) -> float:

@@ -40,6 +40,7 @@ from hal.config import check_choice, check_positive, check_range
 from hal.errors import ConfigError, DeviceTimeoutError, HalError
 from hal.geometry import invert
 from hal.types import DepthFrame
+from hal.tasks import TASKS
 from perception.encoder import EncoderConfig, VisuotactileEncoder
 from perception.planner import GraspCandidate, GraspPlanner
 from perception.projection import project_points
@@ -49,7 +50,6 @@ log = logging.getLogger(__name__)
 
 STRATEGIES = ("touch", "vision")
 ON_EXHAUSTED = ("fail", "best")
-TASKS = ("carry", "pour", "handover", "open")  # the paper's tasks (hal.sim.config.TASKS, without importing the simulator)
 OUTCOMES = ("success", "failure", "aborted", "error")
 
 

@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 from hal.config import check_choice, check_positive, check_range
 from hal.errors import ConfigError
 from hal.takktile.processing import ProcessingConfig
+from hal.tasks import TASKS
 from hal.types import GripperMode
 
-TASKS: tuple[str, ...] = ("carry", "pour", "handover", "open")  # the paper's four tasks
 FAMILIES: tuple[str, ...] = ("mug", "bottle", "bowl", "box", "can", "tool", "composite", "convex")
 SPLITS: tuple[str, ...] = ("train", "test", "all")
 

@@ -11,6 +11,7 @@ import numpy as np
 from hal.errors import FaultInfo, FaultSeverity
 from hal.geometry import look_at, make_pose, rot_z
 from hal.types import (
+from hal.tasks import TASKS
     NO_FAULT,
     ActivationState,
     CameraIntrinsics,
@@ -26,7 +27,6 @@ from hal.types import (
 )
 from policy.dataset.records import Attempt, Labels, LabelSource, ObjectInfo, Observation, Prediction
 
-TASKS = ("carry", "pour", "handover", "open")
 FAMILIES = ("mug", "bottle", "box", "bowl")
 LAYOUT_ID = "robotiq3f-takkstrip-2x3-v1"
 N_TAXELS = 30

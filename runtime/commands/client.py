@@ -16,8 +16,8 @@ import json
 import os
 import time
 from typing import Any
+from hal.tasks import TASKS
 
-TASKS = ("carry", "pour", "handover", "open")
 DEFAULT_URL = "http://127.0.0.1:8080"
 
 

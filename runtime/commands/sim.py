@@ -17,11 +17,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hal.errors import ConfigError
+from hal.tasks import TASKS
 
 if TYPE_CHECKING:
     from hal.sim.config import SimWorldConfig
 
-TASKS = ("carry", "pour", "handover", "open")
 SPLITS = ("train", "test", "all")
 
 
