@@ -1,0 +1,500 @@
+"""The antipodal pinch planner on a 2.5D height map (type ``antipodal``): finger A against fingers B and C.
+
+Wrist frame (the URDF's ``palm``): approach = wrist +y, closing axis = wrist x (from B/C toward A), z = x cross y. The world is
+z-up with a horizontal table (the simulator's and the robot base's convention); the table height is given or estimated.
+
+How the antipodal planner works on one depth frame:
+
+1. The valid pixels (every ``cloud_stride_px``-th), and the small holes inpainted as GQ-CNN does, become a world point cloud;
+   the table height is the mode of the points' heights unless ``table_z_m`` is given; points above it are the objects.
+2. The objects' points make a top-down height map (``grid_resolution_m`` cells, the highest point per cell, small gaps closed).
+   This is the 2.5D model of the cloud: each object occupies its cells from the table up to the cell's height. Its surface
+   normals on the walls are the horizontal gradient of the smoothed height map.
+3. Seeds are wall cells (object cells next to free cells). From each, a closing direction near the inward normal (jittered by
+   up to ``axis_jitter_rad``) is followed through the height map at a sampled contact height below the object's top
+   (``grasp_depth_range_m``) to the far wall: the entry is the B/C contact, the exit the A contact, their distance the width.
+4. Friction test: the closing direction must lie inside the friction cone (half-angle atan(friction_coefficient)) of both
+   contact normals, at each contact and ``contact_patch_m`` either side of it along the wall (a pad is not a point: this keeps
+   contacts off edges and corners). Width test: the width must fit the gripper's opening less a clearance on each side.
+5. The approach is tilted from straight down (-z) about the closing axis by up to ``max_tilt_rad``, either way (top-down to
+   angled). The wrist is placed so that the pinch contact of the URDF's pinch profile (:mod:`perception.gripper_model`), at
+   the count where the free fingers touch that width, lands on the grasp centre.
+6. Collision check: points on every collision box of the URDF, gripper open (count 0, how the executor approaches), at the
+   goal and backed off along the approach (``approach_check_m``), must be in the free space seen by the camera: in front of
+   the observed surface (a point more than ``collision_margin_m`` behind it is inside the cloud or in the space hidden behind
+   it, which counts as occupied) and above the table plane. The distal and medial phalanges along the closing sweep, up to
+   the touching count, must stay above the table.
+7. Geometric score in [0, 1], a weighted mean of: friction margin (1 - worst contact angle / cone angle), centring (grasp
+   centre near the object's centroid), width margin (1 - width / usable opening) and approach (1 - tilt / max tilt / 2).
+
+The height map cannot hold an inner wall or an overhang (a bowl's rim with a finger inside it, a mug's handle, a lying tool's
+handle under its top): :mod:`perception.pinch` builds on this planner and adds the point cloud's normals for those.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from hal.config import check_positive, check_range, config_to_dict
+from hal.errors import ConfigError
+from hal.geometry import as_pose, invert
+from hal.types import DepthFrame
+from perception.gripper_model import PinchGeometry, pinch_geometry
+from perception.inpaint import inpaint_depth
+from perception.planner import GraspCandidate, GraspPlanner, check_n_candidates
+from perception.projection import backproject, check_depth_frame
+
+log = logging.getLogger(__name__)
+
+# the names of last_rejections (GraspPlanner): width (no far wall within the opening, or too thin / too wide), friction
+# (a contact normal outside the cone), table (the fingers would reach the table, or the object is too low for a contact
+# above it), collision (the open gripper enters seen-occupied space), reach (no approach left within max_tilt_rad), and the
+# planner-specific no_wall / no_normal (nothing to seed from) and no_object (nothing stands on the table)
+REJECTION_KEYS = ("width", "friction", "table", "collision", "reach", "no_wall", "no_normal", "no_object")
+
+@dataclass(frozen=True, kw_only=True)
+class AntipodalPlannerConfig:
+    """Config of :class:`AntipodalPlanner`. Gripper geometry comes from the URDF (``urdf_path``; None: the shipped one)."""
+
+    urdf_path: str | None = None  # gripper URDF for the pinch profile and the collision boxes
+    friction_coefficient: float = 0.5  # Coulomb friction assumed at the pads (friction cone half-angle atan(mu))
+    contact_patch_m: float = 0.006  # the friction test must also hold this far either side of a contact along the wall (pad width)
+    finger_clearance_m: float = 0.015  # free space wanted between each open pad and the object (pose error, object motion)
+    min_width_m: float = 0.01  # thinner objects are not pinched
+    grasp_depth_range_m: tuple[float, float] = (0.01, 0.03)  # contact height below the lower top of the two contacts
+    min_contact_height_m: float = 0.015  # contacts at least this far above the table
+    max_tilt_rad: float = 0.6  # approach tilt from straight down about the closing axis (top-down to angled)
+    axis_jitter_rad: float = 0.4  # closing direction sampled up to this far from the seed's inward normal
+    table_z_m: float | None = None  # world height of the table top; None: the mode of the cloud's heights
+    table_clearance_m: float = 0.003  # gripper points must stay this far above the table
+    object_min_height_m: float = 0.008  # points higher than this above the table are objects
+    max_object_height_m: float = 0.5  # points higher than this above the table are ignored (the arm, the camera mount)
+    grid_resolution_m: float = 0.003  # height-map cell size
+    cloud_stride_px: int = 2  # use every n-th pixel of the depth image in each direction
+    max_hole_fill_px: int = 10  # depth holes are inpainted into the cloud up to this far (pixels) from valid data
+    collision_margin_m: float = 0.003  # a gripper point deeper than this behind the observed surface is in collision (depth noise)
+    approach_check_m: tuple[float, ...] = (0.0, 0.05, 0.10)  # also check the open gripper backed off along -approach (the
+    # executor comes in straight from 0.10 m back)
+    samples_per_candidate: int = 4  # seeds drawn per requested candidate in each round
+    max_rounds: int = 3  # sampling rounds before returning fewer candidates than asked
+    weight_friction: float = 0.4  # score weights (normalised to sum 1)
+    weight_centering: float = 0.25
+    weight_width: float = 0.15
+    weight_approach: float = 0.2
+    gripper_point_spacing_m: float = 0.006  # collision points on the distal/medial phalanges (proximal: 2x, palm: 3x this)
+
+    def __post_init__(self) -> None:
+        check_range("friction_coefficient", self.friction_coefficient, 0.01, 5.0)
+        non_negative = ("contact_patch_m", "finger_clearance_m", "min_contact_height_m", "table_clearance_m", "object_min_height_m",
+                        "collision_margin_m")
+        for name in non_negative:
+            check_positive(name, getattr(self, name), allow_zero=True)
+        for name in ("min_width_m", "max_object_height_m", "grid_resolution_m", "gripper_point_spacing_m"):
+            check_positive(name, getattr(self, name))
+        lo, hi = (float(x) for x in self.grasp_depth_range_m)
+        if not 0.0 <= lo <= hi:
+            raise ConfigError("grasp_depth_range_m", f"must be (low, high) with 0 <= low <= high, got {self.grasp_depth_range_m}")
+        object.__setattr__(self, "grasp_depth_range_m", (lo, hi))
+        check_range("max_tilt_rad", self.max_tilt_rad, 0.0, math.pi / 2)
+        check_range("axis_jitter_rad", self.axis_jitter_rad, 0.0, math.pi / 2)
+        if self.table_z_m is not None:
+            check_range("table_z_m", self.table_z_m, -10.0, 10.0)
+        checks = tuple(float(x) for x in self.approach_check_m)
+        if not checks or any(x < 0 for x in checks):
+            raise ConfigError("approach_check_m", f"must be non-negative distances (at least one), got {self.approach_check_m}")
+        object.__setattr__(self, "approach_check_m", checks)
+        if isinstance(self.max_hole_fill_px, bool) or not isinstance(self.max_hole_fill_px, int) or self.max_hole_fill_px < 0:
+            raise ConfigError("max_hole_fill_px", f"must be an integer >= 0, got {self.max_hole_fill_px!r}")
+        for name in ("cloud_stride_px", "samples_per_candidate", "max_rounds"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(name, f"must be an integer >= 1, got {v!r}")
+        ws = [getattr(self, n) for n in ("weight_friction", "weight_centering", "weight_width", "weight_approach")]
+        for n, w in zip(("weight_friction", "weight_centering", "weight_width", "weight_approach"), ws, strict=True):
+            check_positive(n, w, allow_zero=True)
+        if sum(ws) <= 0:
+            raise ConfigError("weight_friction", "the score weights must not all be zero")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "antipodal", **config_to_dict(self)}
+
+
+@dataclass(frozen=True, eq=False)
+class SceneModel:
+    """What the planner derived from one frame (exposed for tests, pictures and debugging)."""
+
+    table_z_m: float
+    object_points_world: NDArray[np.float64]  # (P, 3)
+    origin_xy: NDArray[np.float64]  # world xy of cell (0, 0)'s centre
+    resolution_m: float
+    height: NDArray[np.float32]  # (rows = y, cols = x) closed height map; table_z where nothing is above the table
+    grad: NDArray[np.float32]  # (rows, cols, 2) d height / d (x, y) of the smoothed map
+    labels: NDArray[np.int32]  # connected object footprints (0 = none)
+    centroids_xy: NDArray[np.float64]  # (L + 1, 2) per label
+    radii_m: NDArray[np.float64]  # (L + 1,) equivalent radius of each footprint
+    depth_filled: NDArray[np.float32]  # the inpainted depth image
+    depth_lookup: NDArray[np.float32]  # its 2x2 minimum (half size): the collision lookups, conservative and cache-friendly
+
+
+class AntipodalPlanner(GraspPlanner):
+    """Antipodal pinch grasps (finger A against B and C) sampled on the depth point cloud; see the module text."""
+
+    config_class = AntipodalPlannerConfig
+    name = "antipodal"
+
+    config: AntipodalPlannerConfig
+
+    def __init__(self, config: AntipodalPlannerConfig | None = None) -> None:
+        super().__init__(config if config is not None else AntipodalPlannerConfig())
+        sp = self.config.gripper_point_spacing_m
+        self.geometry: PinchGeometry = pinch_geometry(self.config.urdf_path, palm_spacing_m=3 * sp, finger_spacing_m=sp)
+        self.max_width_m = self.geometry.max_opening_m - 2.0 * self.config.finger_clearance_m
+        if self.max_width_m <= self.config.min_width_m:
+            raise ConfigError("finger_clearance_m", f"leaves no usable opening (max opening {self.geometry.max_opening_m:.3f} m)")
+
+    def __repr__(self) -> str:
+        return f"AntipodalPlanner(max_width={self.max_width_m:.3f} m, mu={self.config.friction_coefficient})"
+
+    # ---------------------------------------------------------------- scene
+
+    def scene_model(self, frame: DepthFrame) -> SceneModel | None:
+        """The height-map model of ``frame``; None when no object stands on the table."""
+        cfg = self.config
+        d, valid, _ = check_depth_frame(frame)
+        T_wc = as_pose(frame.T_world_camera, name="T_world_camera")
+        filled, n_invalid = inpaint_depth(d, valid, rescale_factor=0.25)
+        # the cloud: valid pixels and the inpainted small holes (within max_hole_fill_px of valid data), so that a hole in an
+        # object's top does not look like free space between two walls; large invalid regions (out of range) stay empty
+        use = valid
+        if n_invalid and cfg.max_hole_fill_px > 0:
+            dist = cv2.distanceTransform((~valid).astype(np.uint8), cv2.DIST_L2, 3)
+            use = valid | (dist <= cfg.max_hole_fill_px)
+        s = cfg.cloud_stride_px
+        pts_c = backproject(filled, frame.intrinsics, stride=s)[use[::s, ::s]]
+        # einsum, not @: a (P, 3) x (3, 3) product through OpenBLAS costs 10-20x more on a loaded machine (thread contention)
+        pts_w = np.einsum("ij,pj->pi", T_wc[:3, :3], pts_c) + T_wc[:3, 3]
+        table_z = cfg.table_z_m if cfg.table_z_m is not None else self._estimate_table(pts_w[:, 2])
+        rel = pts_w[:, 2] - table_z
+        obj = pts_w[(rel > cfg.object_min_height_m) & (rel < cfg.max_object_height_m)]
+        if len(obj) < 10:
+            return None
+        res = cfg.grid_resolution_m
+        margin = 4
+        lo = obj[:, :2].min(axis=0) - margin * res
+        n_cols, n_rows = (np.ceil((obj[:, :2].max(axis=0) + margin * res - lo) / res).astype(int) + 1).tolist()
+        ij = np.floor((obj[:, :2] - lo) / res + 0.5).astype(np.int64)  # nearest cell centre
+        flat = ij[:, 1] * n_cols + ij[:, 0]
+        hmax = np.full(n_rows * n_cols, table_z, dtype=np.float64)
+        np.maximum.at(hmax, flat, obj[:, 2])
+        height = hmax.reshape(n_rows, n_cols).astype(np.float32)
+        k3 = np.ones((3, 3), np.uint8)
+        height = np.asarray(cv2.morphologyEx(height, cv2.MORPH_CLOSE, k3, borderType=cv2.BORDER_CONSTANT, borderValue=table_z))
+        smooth = cv2.GaussianBlur(height, (5, 5), 1.0, borderType=cv2.BORDER_REPLICATE)
+        gx = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE) / (8.0 * res)
+        gy = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE) / (8.0 * res)
+        footprint = (height > table_z + cfg.object_min_height_m).astype(np.uint8)
+        n_lab, labels = cv2.connectedComponents(footprint, connectivity=8)
+        rows, cols = np.nonzero(labels)
+        lab = labels[rows, cols]
+        counts = np.bincount(lab, minlength=n_lab).astype(np.float64)
+        cx = np.bincount(lab, weights=cols, minlength=n_lab) / np.maximum(counts, 1)
+        cy = np.bincount(lab, weights=rows, minlength=n_lab) / np.maximum(counts, 1)
+        centroids = np.stack([lo[0] + cx * res, lo[1] + cy * res], axis=1)
+        radii = np.sqrt(counts * res * res / math.pi)
+        hh, ww = (filled.shape[0] // 2) * 2, (filled.shape[1] // 2) * 2
+        f2 = filled[:hh, :ww]
+        lookup = np.minimum(np.minimum(f2[0::2, 0::2], f2[0::2, 1::2]), np.minimum(f2[1::2, 0::2], f2[1::2, 1::2]))
+        return SceneModel(
+            table_z_m=float(table_z), object_points_world=obj, origin_xy=lo, resolution_m=res, height=height,
+            grad=np.stack([gx, gy], axis=-1), labels=labels.astype(np.int32), centroids_xy=centroids, radii_m=radii,
+            depth_filled=filled, depth_lookup=np.ascontiguousarray(lookup),
+        )
+
+    @staticmethod
+    def _estimate_table(z: NDArray[np.float64]) -> float:
+        """The mode of the points' heights (2 mm bins), refined to the median of the points in that bin."""
+        lo, hi = float(np.min(z)), float(np.max(z))
+        bins = max(1, int(math.ceil((hi - lo) / 0.002)))
+        hist, edges = np.histogram(z, bins=bins, range=(lo, lo + bins * 0.002))
+        k = int(np.argmax(hist))
+        sel = (z >= edges[k]) & (z <= edges[k + 1])
+        return float(np.median(z[sel]))
+
+    # ---------------------------------------------------------------- planning
+
+    def plan(self, frame: DepthFrame, *, n_candidates: int, seed: int, task_map: Any = None) -> list[GraspCandidate]:
+        """See :meth:`GraspPlanner.plan`; ``task_map`` is accepted and ignored (this planner is task-blind)."""
+        check_n_candidates(n_candidates)
+        self.last_rejections = self._new_rejections()
+        if n_candidates == 0:
+            return []
+        scene = self.scene_model(frame)
+        if scene is None:
+            log.info("planner: no object above the table in frame %d", frame.seq)
+            self.last_rejections["no_object"] = 1
+            return []
+        rng = np.random.default_rng(seed)
+        accepted: list[dict[str, NDArray[np.float64]]] = []
+        n_found = 0
+        for _ in range(self.config.max_rounds):
+            batch = self._sample(scene, rng, self.config.samples_per_candidate * n_candidates)
+            if batch is None:
+                continue
+            # collision-check in score order, in chunks, only as many as needed (the check is the expensive step)
+            order = np.argsort(-batch["score"], kind="stable")
+            pos = 0
+            while pos < len(order) and n_found < n_candidates:
+                chunk = order[pos : pos + max(16, int(1.3 * (n_candidates - n_found)))]
+                pos += len(chunk)
+                free = self._collision_free(scene, frame, batch["T"][chunk], batch["count"][chunk])
+                keep = chunk[free]
+                if len(keep):
+                    accepted.append({k: v[keep] for k, v in batch.items()})
+                    n_found += len(keep)
+            if n_found >= n_candidates:
+                break
+        if not accepted:
+            return []
+        allc = {k: np.concatenate([b[k] for b in accepted]) for k in accepted[0]}
+        order = np.argsort(-allc["score"], kind="stable")[:n_candidates]
+        return [self._candidate(allc, int(i)) for i in order]
+
+    @staticmethod
+    def _new_rejections() -> dict[str, int]:
+        # every test's name is present (0 when it rejected nothing), so logs of different plans line up
+        return {k: 0 for k in REJECTION_KEYS}
+
+    def _reject(self, key: str, n: int | np.integer[Any]) -> None:
+        self.last_rejections[key] = self.last_rejections.get(key, 0) + int(n)
+
+    def _candidate(self, c: dict[str, NDArray[np.float64]], i: int) -> GraspCandidate:
+        return GraspCandidate._trusted(
+            T_world_wrist=c["T"][i].copy(), score=float(np.clip(c["score"][i], 0.0, 1.0)), width_m=float(c["width"][i]),
+            contact_a_world=c["p_a"][i].copy(), contact_bc_world=c["p_bc"][i].copy(), approach_world=c["approach"][i].copy(),
+            closing_axis_world=c["axis"][i].copy(), grasp_center_world=c["center"][i].copy(), finger_count=float(c["count"][i]),
+            quality={k[2:]: float(c[k][i]) for k in c if k.startswith("q_")}, planner=self.name,
+        )
+
+    def _cells(self, scene: SceneModel, xy: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
+        f = (xy - scene.origin_xy) / scene.resolution_m
+        col = np.floor(f[..., 0] + 0.5).astype(np.int64)
+        row = np.floor(f[..., 1] + 0.5).astype(np.int64)
+        h, w = scene.height.shape
+        inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        return np.clip(row, 0, h - 1), np.clip(col, 0, w - 1), inside
+
+    def _height_at(self, scene: SceneModel, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        r, c, inside = self._cells(scene, xy)
+        return np.where(inside, scene.height[r, c], scene.table_z_m).astype(np.float64)
+
+    def _grad_at(self, scene: SceneModel, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Bilinear height gradient at world xy points (N, 2)."""
+        f = (xy - scene.origin_xy) / scene.resolution_m
+        h, w = scene.height.shape
+        c0 = np.clip(np.floor(f[:, 0]).astype(np.int64), 0, w - 2)
+        r0 = np.clip(np.floor(f[:, 1]).astype(np.int64), 0, h - 2)
+        tx = np.clip(f[:, 0] - c0, 0.0, 1.0)[:, None]
+        ty = np.clip(f[:, 1] - r0, 0.0, 1.0)[:, None]
+        g = scene.grad.astype(np.float64)
+        return (
+            (1 - tx) * (1 - ty) * g[r0, c0] + tx * (1 - ty) * g[r0, c0 + 1] + (1 - tx) * ty * g[r0 + 1, c0] + tx * ty * g[r0 + 1, c0 + 1]
+        )
+
+    def _march(
+        self, scene: SceneModel, start: NDArray[np.float64], d: NDArray[np.float64], level: NDArray[np.float64], n_steps: int, step: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """Along start + t d (t = k step), the first run of samples at or above ``level``: (t_entry, t_exit, ok) with both
+        boundaries at the midpoints between samples. ok is False when the line never enters or never leaves."""
+        t = np.arange(n_steps) * step
+        xy = start[:, None, :] + t[None, :, None] * d[:, None, :]
+        inside = self._height_at(scene, xy) >= level[:, None]
+        k_in = np.argmax(inside, axis=1)
+        entered = inside[np.arange(len(start)), k_in]
+        after = inside & (np.arange(n_steps)[None, :] >= k_in[:, None])
+        # first sample at or after the entry that is outside
+        outside_after = ~after & (np.arange(n_steps)[None, :] > k_in[:, None])
+        k_out = np.argmax(outside_after, axis=1)
+        left = outside_after[np.arange(len(start)), k_out]
+        ok = entered & left & (k_in > 0)
+        return (k_in - 0.5) * step, (k_out - 0.5) * step, ok
+
+    def _sample(self, scene: SceneModel, rng: np.random.Generator, n: int) -> dict[str, NDArray[np.float64]] | None:
+        """Draw n seeds; return the grasps that pass the width and friction tests, scored (not yet collision-checked)."""
+        cfg = self.config
+        res = scene.resolution_m
+        table = scene.table_z_m
+        foot = scene.labels > 0
+        free = ~foot
+        nb_free = np.zeros_like(foot)
+        nb_free[1:, :] |= free[:-1, :]
+        nb_free[:-1, :] |= free[1:, :]
+        nb_free[:, 1:] |= free[:, :-1]
+        nb_free[:, :-1] |= free[:, 1:]
+        wall_r, wall_c = np.nonzero(foot & nb_free)
+        if len(wall_r) == 0:
+            self._reject("no_wall", n)
+            return None
+        pick = rng.integers(0, len(wall_r), size=n)
+        seed_xy = scene.origin_xy + np.stack([wall_c[pick], wall_r[pick]], axis=1) * res
+        g = self._grad_at(scene, seed_xy)
+        gn = np.linalg.norm(g, axis=1)
+        jitter = rng.uniform(-cfg.axis_jitter_rad, cfg.axis_jitter_rad, size=n)
+        depth_below = rng.uniform(cfg.grasp_depth_range_m[0], cfg.grasp_depth_range_m[1], size=n)
+        tilt = rng.uniform(0.0, cfg.max_tilt_rad, size=n) * rng.choice([-1.0, 1.0], size=n)
+        ok = gn > 1e-3
+        self._reject("no_normal", np.sum(~ok))
+        inward = g / np.maximum(gn, 1e-9)[:, None]  # the height grows into the object: +gradient = inward normal
+        cj, sj = np.cos(jitter), np.sin(jitter)
+        d = np.stack([cj * inward[:, 0] - sj * inward[:, 1], sj * inward[:, 0] + cj * inward[:, 1]], axis=1)
+        # march at the footprint level first, then at the contact height below the lower of the two tops
+        back = 4 * res
+        start = seed_xy - back * d
+        step = 0.5 * res
+        n_steps = int(math.ceil((back + self.max_width_m + 4 * res) / step)) + 1
+        base_level = np.full(n, table + cfg.object_min_height_m)
+        t_in, t_out, ok_base = self._march(scene, start, d, base_level, n_steps, step)
+        self._reject("width", np.sum(ok & ~ok_base))  # the line never leaves the object within the opening
+        ok &= ok_base
+        p_in_xy = start + t_in[:, None] * d
+        p_out_xy = start + t_out[:, None] * d
+        top_in = self._height_at(scene, p_in_xy + 0.5 * res * d)
+        top_out = self._height_at(scene, p_out_xy - 0.5 * res * d)
+        z_c = np.minimum(top_in, top_out) - depth_below
+        z_c = np.maximum(z_c, table + cfg.min_contact_height_m)
+        low = ok & (z_c > np.minimum(top_in, top_out) - 0.003)
+        self._reject("table", np.sum(low))  # too low an object for a contact above min_contact_height_m
+        ok &= ~low
+        t_in, t_out, ok_lvl = self._march(scene, start, d, z_c, n_steps, step)
+        self._reject("width", np.sum(ok & ~ok_lvl))
+        ok &= ok_lvl
+        # a cell is an object cell when any point falls in it, so the footprint reaches half a cell beyond each wall on average
+        t_in, t_out = t_in + 0.5 * res, t_out - 0.5 * res
+        width = t_out - t_in
+        w_ok = (width >= cfg.min_width_m) & (width <= self.max_width_m)
+        self._reject("width", np.sum(ok & ~w_ok))
+        ok &= w_ok
+        if not np.any(ok):
+            return None
+        keep = np.flatnonzero(ok)
+        d, start, t_in, t_out, z_c, width, tilt = d[keep], start[keep], t_in[keep], t_out[keep], z_c[keep], width[keep], tilt[keep]
+        p_bc_xy = start + t_in[:, None] * d
+        p_a_xy = start + t_out[:, None] * d
+        # friction: the closing direction inside both friction cones (normals from the height gradient at the walls)
+        # the height gradient points into the object: the inward normal. B/C push along +d, A along -d. The test holds over
+        # the pad's contact patch: at the contact and contact_patch_m either side along the wall (no contact on an edge)
+        tangent = np.stack([-d[:, 1], d[:, 0]], axis=1)
+        cone = math.atan(cfg.friction_coefficient)
+        ang_bc = np.zeros(len(d))
+        ang_a = np.zeros(len(d))
+        fric_ok = np.ones(len(d), dtype=bool)
+        for off in (0.0, -cfg.contact_patch_m, cfg.contact_patch_m):
+            for p_xy, sign, ang in ((p_bc_xy, 1.0, ang_bc), (p_a_xy, -1.0, ang_a)):
+                g = self._grad_at(scene, p_xy + off * tangent)
+                gn = np.linalg.norm(g, axis=1)
+                cos = sign * np.einsum("ij,ij->i", g, d) / np.maximum(gn, 1e-9)
+                a = np.arccos(np.clip(cos, -1.0, 1.0))
+                fric_ok &= (gn > 1e-3) & (a <= cone)
+                np.maximum(ang, a, out=ang)
+        sel = np.flatnonzero(fric_ok)
+        self._reject("friction", len(d) - len(sel))
+        if len(sel) == 0:
+            return None
+        d, t_in, t_out, z_c, width, tilt = d[sel], t_in[sel], t_out[sel], z_c[sel], width[sel], tilt[sel]
+        p_bc_xy, p_a_xy, ang_bc, ang_a = p_bc_xy[sel], p_a_xy[sel], ang_bc[sel], ang_a[sel]
+        m = len(sel)
+        p_bc = np.concatenate([p_bc_xy, z_c[:, None]], axis=1)
+        p_a = np.concatenate([p_a_xy, z_c[:, None]], axis=1)
+        center = 0.5 * (p_bc + p_a)
+        x_w = np.concatenate([d, np.zeros((m, 1))], axis=1)
+        down = np.array([0.0, 0.0, -1.0])
+        side = np.cross(x_w, down)
+        y_w = np.cos(tilt)[:, None] * down + np.sin(tilt)[:, None] * side
+        z_w = np.cross(x_w, y_w)
+        R = np.stack([x_w, y_w, z_w], axis=2)  # columns
+        c_wrist = self.geometry.contact_center_for_width(width)  # (m, 3)
+        origin = center - np.einsum("mij,mj->mi", R, c_wrist)
+        T = np.zeros((m, 4, 4))
+        T[:, :3, :3] = R
+        T[:, :3, 3] = origin
+        T[:, 3, 3] = 1.0
+        count = self.geometry.count_for_width(width)
+        # score
+        q_f = 1.0 - np.maximum(ang_bc, ang_a) / cone
+        r, c, _ = self._cells(scene, center[:, :2])
+        lab = scene.labels[r, c]
+        # the grasp centre may fall outside the footprint (concave objects): then use the label just inside the B/C wall
+        r2, c2, _ = self._cells(scene, p_bc_xy + 0.5 * res * d)
+        lab = np.where(lab > 0, lab, scene.labels[r2, c2])
+        dist = np.linalg.norm(center[:, :2] - scene.centroids_xy[lab], axis=1)
+        q_c = np.clip(1.0 - dist / np.maximum(scene.radii_m[lab], 1e-6), 0.0, 1.0)
+        q_w = np.clip(1.0 - width / self.max_width_m, 0.0, 1.0)
+        q_a = 1.0 - np.abs(tilt) / (math.pi / 2.0)
+        weights = np.array([cfg.weight_friction, cfg.weight_centering, cfg.weight_width, cfg.weight_approach])
+        weights = weights / weights.sum()
+        score = weights[0] * q_f + weights[1] * q_c + weights[2] * q_w + weights[3] * q_a
+        return {
+            "T": T, "score": score, "width": width, "p_a": p_a, "p_bc": p_bc, "approach": y_w, "axis": x_w,
+            "center": center, "count": count, "q_friction": q_f, "q_centering": q_c, "q_width": q_w, "q_approach": q_a,
+        }
+
+    def _collision_free(
+        self, scene: SceneModel, frame: DepthFrame, T: NDArray[np.float64], count: NDArray[np.float64]
+    ) -> NDArray[np.bool_]:
+        """(m,) True where the open gripper (at the goal and backed off) is in seen free space and above the table, and the
+        closing fingertips stay above the table."""
+        cfg = self.config
+        geo = self.geometry
+        m = len(T)
+        ok = np.ones(m, dtype=bool)
+        table_min = scene.table_z_m + cfg.table_clearance_m
+        # closing sweep of the distal/medial phalanges, up to the touching count: above the table (box corners suffice)
+        n_prof = len(geo.counts)
+        upto = np.searchsorted(geo.counts, count, side="right")  # profile samples with count <= the touching count
+        R, o = T[:, :3, :3], T[:, :3, 3]
+        zs = np.einsum("mj,skj->msk", R[:, 2, :], geo.sweep_corners_m).min(axis=2) + o[:, 2:3]  # (m, S) lowest z per count
+        reach = np.arange(n_prof)[None, :] < np.maximum(upto, 1)[:, None]
+        ok &= ~np.any(reach & (zs < table_min), axis=1)
+        for back in cfg.approach_check_m:  # the open gripper's boxes above the table, at the goal and backed off
+            zo = np.einsum("mj,kj->mk", R[:, 2, :], geo.open_corners_m).min(axis=1) + o[:, 2] - back * R[:, 2, 1]
+            ok &= zo >= table_min
+        self._reject("table", m - int(np.sum(ok)))
+        T_cw = invert(frame.T_world_camera)
+        # lookups in the half-size minimum image: pixel (u, v) of the full image is (u // 2, v // 2) there
+        K = np.diag([0.5, 0.5, 1.0]) @ frame.intrinsics.K + np.array([[0.0, 0.0, 0.25], [0.0, 0.0, 0.25], [0.0, 0.0, 0.0]])
+        h, w = scene.depth_lookup.shape
+        depth_flat = scene.depth_lookup.reshape(-1)
+        pts = geo.open_points_m.astype(np.float32)
+        for back in cfg.approach_check_m:
+            idx = np.flatnonzero(ok)
+            if len(idx) == 0:
+                break
+            Ti = T[idx]
+            oi = Ti[:, :3, 3] - back * Ti[:, :3, 1]
+            # pixel-homogeneous coordinates of every point in every pose with one matrix product (float32: pixel accuracy is
+            # all that is needed): hom = K (R_cw R_wi p + R_cw o_i + t_cw); its z is the camera depth
+            M = np.einsum("ij,jk,mkl->mil", K, T_cw[:3, :3], Ti[:, :3, :3])  # (mi, 3, 3)
+            t = np.einsum("ij,mj->mi", K, np.einsum("ij,mj->mi", T_cw[:3, :3], oi) + T_cw[:3, 3]).astype(np.float32)  # (mi, 3)
+            X = M.transpose(2, 1, 0).reshape(3, -1).astype(np.float32)
+            hom = np.einsum("kj,jn->kn", pts, X).reshape(len(pts), 3, len(idx))  # einsum, not @: no BLAS threads
+            hom += t.T[None]
+            z = hom[:, 2]
+            zr = 1.0 / np.maximum(z, 1e-3)
+            u = hom[:, 0] * zr
+            v = hom[:, 1] * zr
+            inimg = (z > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+            flat = v.astype(np.int32) * w + u.astype(np.int32)  # garbage where not inimg: clipped, then masked
+            obs = np.take(depth_flat, np.clip(flat, 0, h * w - 1, out=flat))  # (take's own mode="clip" is ~6x slower)
+            bad = np.any(inimg & (z > obs + cfg.collision_margin_m), axis=0)
+            self._reject("collision", np.sum(bad))
+            ok[idx[bad]] = False
+        return ok
+
+
+__all__ = ["AntipodalPlanner", "AntipodalPlannerConfig", "SceneModel"]
