@@ -14,6 +14,7 @@
     POST /model/rollback         back to the model before the last swap (404 when there is none); a swapped-in model whose
                                  inference fails mid-grasp is replaced by it automatically
     GET  /metrics                Prometheus text format
+    GET  /                       the live page (runtime.daemon.live): devices, the job, recent attempts with pictures
 
 With a token configured (always when bound off loopback), every request needs ``Authorization: Bearer <token>``; without
 it the answer is 401. Refusals carry ``{"detail": "<why>"}``.
@@ -33,6 +34,7 @@ from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field
 
+from runtime.daemon.live import create_live_router
 from runtime.daemon.service import ServiceError
 
 TaskName = Literal["carry", "pour", "handover", "open"]
@@ -262,6 +264,7 @@ def create_app(service: ServiceAPI, *, token: str | None = None, manage_service:
     async def metrics() -> Response:
         return Response(content=await asyncio.to_thread(service.metrics_text), media_type=service.metrics_content_type)
 
+    app.include_router(create_live_router(service), dependencies=[Depends(authorize)])  # the live page: the API's token rule
     return app
 
 

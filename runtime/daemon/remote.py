@@ -46,7 +46,7 @@ CALL_TIMEOUT_S = 60.0
 ERRORS: dict[str, type[ServiceError]] = {c.__name__: c for c in (ServiceError, Busy, NotReady, UnknownJob, ModelRejected,
                                                                   ModelNotFound, Forbidden)}
 CALLS = ("submit", "job_info", "job_list", "abort_job", "model_info", "swap_model", "rollback_model", "metrics_text",
-         "begin_shutdown", "shutdown")
+         "begin_shutdown", "shutdown", "attempt_views")
 
 
 class RemoteError(ServiceError):
@@ -267,6 +267,9 @@ class RemoteService:
 
     def metrics_text(self) -> bytes:
         return bytes(self._call("metrics_text"))
+
+    def attempt_views(self, limit: int = 8, pictures: bool = False) -> list[dict[str, Any]]:
+        return list(self._call("attempt_views", limit, pictures=pictures))  # the live page caches the pictures it got
 
     @property
     def metrics_content_type(self) -> str:

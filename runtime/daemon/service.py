@@ -52,6 +52,7 @@ from runtime.daemon.attempt_log import AttemptLog
 from runtime.daemon.config import CATEGORIES, DaemonConfig
 from runtime.daemon.devices import DaemonHal
 from runtime.daemon.health import HealthMonitor, Level, Watchdog
+from runtime.daemon.live import ViewKeeper
 from runtime.daemon.metrics import DaemonMetrics
 
 log = logging.getLogger(__name__)
@@ -254,6 +255,7 @@ class DaemonService:
         self.on_result: Callable[[Job, SelectionResult], None] | None = None
         self._ground_truth: SimGroundTruth | None = None
         self._task_maps: SimGroundTruth | None = None
+        self.views = ViewKeeper()  # the live page's last attempt views, pictures included (runtime.daemon.live)
 
     # ----------------------------------------------------------------------------------------------------------- lifecycle
 
@@ -436,6 +438,10 @@ class DaemonService:
     def abort_job(self) -> dict[str, Any] | None:
         job = self.abort()
         return None if job is None else job.to_dict()
+
+    def attempt_views(self, limit: int = 8, pictures: bool = False) -> list[dict[str, Any]]:
+        """The newest attempt views of finished grasps, newest first (the live page); PNG bytes with ``pictures``."""
+        return self.views.views(limit, pictures=pictures)
 
     def metrics_text(self) -> bytes:
         return self.metrics.render()
@@ -820,6 +826,12 @@ class DaemonService:
                 self.on_result(job, result)
             except Exception:  # a picture writer must never fail a grasp that happened; logged with its traceback
                 log.exception("the result callback failed for job %s", job.id)
+        try:  # the live page's views: like the pictures above, they must never fail a grasp that happened
+            sel = self.config.selection
+            self.views.keep(job.to_dict(), result, encoder=self.model.scorer.encoder,
+                            threshold=sel.threshold if sel.threshold is not None else self.model.predictor.threshold)
+        except Exception:
+            log.exception("keeping the live views failed for job %s", job.id)
         with self._lock:
             self._holding = result.holding
         for c in CATEGORIES:
