@@ -16,6 +16,8 @@ from hal.errors import (
     HalError,
     NotConnectedError,
     StaleDataError,
+    VtgraspError,
+    WorkspaceError,
 )
 from hal.interfaces import Arm, DepthCamera, Device, Gripper, TactileArray
 from hal.layout import TaxelLayout, load_layout
@@ -39,5 +41,5 @@ __all__ = [
     "Device", "DeviceFaultError", "DeviceInitError", "DeviceOperationError", "DeviceTimeoutError", "FaultInfo",
     "FaultSeverity", "FingerCommand", "FingerStatus", "Gripper", "GripperCommand", "GripperMode", "GripperStatus",
     "HalError", "MotionState", "NotConnectedError", "ObjectDetection", "StaleDataError", "TactileArray", "TactileFrame",
-    "TaxelLayout", "create", "load_layout",
+    "TaxelLayout", "VtgraspError", "WorkspaceError", "create", "load_layout",
 ]

@@ -1,16 +1,19 @@
-"""One error hierarchy for every device, split by the phase in which things went wrong.
+"""The project's error hierarchy: one root, device errors split by the phase in which things went wrong.
 
 Vendor exceptions (pymodbus, python-can, smbus2, sapien, pyrealsense2, ur_rtde) are translated into these exactly once,
 at the transport, with ``raise ... from`` so the original traceback is kept. Callers above the HAL catch these only.
 
-    HalError
-    ├── ConfigError             invalid configuration (field path named); ValueError too
-    ├── DeviceInitError         connect failed: port missing, permission, device absent
-    │   └── BackendUnavailableError   the backend's Python package is not installed (install hint given)
-    ├── DeviceOperationError    a running device failed an operation (bad frame, CRC, exception response)
-    │   ├── DeviceTimeoutError  no (valid) answer within the explicit timeout; TimeoutError too
-    │   └── StaleDataError      the newest data is older than allowed
-    └── DeviceFaultError        the device itself reports a fault code (code, meaning, what to do)
+    VtgraspError                    the root: every error the project raises on purpose (message, optional device and fix)
+    ├── ConfigError                 invalid configuration or argument (field path named); ValueError too. Never a device state
+    └── HalError                    a device or backend failed (the upper floors root their own errors at VtgraspError:
+        │                           model, checkpoint, dataset, collection, fine-tuning)
+        ├── WorkspaceError          a goal outside the arm's workspace: that candidate cannot be reached (skipped, not a fault)
+        ├── DeviceInitError         connect failed: port missing, permission, device absent
+        │   └── BackendUnavailableError   the backend's Python package is not installed (install hint given)
+        ├── DeviceOperationError    a running device failed an operation (bad frame, CRC, exception response)
+        │   ├── DeviceTimeoutError  no (valid) answer within the explicit timeout; TimeoutError too
+        │   └── StaleDataError      the newest data is older than allowed
+        └── DeviceFaultError        the device itself reports a fault code (code, meaning, what to do)
 """
 
 from __future__ import annotations
@@ -19,8 +22,8 @@ from dataclasses import dataclass
 from enum import Enum
 
 
-class HalError(Exception):
-    """Base of every error raised by a vtgrasp device or backend."""
+class VtgraspError(Exception):
+    """Root of every error vtgrasp raises on purpose. ``device`` names the device (or part) involved, ``hint`` the fix."""
 
     def __init__(self, message: str, *, device: str | None = None, hint: str | None = None) -> None:
         self.device = device
@@ -31,12 +34,20 @@ class HalError(Exception):
         super().__init__(text)
 
 
-class ConfigError(HalError, ValueError):
+class HalError(VtgraspError):
+    """Base of every error raised by a vtgrasp device or backend."""
+
+
+class ConfigError(VtgraspError, ValueError):
     """A configuration value is invalid. ``field`` names the offending field path, e.g. ``gripper.timeout_s``."""
 
     def __init__(self, field: str, message: str, *, hint: str | None = None) -> None:
         self.field = field
         super().__init__(f"config field '{field}': {message}", hint=hint)
+
+
+class WorkspaceError(HalError):
+    """The arm refuses a goal outside its workspace (before moving): that candidate cannot be reached from here."""
 
 
 class DeviceInitError(HalError):

@@ -178,7 +178,7 @@ class Arm(Device):
     @abc.abstractmethod
     def move_to(self, T_world_wrist: Pose, *, speed_m_s: float = 0.25, timeout_s: float = 10.0) -> Pose:
         """Move the wrist to the goal along a collision-free path (straight line in sim); returns the pose reached.
-        Goals outside the configured workspace raise ConfigError (or are clipped where the backend says so)."""
+        Goals outside the configured workspace raise WorkspaceError (or are clipped where the backend says so)."""
 
     @abc.abstractmethod
     def stop(self) -> None:

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from hal.config import check_choice, check_positive
-from hal.errors import ConfigError, HalError
+from hal.errors import ConfigError, VtgraspError
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +53,7 @@ POSE_WIDTH_COLUMN = 6
 DEPTH_MODES = ("relative", "absolute")
 
 
-class DexNetError(HalError):
+class DexNetError(VtgraspError):
     """The Dex-Net folder is missing files, or its arrays do not have the documented shapes."""
 
 

@@ -1,10 +1,17 @@
 """The one grasp-attempt executor. Collection in sim and the daemon on the robot both call it; only the HAL behind it differs.
 
-One attempt, as the paper collects it and as the runtime executes it:
+The executor owns the motions and the sensing; the caller (:class:`policy.selection.GraspSelector` on the robot and in sim,
+:class:`runtime.collect.scene.SceneCollector` for collection) calls its steps in order and makes the decision itself::
 
-    move to a pre-grasp pose (backed off along -approach) -> move to the goal wrist pose -> close in pinch mode ->
-    read the taxels and the gripper joint state -> kinematics gives taxel poses in the camera frame -> ``decide`` (the predictor,
-    or "always commit" for collection / vision-only) -> commit: lift 50 cm and judge the hold; or release: open and retreat.
+    prepare()                                  activate, pinch mode, open
+    observe()                                  the depth frame
+    approach(goal)                             pre-grasp pose (backed off along -approach), then the goal wrist pose
+        -> an approach failure (is_approach_failure): release(retreat=moved) and try another candidate
+    close_and_sense(frame, goal, reached)      close in pinch mode, read the taxels and the gripper joint state,
+                                               kinematics gives the taxel poses in the camera frame -> GraspObservation
+    ... the caller decides (the predictor, or "always" for collection and the vision baseline) ...
+    lift_and_judge()                           commit: lift 50 cm and judge the hold -> LiftOutcome
+    release()                                  or reject (or put down): open and back off upward
 
 Everything is returned in typed records so the caller can log it in the dataset format and label it (sim oracle, gripper's
 object detection, human).
@@ -21,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.config import check_choice, check_positive, check_range
-from hal.errors import ConfigError, DeviceTimeoutError
+from hal.errors import ConfigError, DeviceTimeoutError, WorkspaceError
 from hal.geometry import Pose, as_pose, invert
 from hal.interfaces import Arm, DepthCamera, Gripper, TactileArray
 from hal.types import DepthFrame, FingerCommand, GripperCommand, GripperMode, GripperStatus, TactileFrame
@@ -124,17 +131,11 @@ class GraspObservation:
 
 
 @dataclass
-class Decision:
-    commit: bool
-    success_probability: float | None = None
-    task_probability: float | None = None
-    decision_s: float = 0.0
-
-
-@dataclass
 class AttemptOutcome:
+    """What one closed grasp produced, as its caller assembled it from the steps: the observation, whether it was lifted,
+    the robot's hold judgement and the readings after the lift, the step timings."""
+
     observation: GraspObservation
-    decision: Decision
     lifted: bool
     held: bool | None  # None when not lifted
     gripper_after_lift: GripperStatus | None
@@ -142,9 +143,13 @@ class AttemptOutcome:
     timings_s: dict[str, float] = field(default_factory=dict)
 
 
-def commit_always(obs: GraspObservation) -> Decision:
-    """Collection and the vision-only baseline: execute every grasp to the lift."""
-    return Decision(commit=True)
+@dataclass(frozen=True)
+class LiftOutcome:
+    """After a committed lift: the robot's own judgement of the hold and the readings it was made from."""
+
+    held: bool
+    gripper: GripperStatus
+    tactile: TactileFrame
 
 
 class AttemptExecutor:
@@ -181,17 +186,36 @@ class AttemptExecutor:
         pos, nrm = self.kin.taxel_poses(q, T_camera_wrist)
         return q[0], pos[0], nrm[0], T_camera_wrist
 
-    def grasp_and_sense(self, frame: DepthFrame, T_world_wrist_goal: Pose, timings: dict[str, float]) -> GraspObservation:
-        cfg, arm, g = self.config, self.hal.arm, self.hal.gripper
+    def pregrasp_pose(self, T_world_wrist_goal: Pose) -> Pose:
+        """The pose the approach starts from: the goal backed off ``pregrasp_offset_m`` along the wrist's approach axis."""
         goal = as_pose(T_world_wrist_goal, name="T_world_wrist_goal")
         pre = goal.copy()
-        pre[:3, 3] -= cfg.pregrasp_offset_m * (goal[:3, :3] @ APPROACH_AXIS_WRIST)
+        pre[:3, 3] -= self.config.pregrasp_offset_m * (goal[:3, :3] @ APPROACH_AXIS_WRIST)
+        return pre
+
+    def approach(self, T_world_wrist_goal: Pose, timings: dict[str, float]) -> Pose:
+        """Move to the pre-grasp pose, then to the goal; returns the wrist pose reached (a short stop on first contact is
+        tolerated, see ``blocked_approach_tolerance_m``). Raises WorkspaceError for a goal the arm cannot reach and
+        DeviceTimeoutError for a move that stopped short: both before the fingers close (:meth:`is_approach_failure`)."""
+        cfg, arm = self.config, self.hal.arm
+        goal = as_pose(T_world_wrist_goal, name="T_world_wrist_goal")
         t0 = time.perf_counter()
-        arm.move_to(pre, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s)
+        arm.move_to(self.pregrasp_pose(goal), speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s)
         reached = self._move_tolerating_a_short_stop(
             lambda: arm.move_to(goal, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s), goal,
             cfg.blocked_approach_tolerance_m, "approach", "contact; closing there", timings)
         timings["approach_s"] = time.perf_counter() - t0
+        return reached
+
+    def is_approach_failure(self, exc: BaseException) -> bool:
+        """Whether ``exc``, raised by :meth:`approach`, means "this candidate cannot be reached" (skip it and back off)
+        rather than a device failure: a goal outside the arm's workspace, or a move of this arm that stopped short."""
+        return isinstance(exc, WorkspaceError) or (isinstance(exc, DeviceTimeoutError) and exc.device == str(self.hal.arm))
+
+    def close_and_sense(self, frame: DepthFrame, T_world_wrist_goal: Pose, reached: Pose,
+                        timings: dict[str, float]) -> GraspObservation:
+        """Close in the configured mode where the wrist is, read the settled taxels, place them in the camera frame."""
+        cfg, g = self.config, self.hal.gripper
         before = g.status()
         t0 = time.perf_counter()
         sent = g.command(GripperCommand(
@@ -207,10 +231,15 @@ class AttemptExecutor:
         timings["sense_s"] = t1 - t0
         timings["kinematics_s"] = t1 - t_frame  # tactile frame in -> taxel poses: the first part of the decision latency
         return GraspObservation(
-            frame=frame, T_world_wrist_goal=goal, T_world_wrist=reached, command=sent, gripper_before=before,
-            gripper_after=after, tactile=tactile, joint_angles=q, taxel_positions_cam=pos, taxel_normals_cam=nrm,
-            T_camera_wrist=T_cw,
+            frame=frame, T_world_wrist_goal=as_pose(T_world_wrist_goal, name="T_world_wrist_goal"), T_world_wrist=reached,
+            command=sent, gripper_before=before, gripper_after=after, tactile=tactile, joint_angles=q,
+            taxel_positions_cam=pos, taxel_normals_cam=nrm, T_camera_wrist=T_cw,
         )
+
+    def grasp_and_sense(self, frame: DepthFrame, T_world_wrist_goal: Pose, timings: dict[str, float]) -> GraspObservation:
+        """:meth:`approach` then :meth:`close_and_sense`."""
+        reached = self.approach(T_world_wrist_goal, timings)
+        return self.close_and_sense(frame, T_world_wrist_goal, reached, timings)
 
     def _move_tolerating_a_short_stop(self, move: Callable[[], Pose], goal: Pose, tolerance_m: float, what: str, why: str,
                                       timings: dict[str, float]) -> Pose:
@@ -227,7 +256,8 @@ class AttemptExecutor:
             timings[f"{what}_blocked_m"] = gap
             return reached
 
-    def lift_and_judge(self, timings: dict[str, float]) -> tuple[bool, GripperStatus, TactileFrame]:
+    def lift_and_judge(self, timings: dict[str, float]) -> LiftOutcome:
+        """Lift ``lift_height_m`` (a short stop under the load is tolerated) and judge the hold by ``held_rule``."""
         cfg = self.config
         t0 = time.perf_counter()
         arm = self.hal.arm
@@ -239,36 +269,16 @@ class AttemptExecutor:
         timings["lift_s"] = time.perf_counter() - t0
         status = self.hal.gripper.status()
         tactile = self._read_settled()
-        return cfg.judge_held(status, tactile), status, tactile
+        return LiftOutcome(held=cfg.judge_held(status, tactile), gripper=status, tactile=tactile)
 
-    def release(self, timings: dict[str, float]) -> None:
+    def release(self, timings: dict[str, float] | None = None, *, retreat: bool = True) -> None:
+        """Open the fingers and, with ``retreat``, back the wrist off ``retreat_height_m`` upward (after a rejected grasp,
+        a put-down, or an approach that moved toward the object and failed). ``retreat=False``: open only (an approach
+        refused before the arm moved)."""
         cfg = self.config
         t0 = time.perf_counter()
         self.hal.gripper.open(speed=cfg.close_speed, force=cfg.close_force, timeout_s=cfg.gripper_timeout_s)
-        if cfg.retreat_height_m > 0:
+        if retreat and cfg.retreat_height_m > 0:
             self.hal.arm.lift(cfg.retreat_height_m, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s)
-        timings["release_s"] = time.perf_counter() - t0
-
-    def run(
-        self,
-        frame: DepthFrame,
-        T_world_wrist_goal: Pose,
-        decide: Callable[[GraspObservation], Decision] = commit_always,
-        *,
-        release_after_lift: bool = True,
-    ) -> AttemptOutcome:
-        """One attempt. With ``release_after_lift`` the object is put back down (collection); the daemon keeps holding it."""
-        timings: dict[str, float] = {}
-        obs = self.grasp_and_sense(frame, T_world_wrist_goal, timings)
-        t0 = time.perf_counter()
-        decision = decide(obs)
-        decision.decision_s = time.perf_counter() - t0
-        if not decision.commit:
-            self.release(timings)
-            return AttemptOutcome(obs, decision, lifted=False, held=None, gripper_after_lift=None, tactile_after_lift=None,
-                                  timings_s=timings)
-        held, status, tactile = self.lift_and_judge(timings)
-        if release_after_lift:
-            self.release(timings)
-        return AttemptOutcome(obs, decision, lifted=True, held=held, gripper_after_lift=status, tactile_after_lift=tactile,
-                              timings_s=timings)
+        if timings is not None:
+            timings["release_s"] = time.perf_counter() - t0

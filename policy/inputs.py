@@ -28,14 +28,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.errors import ConfigError, HalError
+from hal.errors import ConfigError, VtgraspError
 
 if TYPE_CHECKING:
     from perception.encoder import VisuotactileEncoder
     from perception.kinematics import GripperKinematics
     from policy.dataset.records import Attempt, Observation
-    from policy.executor import Decision, GraspObservation
-    from policy.predictor import GraspPredictor
 
 log = logging.getLogger(__name__)
 
@@ -310,7 +308,7 @@ def load_training_data(
                 reason = str(exc)
                 skipped[reason] = skipped.get(reason, 0) + 1
                 continue
-            except (HalError, ValueError, KeyError) as exc:  # a record the encoder refuses: counted, never fatal
+            except (VtgraspError, ValueError, KeyError) as exc:  # a record the encoder refuses: counted, never fatal
                 reason = f"{type(exc).__name__}: {exc}"
                 skipped[reason] = skipped.get(reason, 0) + 1
                 log.debug("attempt %s skipped: %s", attempt.id, exc)
@@ -346,34 +344,3 @@ def load_training_data(
         task_y=np.asarray(task_ys, dtype=np.float64), channel_names=tuple(encoder.channel_names), encoder_config=cfg.to_dict(),
         source=source,
     )
-
-
-def make_decider(
-    predictor: GraspPredictor,
-    encoder: VisuotactileEncoder,
-    *,
-    threshold: float | None = None,
-    task_map: NDArray[np.float32] | None = None,
-) -> Callable[[GraspObservation], Decision]:
-    """A ``decide`` callable for :meth:`policy.executor.AttemptExecutor.run`: encode the closed grasp, score it, commit when
-    the success probability reaches ``threshold`` (default: the model's). ``task_map`` is required by a task-channel model.
-    Checks once, here, that the predictor was exported for this encoder's config."""
-    from policy.executor import Decision
-    from policy.predictor import ModelMismatchError, encoder_config_differences
-
-    diffs = encoder_config_differences(predictor.encoder_config, encoder.config)
-    if diffs:
-        raise ModelMismatchError("encoder_config", "; ".join(diffs), differences=diffs)
-    if encoder.config.task_channel and task_map is None:
-        raise ConfigError("task_map", "the encoder has a task channel: pass the task heat map")
-    thr = predictor.threshold if threshold is None else float(threshold)
-
-    def decide(obs: GraspObservation) -> Decision:
-        x = encoder.encode(obs.frame, obs.taxel_positions_cam, obs.taxel_normals_cam, obs.contact, task_map=task_map,
-                           T_camera_wrist=obs.T_camera_wrist)
-        out = predictor.predict(x)
-        p = float(out.grasp_success[0])
-        t = None if out.task_success is None else float(out.task_success[0])
-        return Decision(commit=p >= thr, success_probability=p, task_probability=t)
-
-    return decide

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -39,12 +39,13 @@ from numpy.typing import NDArray
 from hal.config import check_choice, check_positive, check_range
 from hal.errors import ConfigError, DeviceTimeoutError, HalError
 from hal.geometry import invert
-from hal.types import DepthFrame
+from hal.sim.ground_truth import GroundTruthVerdict, SimGroundTruth  # noqa: F401  (SimGroundTruth: re-exported)
 from hal.tasks import TASKS
+from hal.types import DepthFrame
 from perception.encoder import EncoderConfig, VisuotactileEncoder
 from perception.planner import GraspCandidate, GraspPlanner
 from perception.projection import project_points
-from policy.executor import AttemptExecutor, AttemptOutcome, Decision, GraspObservation
+from policy.executor import AttemptExecutor, AttemptOutcome, GraspObservation
 
 log = logging.getLogger(__name__)
 
@@ -109,16 +110,6 @@ class TaskMapSource(Protocol):
     """Per-pixel task compatibility of the frame just captured (the paper's visual semantics; sim: ground truth)."""
 
     def task_map(self, frame: DepthFrame, task: str) -> NDArray[np.float32] | None: ...
-
-
-@dataclass(frozen=True)
-class GroundTruthVerdict:
-    """The simulator's verdict on a lifted grasp."""
-
-    success: bool
-    task_success: bool | None
-    object_index: int | None
-    detail: Mapping[str, Any] = field(default_factory=dict)
 
 
 class GroundTruth(Protocol):
@@ -464,141 +455,79 @@ class GraspSelector:
     def _attempt(self, result: SelectionResult, rc: RankedCandidate, task: str | None, task_map: NDArray[np.float32] | None,
                  thr: float, should_abort: Callable[[], bool], on_attempt: Callable[[AttemptResult], None] | None, *,
                  fallback: bool = False) -> AttemptResult | None:
-        """Close on one candidate and decide. Returns the attempt (lifted, or rejected and released), or None when the
-        approach failed (skipped, released). ``fallback``: lift whatever the model says (the best of the rejected ones)."""
-        cfg = self.config
+        """Try one candidate through the executor's steps: approach, close and sense, decide, then lift and judge or release.
+        Returns the attempt (lifted, or rejected and released), or None when the approach failed (skipped, backed off).
+        ``fallback``: lift whatever the model says (the best of the rejected ones)."""
+        ex = self.executor
         attempt = AttemptResult(index=len(result.attempts), candidate=rc, fallback=fallback)
-        aborted_here = False
-        decided = False
-
-        def decide(obs: GraspObservation) -> Decision:
-            nonlocal aborted_here, decided
-            decided = True
-            if self.ground_truth is not None:
-                self.ground_truth.closed()
-            attempt.n_contacts = obs.n_contacts
-            attempt.object_detected = obs.gripper_after.object_detected
-            p = t_p = None
-            if self.scorer is not None:
-                p, t_p = self.scorer.score(obs, task_map)
-            attempt.success_probability, attempt.task_probability = p, t_p
-            if should_abort():
-                aborted_here = True  # not lifted: the object still rests on the table, opening is safe
-                return Decision(commit=False, success_probability=p, task_probability=t_p)
-            if cfg.strategy == "vision" or fallback:
-                commit = True
-            else:
-                assert p is not None
-                commit = p >= thr
-                if commit and t_p is not None and task is not None and task_map is not None:
-                    commit = t_p >= cfg.task_threshold
-            return Decision(commit=commit, success_probability=p, task_probability=t_p)
-
+        timings: dict[str, float] = {}
+        goal = rc.candidate.T_world_wrist
         try:
-            out = self.executor.run(result.frame, rc.candidate.T_world_wrist, decide, release_after_lift=False)  # type: ignore[arg-type]
-        except (ConfigError, DeviceTimeoutError) as exc:
-            if decided or not self._approach_failed(exc):
+            reached = ex.approach(goal, timings)
+        except HalError as exc:
+            if not ex.is_approach_failure(exc):
                 raise
             attempt.skipped = f"approach failed: {exc}"
             log.info("candidate %d skipped: %s", rc.rank, exc)
-            self._recover_after_approach(moved=isinstance(exc, DeviceTimeoutError))
-            result.attempts.append(attempt)
-            if on_attempt is not None:
-                on_attempt(attempt)
+            ex.release(retreat=isinstance(exc, DeviceTimeoutError))  # a refused goal never moved the arm: open only
+            self._report(result, attempt, on_attempt)
             return None
-        attempt.outcome = out
-        attempt.timings_s = dict(out.timings_s)
-        # tactile frame in -> decision out: the kinematics after the frame, then the decide() call itself
-        attempt.decision_s = out.timings_s.get("kinematics_s", 0.0) + out.decision.decision_s
-        attempt.committed = out.decision.commit
-        attempt.lifted = out.lifted
-        attempt.held = out.held
-        if out.lifted and self.ground_truth is not None:
-            verdict = self.ground_truth.lifted(task=task, lift_m=self.executor.config.lift_height_m)
-            attempt.oracle_success, attempt.oracle_task_success = verdict.success, verdict.task_success
+        assert result.frame is not None
+        obs = ex.close_and_sense(result.frame, goal, reached, timings)
+        t0 = time.perf_counter()
+        if self.ground_truth is not None:
+            self.ground_truth.closed()
+        attempt.n_contacts = obs.n_contacts
+        attempt.object_detected = obs.gripper_after.object_detected
+        commit, aborted = self._decide(attempt, obs, task, task_map, thr, should_abort, fallback=fallback)
+        # tactile frame in -> decision out: the kinematics after the frame, then the decision itself
+        attempt.decision_s = timings.get("kinematics_s", 0.0) + (time.perf_counter() - t0)
+        attempt.committed = commit
+        lift = None
+        if commit:
+            lift = ex.lift_and_judge(timings)
+            attempt.lifted, attempt.held = True, lift.held
+            if self.ground_truth is not None:
+                verdict = self.ground_truth.lifted(task=task, lift_m=ex.config.lift_height_m)
+                attempt.oracle_success, attempt.oracle_task_success = verdict.success, verdict.task_success
+        else:
+            ex.release(timings)  # not lifted: the object still rests on the table, opening is safe
+        attempt.outcome = AttemptOutcome(observation=obs, lifted=commit, held=attempt.held, timings_s=timings,
+                                         gripper_after_lift=None if lift is None else lift.gripper,
+                                         tactile_after_lift=None if lift is None else lift.tactile)
+        attempt.timings_s = dict(timings)
+        self._report(result, attempt, on_attempt)
+        if aborted:
+            raise SelectionAborted
+        if attempt.lifted:
+            result.chosen = attempt
+            result.holding = bool(attempt.held)
+            result.outcome = "success" if attempt.held else "failure"
+            result.reason = None if attempt.held else "the object was not held after the lift"
+        return attempt
+
+    def _decide(self, attempt: AttemptResult, obs: GraspObservation, task: str | None, task_map: NDArray[np.float32] | None,
+                thr: float, should_abort: Callable[[], bool], *, fallback: bool) -> tuple[bool, bool]:
+        """Score the closed grasp (when there is a model) and decide: (commit, aborted). An abort here never lifts."""
+        p = t_p = None
+        if self.scorer is not None:
+            p, t_p = self.scorer.score(obs, task_map)
+        attempt.success_probability, attempt.task_probability = p, t_p
+        if should_abort():
+            return False, True
+        if self.config.strategy == "vision" or fallback:
+            return True, False
+        assert p is not None
+        commit = p >= thr
+        if commit and t_p is not None and task is not None and task_map is not None:
+            commit = t_p >= self.config.task_threshold
+        return commit, False
+
+    @staticmethod
+    def _report(result: SelectionResult, attempt: AttemptResult, on_attempt: Callable[[AttemptResult], None] | None) -> None:
         result.attempts.append(attempt)
         if on_attempt is not None:
             on_attempt(attempt)
-        if aborted_here:
-            raise SelectionAborted
-        if out.lifted:
-            result.chosen = attempt
-            result.holding = bool(out.held)
-            result.outcome = "success" if out.held else "failure"
-            result.reason = None if out.held else "the object was not held after the lift"
-        return attempt
-
-    def _approach_failed(self, exc: HalError) -> bool:
-        """An error of the arm before the fingers closed: a goal outside its workspace, or a move that stopped short."""
-        arm = str(self.executor.hal.arm)
-        return isinstance(exc, ConfigError) or (isinstance(exc, DeviceTimeoutError) and exc.device == arm)
-
-    def _recover_after_approach(self, *, moved: bool) -> None:
-        """Open the fingers (nothing is held: they never closed) and, when the arm moved toward the object, back off."""
-        cfg = self.executor.config
-        self.executor.hal.gripper.open(speed=cfg.close_speed, force=cfg.close_force, timeout_s=cfg.gripper_timeout_s)
-        if moved and cfg.retreat_height_m > 0:
-            self.executor.hal.arm.lift(cfg.retreat_height_m, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s)
-
-
-# ------------------------------------------------------------------------------------------------------------------------------
-# Sim: ground truth and task maps from the simulator (duck-typed: importing this module never imports SAPIEN)
-
-
-class SimGroundTruth:
-    """Task maps from the simulated camera's ground truth and the oracle's lift verdict, for the loop in sim.
-
-    ``world``: :class:`hal.sim.world.SimWorld`; ``camera``: :class:`hal.sim.camera.SimDepthCamera`; ``oracle``:
-    :class:`hal.sim.oracle.Oracle`, or None for task maps only (a simulated camera beside real or emulated hands).
-    ``hold_s``: simulated seconds the object must stay in the hand after the lift.
-    """
-
-    def __init__(self, world: Any, camera: Any, oracle: Any, *, hold_s: float = 0.3) -> None:
-        self.world, self.camera, self.oracle = world, camera, oracle
-        self.hold_s = float(hold_s)
-        self._contacts: list[Any] = []
-        self._grasped: int | None = None
-        self._z: list[float] = []
-
-    def task_map(self, frame: DepthFrame, task: str) -> NDArray[np.float32] | None:
-        if self.camera is None or not hasattr(self.camera, "task_map"):
-            return None
-        return np.asarray(self.camera.task_map(task), dtype=np.float32)
-
-    @property
-    def last_object_id(self) -> str | None:
-        """The object the fingers closed on at the last ``closed()`` (by the oracle's contacts), or None."""
-        return None if self._grasped is None else str(self.world.objects[self._grasped].spec.name)
-
-    def closed(self) -> None:
-        if self.oracle is None:
-            return
-        self._contacts = list(self.oracle.contacts())
-        self._grasped = self.oracle.grasped_object(self._contacts)
-        self._z = [float(o.pose()[2, 3]) for o in self.world.objects]
-
-    def lifted(self, *, task: str | None, lift_m: float) -> GroundTruthVerdict:
-        if self.oracle is None:
-            raise ConfigError("ground_truth", "no oracle: the sim ground truth was built for task maps only")
-        if self.hold_s > 0:
-            self.world.step_for(self.hold_s)
-        k = self._grasped
-        success = k is not None and bool(self.oracle.grasp_success(k, z_before_m=self._z[k], lift_m=lift_m))
-        task_success = self.oracle.task_success(task, self._contacts, k) if task is not None else None
-        detail = {"object": None if k is None else self.world.objects[k].spec.name}
-        return GroundTruthVerdict(success=success, task_success=None if task_success is None else bool(task_success),
-                                  object_index=k, detail=detail)
-
-    def oracle_labels(self) -> dict[str, Any]:
-        """Every task's success for the grasp at the last ``closed()`` (for the dataset's ``task_success_all``)."""
-        out: dict[str, bool] = {}
-        if self.oracle is None:
-            return out
-        for t in TASKS:
-            v = self.oracle.task_success(t, self._contacts, self._grasped)
-            if v is not None:
-                out[t] = bool(v)
-        return out
 
 
 __all__ = [

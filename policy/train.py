@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from torch import nn
 
 from hal.config import check_positive, check_range, config_from_dict
-from hal.errors import ConfigError, HalError
+from hal.errors import ConfigError, VtgraspError
 from policy.inputs import Split, TrainingData, split_by_group
 from policy.metrics import classification_metrics, evaluate_predictions, json_safe
 from policy.model import GraspCNN, ModelConfig
@@ -53,7 +53,7 @@ CHECKPOINT_FILE = "checkpoint.json"
 HISTORY_FILE = "history.json"
 
 
-class CheckpointError(HalError):
+class CheckpointError(VtgraspError):
     """A checkpoint is missing, incomplete, tampered with, or needs more than plain tensors to load."""
 
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.errors import ConfigError, DeviceTimeoutError
+from hal.errors import ConfigError, DeviceTimeoutError, WorkspaceError
 from hal.geometry import Pose, as_pose, make_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from hal.interfaces import Arm
 from hal.sim.config import SimArmConfig
@@ -127,8 +127,8 @@ class SimArm(SimDeviceLifecycle, Arm):
         lo, hi = np.asarray(self.config.workspace_min_m), np.asarray(self.config.workspace_max_m)
         p = T[:3, 3]
         if np.any(p < lo) or np.any(p > hi):
-            raise ConfigError("T_world_wrist", f"goal {np.round(p, 3).tolist()} m is outside the workspace {lo.tolist()}..{hi.tolist()}",
-                              hint="choose a reachable goal or widen workspace_min_m/workspace_max_m")
+            raise WorkspaceError(f"goal {np.round(p, 3).tolist()} m is outside the workspace {lo.tolist()}..{hi.tolist()}",
+                                 device=str(self), hint="choose a reachable goal or widen workspace_min_m/workspace_max_m")
 
     def move_to(self, T_world_wrist: Pose, *, speed_m_s: float = 0.25, timeout_s: float = 10.0) -> Pose:
         self._require()

@@ -19,8 +19,8 @@ from numpy.typing import NDArray
 
 from hal.errors import ConfigError
 from hal.geometry import Pose, invert, transform_points
-from hal.sim.config import TASKS
 from hal.sim.world import SimWorld
+from hal.tasks import TASKS
 
 
 @dataclass(frozen=True)

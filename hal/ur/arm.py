@@ -9,7 +9,7 @@ Differs from the interface docstrings only where said here:
 - ``T_world_wrist = T_world_base @ T_base_flange @ T_flange_wrist``: the tool offset is applied here, so the controller's
   TCP must be the flange (zero TCP offset).
 - Goals whose wrist origin leaves ``workspace_min_m..workspace_max_m`` are clipped into it (logged) or rejected with
-  ConfigError (``workspace_policy``). Speeds above ``max_speed_m_s`` are clipped (logged).
+  WorkspaceError (``workspace_policy``). Speeds above ``max_speed_m_s`` are clipped (logged).
 - Safety stops are :class:`~hal.errors.DeviceFaultError` whose ``code`` is the RTDE ``safety_mode`` (3 protective stop,
   5 safeguard stop, 6/7 emergency stop, ...); a lost link is :class:`~hal.errors.DeviceOperationError`; a controller
   clock that stops advancing is :class:`~hal.errors.StaleDataError`.
@@ -39,6 +39,7 @@ from hal.errors import (
     DeviceTimeoutError,
     NotConnectedError,
     StaleDataError,
+    WorkspaceError,
 )
 from hal.geometry import Pose, as_pose, invert
 from hal.interfaces import Arm
@@ -255,15 +256,15 @@ class URArm(Arm):
         return self.state().T_world_wrist
 
     def limit_goal(self, T_world_wrist: Pose) -> Pose:
-        """Apply the workspace box to a goal (clip and log, or ConfigError); returns the goal actually used."""
+        """Apply the workspace box to a goal (clip and log, or WorkspaceError); returns the goal actually used."""
         goal = as_pose(T_world_wrist, name="T_world_wrist")
         lo, hi = np.asarray(self.config.workspace_min_m), np.asarray(self.config.workspace_max_m)
         p = goal[:3, 3]
         clipped = np.clip(p, lo, hi)
         if not np.allclose(clipped, p):
             if self.config.workspace_policy == "reject":
-                raise ConfigError("T_world_wrist", f"goal {np.round(p, 4).tolist()} is outside the workspace "
-                                  f"{lo.tolist()}..{hi.tolist()}")
+                raise WorkspaceError(f"goal {np.round(p, 4).tolist()} is outside the workspace {lo.tolist()}..{hi.tolist()}",
+                                     device=str(self), hint="choose a reachable goal, or widen workspace_min_m/workspace_max_m")
             log.warning("%s: goal %s clipped to the workspace: %s", self, np.round(p, 4).tolist(),
                         np.round(clipped, 4).tolist())
             goal = goal.copy()

@@ -13,17 +13,16 @@ Every SQLite exception is translated into one of these once, where it happens, w
 
 from __future__ import annotations
 
+from hal.errors import VtgraspError
 
-class DatasetError(Exception):
+
+class DatasetError(VtgraspError):
     """Base of every error raised by :mod:`policy.dataset`."""
 
     def __init__(self, message: str, *, path: str | None = None, hint: str | None = None) -> None:
         self.path = path
         self.hint = hint
-        text = f"{path}: {message}" if path else message
-        if hint:
-            text = f"{text} (fix: {hint})"
-        super().__init__(text)
+        super().__init__(message, device=path, hint=hint)
 
 
 class DatasetNotFoundError(DatasetError, FileNotFoundError):

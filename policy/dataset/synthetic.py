@@ -10,8 +10,8 @@ import numpy as np
 
 from hal.errors import FaultInfo, FaultSeverity
 from hal.geometry import look_at, make_pose, rot_z
-from hal.types import (
 from hal.tasks import TASKS
+from hal.types import (
     NO_FAULT,
     ActivationState,
     CameraIntrinsics,

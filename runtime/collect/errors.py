@@ -3,10 +3,10 @@ the run: a scene that cannot be collected is recorded as failed and the run goes
 
 from __future__ import annotations
 
-from hal.errors import ConfigError, HalError
+from hal.errors import ConfigError, VtgraspError
 
 
-class CollectError(HalError):
+class CollectError(VtgraspError):
     """A collection run could not go on."""
 
 

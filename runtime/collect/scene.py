@@ -9,10 +9,11 @@ Per scene (:meth:`SceneCollector.collect`):
 4. Plan grasp candidates on that frame with the planner (:mod:`perception.planner`).
 5. Execute a mix of well and poorly scored candidates (``good_fraction`` of them from the best, the rest drawn from the
    worse half and executed off their planned pose by a seeded perturbation, see :class:`CollectConfig`), so the dataset
-   holds positives and negatives. Each one is :meth:`AttemptExecutor.run`: pre-grasp, goal wrist pose, close in pinch
-   mode, read the taxels, lift 50 cm; its ``decide`` step is where the oracle takes its snapshot of the contacts
-   (collection always commits). After the hold, the sim oracle labels grasp success (the object rose with the hand
-   and still touches it) and task success for the scene's task (and for every other task) from the parts the hand touched.
+   holds positives and negatives. Each one runs the executor's steps in order (:meth:`AttemptExecutor.grasp_and_sense`:
+   pre-grasp, goal wrist pose, close in pinch mode, read the taxels; the oracle takes its snapshot of the contacts;
+   :meth:`AttemptExecutor.lift_and_judge`: lift 50 cm; collection always commits). After the hold, the one sim ground
+   truth (:class:`hal.sim.ground_truth.SimGroundTruth`, the rule of docs/dataset.md) labels grasp success and task success
+   for the scene's task and for every other task, from the parts the hand touched.
 6. Between grasps the scene is restored by resetting the world from the same seed (a fresh PhysX scene: bit-identical).
    With ``teleport_to_pregrasp`` the wrist starts each attempt at its pre-grasp pose instead of travelling there from home
    through free space (the executor's move to the pre-grasp is then zero length); the travel time skipped is added to
@@ -39,18 +40,20 @@ from typing import Any
 
 import numpy as np
 
-from hal.errors import ConfigError, DeviceOperationError, DeviceTimeoutError, HalError
+from hal.errors import ConfigError, DeviceOperationError, DeviceTimeoutError, HalError, WorkspaceError
 from hal.geometry import Pose, rot_y
 from hal.registry import create
 from hal.sim.arm import rotation_angle
-from hal.sim.config import TASKS, SimWorldConfig
-from hal.sim.oracle import LabelledContact, Oracle
+from hal.sim.config import SimWorldConfig
+from hal.sim.ground_truth import SimGroundTruth
+from hal.sim.oracle import Oracle
 from hal.sim.world import SimulationDivergedError, SimWorld
+from hal.tasks import TASKS
 from hal.types import DepthFrame
 from perception.kinematics import APPROACH_AXIS_WRIST, CLOSING_AXIS_WRIST, GripperKinematics
 from perception.planner import GraspCandidate, GraspPlanner, create_planner
 from policy.dataset import Attempt, DatasetWriter, DuplicateSceneError, Labels, LabelSource, ObjectInfo, Observation
-from policy.executor import AttemptExecutor, Decision, ExecutorConfig, GraspObservation, HalBundle
+from policy.executor import AttemptExecutor, ExecutorConfig, HalBundle
 from runtime.collect.config import CollectConfig
 
 log = logging.getLogger(__name__)
@@ -137,31 +140,6 @@ def pick_order(n: int, n_slots: int, good_fraction: float, rng: np.random.Genera
     return out
 
 
-class _OracleProbe:
-    """The executor's ``decide`` step during collection: always commit, and let the oracle see the closed grasp first."""
-
-    def __init__(self, oracle: Oracle, world: SimWorld) -> None:
-        self.oracle = oracle
-        self.world = world
-        self.contacts: list[LabelledContact] = []
-        self.grasped: int | None = None
-        self.target: int | None = None
-        self.z_before_m = 0.0
-        self.called = False
-
-    def __call__(self, obs: GraspObservation) -> Decision:
-        self.called = True
-        self.contacts = self.oracle.contacts()
-        self.grasped = self.oracle.grasped_object(self.contacts)
-        if self.grasped is not None:
-            self.target = self.grasped
-        elif self.contacts:
-            self.target = Counter(c.object_index for c in self.contacts).most_common(1)[0][0]
-        if self.target is not None:
-            self.z_before_m = float(self.world.objects[self.target].pose()[2, 3])
-        return Decision(commit=True)
-
-
 class SceneCollector:
     """One simulator (world, planner, kinematics, oracle) that collects scene after scene. Not thread-safe."""
 
@@ -177,6 +155,8 @@ class SceneCollector:
         self.kinematics = GripperKinematics(layout=self.world.layout)
         self.planner: GraspPlanner = create_planner({"type": config.planner})
         self.oracle = Oracle(self.world)
+        # the one sim verdict (hal/sim/ground_truth.py): the same rule as the sim daemon's and the benchmarks'
+        self.ground_truth = SimGroundTruth(self.world, None, self.oracle, hold_s=config.hold_s)
         self.warm_s: float | None = None
 
     def __str__(self) -> str:
@@ -196,7 +176,7 @@ class SceneCollector:
 
     # --- devices ---------------------------------------------------------------------------------------------------------
 
-    def _devices(self) -> HalBundle:
+    def devices(self) -> HalBundle:
         """A fresh, connected set of sim devices on the world's current scene (built through the registry)."""
         made: list[Any] = []
         try:
@@ -215,7 +195,7 @@ class SceneCollector:
         """Render once so that the process's shader compilation (seconds on a CPU renderer) is paid before any scene."""
         t0 = time.perf_counter()
         self.world.reset(0)
-        hal = self._devices()
+        hal = self.devices()
         try:
             hal.camera.capture(timeout_s=CAPTURE_TIMEOUT_S)
         finally:
@@ -235,7 +215,7 @@ class SceneCollector:
         world.reset(task.seed)
         supported = [t for t in cfg.tasks if any(o.spec.supports(t) for o in world.objects)]
         task_name = str(rng.choice(supported or list(cfg.tasks)))
-        hal = self._devices()
+        hal = self.devices()
         sim_s = 0.0
         aborted: Counter[str] = Counter()
         attempts: list[Attempt] = []
@@ -276,7 +256,7 @@ class SceneCollector:
                 except DeviceTimeoutError as exc:
                     aborted["blocked"] += 1
                     log.debug("%s %s rank %d: %s", self, task.scene_id, rank, exc)
-                except ConfigError as exc:
+                except WorkspaceError as exc:
                     aborted["unreachable"] += 1
                     log.debug("%s %s rank %d: %s", self, task.scene_id, rank, exc)
                 except DeviceOperationError as exc:
@@ -321,8 +301,7 @@ class SceneCollector:
         if not self.config.teleport_to_pregrasp:
             return 0.0
         arm: Any = ex.hal.arm
-        pre = goal.copy()
-        pre[:3, 3] -= ex.config.pregrasp_offset_m * (goal[:3, :3] @ APPROACH_AXIS_WRIST)
+        pre = ex.pregrasp_pose(goal)
         here = arm.wrist_pose()
         dist = float(np.linalg.norm(pre[:3, 3] - here[:3, 3]))
         turn = rotation_angle(here[:3, :3], pre[:3, :3])
@@ -334,31 +313,29 @@ class SceneCollector:
         """One executed, labelled grasp (raises the HAL's errors when it cannot be executed)."""
         cfg = self.config
         world = self.world
-        probe = _OracleProbe(self.oracle, world)
+        gt = self.ground_truth
+        gt.hold_s = cfg.hold_s  # reconfigure() may have changed it
         t0 = world.time_s
-        out = ex.run(frame, goal, decide=probe, release_after_lift=False)
-        if cfg.hold_s > 0:
-            world.step_for(cfg.hold_s)
-        world.check_health()
+        # the executor's steps in order; collection always commits and lets the oracle see the closed grasp first
+        timings: dict[str, float] = {}
+        obs = ex.grasp_and_sense(frame, goal, timings)
+        gt.closed()
+        lift = ex.lift_and_judge(timings)
+        verdict = gt.verdict(task=task_name, lifted=True, lift_m=ex.config.lift_height_m)
         lift_m = ex.config.lift_height_m
-        success = bool(out.lifted and probe.target is not None
-                       and self.oracle.grasp_success(probe.target, z_before_m=probe.z_before_m, lift_m=lift_m))
-        task_all = {t: bool(self.oracle.task_success(t, probe.contacts, probe.grasped)) for t in TASKS}
-        labels = Labels(grasp_success=success, source=LabelSource.SIM_ORACLE, task=task_name, task_success=task_all[task_name],
-                        task_success_all=task_all)
-        obs = out.observation
-        target = None if probe.target is None else world.objects[probe.target]
+        labels = Labels(grasp_success=verdict.success, source=LabelSource.SIM_ORACLE, task=task_name,
+                        task_success=verdict.task_success, task_success_all=verdict.task_success_all)
+        target = None if verdict.object_index is None else world.objects[verdict.object_index]
         meta: dict[str, Any] = {
             "rank": rank, "pick": pick, "perturbation": perturbation, "candidate_score": round(cand.score, 6),
             "candidates": n_candidates, "planner": cand.planner, "width_m": round(float(cand.width_m), 5),
             "quality": {k: round(v, 5) for k, v in cand.quality.items()},
-            "object_index": probe.target, "object_id": None if target is None else target.spec.name,
-            "grasped_by_two_fingers": probe.grasped is not None, "hand_contacts": len(probe.contacts),
-            "contact_parts": sorted({c.part for c in probe.contacts if c.object_index == probe.target}),
-            "held_by_gripper": out.held, "object_detected_after_lift": bool(out.gripper_after_lift.object_detected)
-            if out.gripper_after_lift is not None else None,
-            "taxels_in_contact_after_lift": None if out.tactile_after_lift is None else int(out.tactile_after_lift.contact.sum()),
-            "approach_blocked_m": out.timings_s.get("approach_blocked_m"),
+            "object_index": verdict.object_index, "object_id": None if target is None else target.spec.name,
+            "grasped_by_two_fingers": verdict.grasped_by_two_fingers, "hand_contacts": verdict.hand_contacts,
+            "contact_parts": list(verdict.contact_parts),
+            "held_by_gripper": lift.held, "object_detected_after_lift": bool(lift.gripper.object_detected),
+            "taxels_in_contact_after_lift": int(lift.tactile.contact.sum()),
+            "approach_blocked_m": timings.get("approach_blocked_m"),
             "sim_s": round(world.time_s - t0, 4), "lift_m": lift_m, "hold_s": cfg.hold_s,
         }
         return Attempt(
@@ -399,7 +376,7 @@ def collect_and_write(collector: SceneCollector, writer: DatasetWriter, task: Sc
                             worker=collector.name)
     try:
         outcome = collector.collect(task)
-    except HalError as exc:
+    except (HalError, ConfigError) as exc:
         detail = f"{type(exc).__name__}: {exc}"
         log.warning("%s: scene %s failed: %s", collector, task.scene_id, detail)
         writer.mark_scene_failed(task.scene_id, detail, seed=task.seed)

@@ -287,7 +287,7 @@ def attempt_picture(attempt: Any, observation: Any, *, zoom_px: int = 160) -> An
     import cv2
     import numpy as np
 
-    from hal.errors import HalError
+    from hal.errors import VtgraspError
     from perception.kinematics import GripperKinematics
     from perception.projection import project_points
     from perception.viz import depth_to_bgr, rgb_to_bgr
@@ -308,7 +308,7 @@ def attempt_picture(attempt: Any, observation: Any, *, zoom_px: int = 160) -> An
                            cv2.LINE_AA)
         if proj.in_image.any():
             centre = tuple(int(x) for x in proj.pixel[proj.in_image].mean(axis=0))
-    except (HalError, ValueError, KeyError) as exc:  # a record the kinematics cannot place: the scene alone still helps
+    except (VtgraspError, ValueError, KeyError) as exc:  # a record the kinematics cannot place: the scene alone still helps
         cv2.putText(img, f"taxels not drawn: {exc}"[:80], (5, h - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 255, 255), 1)
     half = min(zoom_px, h, w) // 2
     x0 = int(np.clip(centre[0] - half, 0, w - 2 * half))

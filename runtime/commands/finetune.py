@@ -68,8 +68,7 @@ def _error(exc: BaseException) -> int:
 def _finetune(args: argparse.Namespace) -> int:
     import torch
 
-    from hal.errors import HalError
-    from policy.dataset import DatasetError
+    from hal.errors import VtgraspError
     from policy.finetune import FinetuneConfig, FinetuneError, finetune, load_base, load_logs
     from policy.inputs import load_training_data
     from policy.metrics import json_safe
@@ -105,7 +104,7 @@ def _finetune(args: argparse.Namespace) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return EXIT_PARITY
         return _error(exc)
-    except (HalError, DatasetError, OSError, ValueError) as exc:
+    except (VtgraspError, OSError, ValueError) as exc:
         return _error(exc)
     r = result.report
     out: dict[str, Any] = {

@@ -10,7 +10,8 @@ from hal.geometry import invert
 from perception.encoder import EncoderConfig, VisuotactileEncoder
 from perception.kinematics import GripperKinematics, counts_to_joint_angles
 from policy.dataset import DatasetReader
-from policy.inputs import SkipAttempt, attempt_group, encode_attempt, load_training_data, make_decider, target_object
+from policy.inputs import SkipAttempt, attempt_group, encode_attempt, load_training_data, target_object
+from policy.selection import ModelScorer
 from tests.policy.conftest import SMALL_ENCODER
 
 
@@ -84,7 +85,7 @@ def test_load_training_data(pred_dataset) -> None:
     assert len(load_training_data(path, SMALL_ENCODER, max_attempts=10)) == 10
 
 
-def test_make_decider(pred_dataset, kin, tmp_path) -> None:
+def test_model_scorer_scores_a_logged_grasp_as_the_training_encoder_does(pred_dataset, kin, tmp_path) -> None:
     from policy.executor import GraspObservation
     from policy.export import build_metadata, export_onnx
     from policy.model import GraspCNN, ModelConfig
@@ -108,9 +109,8 @@ def test_make_decider(pred_dataset, kin, tmp_path) -> None:
         taxel_positions_cam=pos[0], taxel_normals_cam=nrm[0], T_camera_wrist=T_cw,
     )
     expected = float(pred.score(encode_attempt(enc, kin, a, o))[0])
-    always = make_decider(pred, enc, threshold=0.0)(gobs)
-    assert always.commit and always.success_probability == pytest.approx(expected, abs=1e-6)
-    assert not make_decider(pred, enc, threshold=1.01)(gobs).commit
+    p, t = ModelScorer(pred, enc).score(gobs, None)
+    assert p == pytest.approx(expected, abs=1e-6) and t is None
     other = VisuotactileEncoder(cfg.replace(representation="z"))
     with pytest.raises(ModelMismatchError):
-        make_decider(pred, other)
+        ModelScorer(pred, other)

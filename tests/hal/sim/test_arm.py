@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hal.errors import ConfigError, DeviceTimeoutError, NotConnectedError
+from hal.errors import ConfigError, DeviceTimeoutError, NotConnectedError, WorkspaceError
 from hal.geometry import make_pose, rot_z
 from hal.registry import create
 from hal.sim.arm import SimArm, rotation_angle
@@ -50,7 +50,7 @@ def test_workspace_bad_poses_and_timeouts(rig: SimRig) -> None:
     w.reset(0)
     far = arm.wrist_pose()
     far[0, 3] = 3.0
-    with pytest.raises(ConfigError, match="workspace"):
+    with pytest.raises(WorkspaceError, match="workspace"):
         arm.move_to(far)
     bad = arm.wrist_pose()
     bad[1, 3] = np.nan

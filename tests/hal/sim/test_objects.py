@@ -7,8 +7,9 @@ import pytest
 
 from hal.errors import ConfigError
 from hal.geometry import make_pose
-from hal.sim.config import FAMILIES, TASKS
+from hal.sim.config import FAMILIES
 from hal.sim.objects import ObjectLibrary, Primitive, make_object
+from hal.tasks import TASKS
 
 
 @pytest.mark.parametrize("family", FAMILIES)

@@ -25,6 +25,7 @@ from hal.errors import (
     DeviceInitError,
     DeviceTimeoutError,
     StaleDataError,
+    WorkspaceError,
 )
 from hal.geometry import invert
 from hal.registry import create
@@ -103,7 +104,7 @@ def test_workspace_clip_logs_and_reject_raises(emu: EmulatorProcess, caplog: pyt
     strict = _arm(emu, workspace_min_m=(-0.8, -0.8, 0.30), workspace_policy="reject")
     try:
         before = emu.dashboard("emulator moves")
-        with pytest.raises(ConfigError, match="outside the workspace"):
+        with pytest.raises(WorkspaceError, match="outside the workspace"):
             strict.move_to(goal)
         assert emu.dashboard("emulator moves") == before, "a rejected goal sends nothing"
     finally:

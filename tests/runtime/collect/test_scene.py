@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hal.sim.config import TASKS
+from hal.tasks import TASKS
 from perception.kinematics import JOINT_NAMES
 from policy.dataset import DatasetReader, DatasetWriter, LabelSource
 from runtime.collect.scene import SceneCollector, SceneOutcome, scene_tasks, write_scene
