@@ -133,12 +133,17 @@ class SimDepthCamera(SimDeviceLifecycle, DepthCamera):
 
     @property
     def T_world_camera(self) -> Pose:
+        """Where the camera is believed to be: its true pose, off by the regime's hand-eye error (hal.sim.regime)."""
         if self.config.mount == "head":
-            return self._head_pose()
+            return self._reported(self._head_pose())
         hand = self.world.hand
         if hand is None:
             raise NotConnectedError("no scene", device=str(self))
-        return hand.wrist_pose() @ self._T_wrist_camera
+        return self._reported(hand.wrist_pose() @ self._T_wrist_camera)
+
+    def _reported(self, T_world_camera_true: Pose) -> Pose:
+        draw = self.world.regime_draw
+        return T_world_camera_true if draw is None else T_world_camera_true @ draw.T_camera_reported
 
     def capture(self, *, timeout_s: float = 1.0) -> DepthFrame:
         """Render the scene as it is now (rendering takes no simulated time; ``timeout_s`` is not used)."""
@@ -161,11 +166,14 @@ class SimDepthCamera(SimDeviceLifecycle, DepthCamera):
         self._since_reset += 1
         rng = np.random.default_rng([c.noise_seed, seed & 0xFFFFFFFF, self._since_reset])
         depth = depth_true.copy()
-        valid = hit & (depth_true >= c.min_depth_m) & (depth_true <= c.max_depth_m)
+        draw = self.world.regime_draw
+        if draw is not None:  # the regime's depth scale and offset error (the range limits apply to what the sensor measures)
+            depth = np.where(hit, depth_true * draw.depth_scale + draw.depth_offset_m, 0.0).astype(np.float32)
+        valid = hit & (depth >= c.min_depth_m) & (depth <= c.max_depth_m)
         if c.noise == "d435":
             depth, valid = _d435_noise(depth, valid, c.fx, rng)
         depth = np.where(valid, depth, 0.0).astype(np.float32)
-        T_wc = pose_to_matrix(cam.get_global_pose()) @ invert(T_CV_SAPIEN)
+        T_wc = self._reported(pose_to_matrix(cam.get_global_pose()) @ invert(T_CV_SAPIEN))
         self._last = {
             "seq": self._seq, "shape": seg[..., 0].astype(np.int64), "entity": seg[..., 1].astype(np.int64),
             "depth_true": np.where(hit, depth_true, 0.0).astype(np.float32),

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 from hal.config import check_choice, check_positive, check_range
 from hal.errors import ConfigError
+from hal.sim.regime import REGIME_NAMES
 from hal.takktile.processing import ProcessingConfig
 from hal.tasks import TASKS
 from hal.types import GripperMode
@@ -80,6 +81,8 @@ class SimWorldConfig:
     # --- the gripper's home pose (wrist frame = URDF root `palm`; approach = palm +y) ---
     home_xyz_m: tuple[float, float, float] = (0.5, 0.0, 0.75)  # above the table, outside the head camera's view
     home_approach_down: bool = True  # palm +y pointing to world -z at home
+    # --- domain randomization of what the camera cannot see (hal.sim.regime; sources in docs/regime.md) ---
+    regime: str = "nominal"  # "nominal" (draws nothing: the scenes as before) or "realistic"
 
     def __post_init__(self) -> None:
         check_range("timestep_s", self.timestep_s, 1e-4, 0.02)
@@ -111,6 +114,7 @@ class SimWorldConfig:
             raise ConfigError("held_out_families", "every family is held out: the train split has nothing to draw")
         _check_interval("mass_scale_kg", self.mass_scale_kg)
         _check_interval("object_friction", self.object_friction)
+        check_choice("regime", self.regime, REGIME_NAMES)
         for name in ("settle_s", "rest_speed_m_s", "max_settle_drift_m", "max_penetration_m", "max_body_speed_m_s",
                      "max_body_distance_m"):
             check_positive(name, getattr(self, name))

@@ -43,6 +43,7 @@ from hal.gripper_mapping import PINCH_MAX_COUNT, PINCH_SCISSOR_RAD, finger_angle
 from hal.interfaces import Gripper
 from hal.sim.config import SimGripperConfig
 from hal.sim.device import SimDeviceLifecycle
+from hal.sim.regime import clip_torque
 from hal.sim.world import SimWorld
 from hal.types import (
     FINGERS_3F,
@@ -205,7 +206,9 @@ class SimGripper(SimDeviceLifecycle, Gripper):
         if hand is None:
             return
         sapien = self.world.sapien
-        mat = sapien.physx.PhysxMaterial(self.config.finger_friction, self.config.finger_friction, 0.0)
+        draw = self.world.regime_draw  # the regime's worn pads (hal.sim.regime); None: the config's
+        mu = self.config.finger_friction if draw is None or draw.pad_friction is None else draw.pad_friction
+        mat = sapien.physx.PhysxMaterial(mu, mu, 0.0)
         for link in hand.links.values():
             for shape in link.get_collision_shapes():
                 shape.set_physical_material(mat)
@@ -218,7 +221,11 @@ class SimGripper(SimDeviceLifecycle, Gripper):
     def _torque_limit(self, force: int, finger: str = "B") -> float:
         lo, hi = self.config.proximal_torque_nm
         ratio = self.config.opposed_finger_torque_ratio if finger == "A" else 1.0
-        return (lo + (hi - lo) * force / 255.0) * ratio
+        tau = lo + (hi - lo) * force / 255.0
+        draw = self.world.regime_draw
+        if draw is not None:  # the regime's actuator gain, held within the 3F's force range (hal.sim.regime)
+            tau = clip_torque(self.world.regime, tau * draw.force_gain)
+        return tau * ratio
 
     def _set_finger_gains(self, finger: str) -> None:
         hand = self.world.hand
@@ -234,6 +241,9 @@ class SimGripper(SimDeviceLifecycle, Gripper):
     def _rate_counts_per_s(self, speed: int) -> float:
         c = self.config
         t = c.full_stroke_slow_s + (c.full_stroke_fast_s - c.full_stroke_slow_s) * speed / 255.0
+        draw = self.world.regime_draw
+        if draw is not None:  # the regime's speed gain, held within the stroke times (the 3F's 22..110 mm/s)
+            t = min(max(t / draw.speed_gain, c.full_stroke_fast_s), c.full_stroke_slow_s)
         return 255.0 / t
 
     def _goal(self, f: _Finger) -> float:

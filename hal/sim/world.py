@@ -35,6 +35,7 @@ from hal.geometry import Pose, make_pose, matrix_to_quat_wxyz, quat_wxyz_to_matr
 from hal.layout import TaxelLayout, description_path, load_layout
 from hal.sim.config import SimArmConfig, SimWorldConfig
 from hal.sim.objects import ObjectLibrary, ObjectSpec
+from hal.sim.regime import ObjectDraw, SceneDraw, draw_object, draw_scene, get_regime
 from hal.sim.sapien_setup import import_sapien
 
 log = logging.getLogger(__name__)
@@ -74,6 +75,7 @@ class SimObject:
     spawn_pose: Pose  # as dropped
     render_part: dict[int, int] = field(default_factory=dict)  # render shape per_scene_id -> part index
     rest_pose: Pose | None = None  # after settling
+    physical: ObjectDraw | None = None  # the regime's draw (mass, centre of mass, friction); None: the spec's own
 
     def pose(self) -> Pose:
         """T_world_object now."""
@@ -83,6 +85,9 @@ class SimObject:
         d = dict(self.spec.to_dict())
         d["index"] = self.index
         d["rest_pose"] = None if self.rest_pose is None else np.round(self.rest_pose, 6).tolist()
+        if self.physical is not None:  # only under a randomizing regime, so nominal records stay as they were
+            d["physical"] = {"mass_kg": round(self.physical.mass_kg, 4), "friction": round(self.physical.friction, 3),
+                             "com_offset_m": np.round(self.physical.com_offset_m, 5).tolist()}
         return d
 
 
@@ -143,10 +148,16 @@ class SimWorld:
                  layout: TaxelLayout | None = None) -> None:
         self.config = config if config is not None else SimWorldConfig()
         c = self.config
+        # the regime (hal.sim.regime): its catalog ranges shape the library; its per-scene draws are made in reset
+        self.regime = get_regime(c.regime)
+        self._mass_range_kg = c.mass_scale_kg if self.regime.mass_range_kg is None else self.regime.mass_range_kg
+        friction_range = c.object_friction if self.regime.object_friction is None else self.regime.object_friction
         self.library = library if library is not None else ObjectLibrary(
             families=c.families, held_out_families=c.held_out_families, held_out_shape_every=c.held_out_shape_every,
-            split=c.split, mass_range_kg=c.mass_scale_kg, friction_range=c.object_friction,
+            split=c.split, mass_range_kg=self._mass_range_kg, friction_range=friction_range,
         )
+        self.regime_draw: SceneDraw | None = None  # this scene's hand and camera draws; None under an identity regime
+        self._draw_seed: int | None = None  # the seed of the scene being built (per-object draws are keyed on it)
         self.layout = layout if layout is not None else load_layout()
         self.sapien = import_sapien()
         self._configure_physx()
@@ -248,13 +259,24 @@ class SimWorld:
         floor.set_pose(sapien.Pose([0.0, 0.0, -c.floor_below_table_m], [0.7071068, 0.0, -0.7071068, 0.0]))  # +x -> +z
         scene.add_entity(floor)
 
+    def _object_draw(self, index: int, spec: ObjectSpec) -> ObjectDraw | None:
+        """The regime's properties of the object in slot ``index`` of this scene (None: the spec's own, nominal)."""
+        if self.regime.is_identity or self._draw_seed is None:
+            return None
+        pts = spec.surface_points()
+        return draw_object(self.regime, self._draw_seed, index, catalog_mass_kg=spec.mass_kg, catalog_friction=spec.friction,
+                           half_extent_m=(pts.max(axis=0) - pts.min(axis=0)) / 2.0, mass_range_kg=self._mass_range_kg)
+
     def _build_object(self, scene: Any, index: int, spec: ObjectSpec, T: Pose) -> SimObject:
         sapien = self.sapien
-        mat = sapien.physx.PhysxMaterial(spec.friction, spec.friction, 0.0)
+        draw = self._object_draw(index, spec)
+        friction = spec.friction if draw is None else draw.friction
+        mass_kg = spec.mass_kg if draw is None else draw.mass_kg
+        mat = sapien.physx.PhysxMaterial(friction, friction, 0.0)
         entity = sapien.Entity()
         entity.name = f"obj{index}:{spec.name}"
         body = sapien.physx.PhysxRigidDynamicComponent()
-        density = spec.mass_kg / max(spec.volume_m3, 1e-9)
+        density = mass_kg / max(spec.volume_m3, 1e-9)
         render = sapien.render.RenderBodyComponent() if self.config.render else None
         shapes_parts: list[tuple[Any, int]] = []
         for part_index, prim in spec.primitives:
@@ -295,12 +317,15 @@ class SimWorld:
                 vis.set_local_pose(shape_pose)
                 render.attach(vis)
                 shapes_parts.append((vis, part_index))
+        if draw is not None and np.any(draw.com_offset_m):  # the mass was computed from the shapes at attach: move its centre
+            cm = body.cmass_local_pose
+            body.set_cmass_local_pose(sapien.Pose(np.asarray(cm.p, dtype=np.float64) + draw.com_offset_m, cm.q))
         entity.add_component(body)
         if render is not None:
             entity.add_component(render)
         entity.set_pose(matrix_to_pose(sapien, T))
         scene.add_entity(entity)
-        obj = SimObject(index=index, spec=spec, entity=entity, body=body, spawn_pose=T.copy())
+        obj = SimObject(index=index, spec=spec, entity=entity, body=body, spawn_pose=T.copy(), physical=draw)
         obj.render_part = {int(vis.per_scene_id): part for vis, part in shapes_parts}
         return obj
 
@@ -405,6 +430,8 @@ class SimWorld:
             raise DeviceOperationError("the world is closed", device=str(self))
         c = self.config
         rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x5EED])
+        self._draw_seed = int(seed)  # the regime's own stream: the scene's rng above draws exactly as without a regime
+        self.regime_draw = None if self.regime.is_identity else draw_scene(self.regime, int(seed))
         fixed: list[tuple[ObjectSpec, Pose | None]] = []
         if objects is not None:
             for item in objects:

@@ -17,6 +17,7 @@ from typing import Any
 from hal.config import check_choice, check_positive, check_range, config_from_dict
 from hal.errors import ConfigError
 from hal.sim.config import FAMILIES, TASKS
+from hal.sim.regime import REGIME_NAMES
 
 CONFIG_FILE = "collect.json"  # beside dataset.sqlite: the CollectConfig every scene of this dataset was collected with
 # fields of CollectConfig that may differ between a run and the run that resumes it (they do not change any scene's records)
@@ -51,6 +52,9 @@ class CollectConfig:
     max_tries_factor: int = 2  # at most grasps_per_scene * this candidates are tried (an attempt aborts when the arm is blocked)
     heatmaps: bool = True  # render and store the ground-truth task heat map of every task with the depth frame
     planner: str = "antipodal"  # perception.planner type string (the candidates' source)
+    # hal.sim.regime: "nominal" (the simulator as before) or "realistic" (randomized mass, centre of mass, friction, hand-eye,
+    # depth, finger force and speed; docs/regime.md); collect.json of datasets from before regimes existed read as nominal
+    regime: str = "nominal"
 
     def __post_init__(self) -> None:
         _int("scenes", self.scenes, 0)
@@ -82,6 +86,7 @@ class CollectConfig:
             raise ConfigError("heatmaps", f"must be a bool, got {self.heatmaps!r}")
         if not isinstance(self.planner, str) or not self.planner:
             raise ConfigError("planner", "must name a planner type")
+        check_choice("regime", self.regime, REGIME_NAMES)
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in dataclasses.fields(self)}

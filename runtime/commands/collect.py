@@ -1,7 +1,7 @@
 """`vtgrasp collect`: grasp collection in simulation (runtime.collect), local worker processes or a Ray cluster.
 
     vtgrasp collect --out DIR --scenes N [--grasps-per-scene K] [--workers W] [--seed S] [--objects FAMILIES] [--resume]
-                    [--ray ADDRESS|auto]
+                    [--ray ADDRESS|auto] [--regime nominal|realistic]
 
 A progress bar (scenes, grasps, positive share, rate, ETA) on stderr; at the end one human summary line on stderr and one JSON
 object on stdout (:class:`runtime.collect.driver.CollectReport`). Ctrl-C stops cleanly: in-flight scenes finish (a second
@@ -20,6 +20,7 @@ import sys
 import time
 from typing import TextIO
 
+from hal.sim.regime import REGIME_NAMES  # light: numpy only, no sapien
 from runtime.collect.progress import ProgressState, format_bar  # light: no simulator, no Ray
 
 EXIT_OK = 0
@@ -39,6 +40,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--objects", default=None, metavar="FAMILIES", help="comma-separated object families (default: all)")
     p.add_argument("--tasks", default=None, metavar="TASKS", help="comma-separated tasks scenes draw from (default: all four)")
     p.add_argument("--split", default=None, choices=["train", "test", "all"], help="object library split (default train)")
+    p.add_argument("--regime", default=None, choices=list(REGIME_NAMES),
+                   help="simulation regime (hal.sim.regime, docs/regime.md): nominal (default) or realistic (randomized "
+                        "mass, centre of mass, friction, hand-eye, depth, finger force and speed)")
     p.add_argument("--resume", action="store_true",
                    help="continue the collection in DIR; options not given are taken from DIR/collect.json")
     p.add_argument("--ray", default=None, metavar="ADDRESS", help="run as Ray tasks on this cluster ('auto': the local node's)")
@@ -94,7 +98,7 @@ def collect(args: argparse.Namespace) -> int:
         if stored is not None:
             kw.update(stored.to_dict())
     given = {"grasps_per_scene": args.grasps_per_scene, "seed": args.seed, "split": args.split,
-             "families": _csv(args.objects), "tasks": _csv(args.tasks)}
+             "families": _csv(args.objects), "tasks": _csv(args.tasks), "regime": args.regime}
     kw.update({k: v for k, v in given.items() if v is not None})
     kw["scenes"] = args.scenes
     config = CollectConfig.from_dict(kw)

@@ -3,6 +3,8 @@
 - ``--config FILE``: the YAML config (docs/deploy.md), validated at start with errors that name the field.
 - ``--sim``: every device simulated, the shipped default model, held-out scenes: works out of the box once the default model
   exists (``--model`` gives another one).
+- ``--sim --regime realistic``: the simulated scenes under a randomizing regime (hal.sim.regime, docs/regime.md; default
+  nominal). With ``--config`` the regime is the file's ``sim.world.regime``.
 - ``--bind HOST:PORT`` (default 127.0.0.1:8080), ``--token T`` (required off loopback), ``--model PATH``, ``--log-dir DIR``
   override the config.
 
@@ -17,6 +19,9 @@ from __future__ import annotations
 import argparse
 import logging
 
+from hal.errors import ConfigError
+from hal.sim.regime import REGIME_NAMES  # light: numpy only, no sapien
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("daemon", help="run the robot-side grasping service (HTTP API) until SIGTERM")
@@ -28,6 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=None, help="ONNX model to use instead of the config's")
     p.add_argument("--log-dir", default=None, help="dataset directory for the attempt log instead of the config's")
     p.add_argument("--seed", type=int, default=None, help="--sim: seed of the first scene")
+    p.add_argument("--regime", default=None, choices=REGIME_NAMES,
+                   help="--sim: simulation regime (docs/regime.md; default nominal)")
     p.add_argument("--single-process", action="store_true",
                    help="run the service in the API's process (debugging; by default it has a worker process of its own)")
     p.set_defaults(func=daemon)
@@ -50,6 +57,12 @@ def build_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
         overrides["log"] = {"dir": os.path.abspath(args.log_dir)}
     if args.seed is not None:
         overrides["sim"] = {"seed": args.seed}
+    if getattr(args, "regime", None) is not None:
+        if not args.sim:
+            raise ConfigError("--regime", "only applies to --sim", hint="set sim.world.regime in the config file instead")
+        from runtime.daemon.config import SimConfig
+
+        overrides.setdefault("sim", {})["world"] = {**SimConfig().world, "regime": args.regime}
     return sim_config(overrides) if args.sim else load_config(args.config, overrides=overrides)
 
 

@@ -6,6 +6,7 @@
   (approach, close, read the taxels, lift 50 cm) and prints one JSON object with at least ``success``, ``task_success``
   (null without a task), ``taxels_in_contact``, ``valid`` and ``wall_s``. Exit code 0 whatever the grasp's outcome;
   an invalid (diverged) trial exits 1.
+- Both take ``--regime nominal|realistic`` (:mod:`hal.sim.regime`, docs/regime.md): what the camera cannot see randomized.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hal.errors import ConfigError
+from hal.sim.regime import REGIME_NAMES  # light: numpy only, no sapien
 from hal.tasks import TASKS
 
 if TYPE_CHECKING:
@@ -33,6 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", required=True, help="output directory (created)")
     r.add_argument("--split", default="train", choices=SPLITS, help="object split the scene draws from")
     r.add_argument("--noise", default="d435", choices=["none", "d435"], help="depth noise model")
+    r.add_argument("--regime", default="nominal", choices=REGIME_NAMES, help="simulation regime (docs/regime.md)")
     r.set_defaults(func=render)
     g = ssub.add_parser("grasp", help="one scripted pinch grasp trial on the largest object; prints JSON")
     g.add_argument("--seed", type=int, required=True)
@@ -41,13 +44,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--offset", default="0,0,0", help="wrist offset from the scripted grasp, x,y,z metres in the world")
     g.add_argument("--force", type=int, default=60, help="grasp force count 0..255")
     g.add_argument("--no-render", action="store_true", help="skip the depth frame (the first render of a process costs ~4 s)")
+    g.add_argument("--regime", default="nominal", choices=REGIME_NAMES, help="simulation regime (docs/regime.md)")
     g.set_defaults(func=grasp)
 
 
-def _world_config(split: str, render: bool) -> SimWorldConfig:
+def _world_config(split: str, render: bool, regime: str) -> SimWorldConfig:
     from hal.sim.config import SimWorldConfig
 
-    return SimWorldConfig(split=split, render=render)
+    return SimWorldConfig(split=split, render=render, regime=regime)
 
 
 def render(args: argparse.Namespace) -> int:
@@ -61,7 +65,7 @@ def render(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    world = SimWorld(_world_config(args.split, True))
+    world = SimWorld(_world_config(args.split, True, args.regime))
     info = world.reset(args.seed)
     cam = SimDepthCamera(SimCameraConfig(noise=args.noise), world=world)
     cam.connect()
@@ -91,7 +95,7 @@ def render(args: argparse.Namespace) -> int:
         files[f"task_{task}"] = out / f"task_{task}.png"
         cv2.imwrite(str(files[f"task_{task}"]), over)
     doc = {
-        "seed": args.seed, "out": str(out), "files": {k: str(v) for k, v in files.items()},
+        "seed": args.seed, "regime": args.regime, "out": str(out), "files": {k: str(v) for k, v in files.items()},
         "scene": info.to_dict(), "intrinsics": frame.intrinsics.to_dict(), "T_world_camera": frame.T_world_camera.tolist(),
         "valid_fraction": round(float(frame.valid.mean()), 4), "render_s": round(render_s, 4),
         "wall_s": round(time.perf_counter() - t0, 4),
@@ -114,7 +118,7 @@ def grasp(args: argparse.Namespace) -> int:
         raise ConfigError("--force", f"must be a count in 0..255, got {args.force}")
     render_frame = not args.no_render
     t0 = time.perf_counter()
-    rig = SimRig(_world_config(args.split, render_frame), camera=render_frame).connect()
+    rig = SimRig(_world_config(args.split, render_frame, args.regime), camera=render_frame).connect()
     setup_s = time.perf_counter() - t0
     try:
         result = run_scripted_trial(rig, args.seed, task=args.task, offset_m=offset, render=render_frame, grasp_force=args.force)
@@ -122,5 +126,6 @@ def grasp(args: argparse.Namespace) -> int:
         rig.close()
     doc = result.to_dict()
     doc["setup_s"] = round(setup_s, 4)
+    doc["regime"] = args.regime
     print(json.dumps(doc))
     return 0 if result.valid else 1
