@@ -20,9 +20,6 @@ and this network (convolutions, batch norm, linear) exports exactly with the cla
 from __future__ import annotations
 
 import copy
-import datetime as _dt
-import hashlib
-import importlib.metadata
 import io
 import json
 import logging
@@ -35,32 +32,20 @@ import numpy as np
 import onnx
 import torch
 
+from hal.digest import file_sha256
 from policy.metrics import json_safe
 from policy.model import INPUT_NAME, TASK_OUTPUT, GraspCNN, ModelConfig, ProbabilityWrapper, output_names
 from policy.predictor import FORMAT, FORMAT_VERSION, FORMAT_VERSION_KEY, METADATA_KEY, graph_sha256
+from policy.provenance import OPSET, utc_now, versions
+from policy.train import load_checkpoint, weights_path
 
 log = logging.getLogger(__name__)
 
-OPSET = 17
 OUTPUT_MEANINGS = {
     "grasp_success": "probability in [0, 1] that the grasp lifts the object and holds it through the lift (sigmoid of the grasp head)",
     TASK_OUTPUT: "probability in [0, 1] that the grasp is compatible with the task of the encoder's task channel (sigmoid of the "
     "task head); only meaningful when the input has a task channel",
 }
-
-
-def utc_now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
-
-
-def versions() -> dict[str, Any]:
-    return {
-        "vtgrasp": importlib.metadata.version("vtgrasp"),
-        "torch": torch.__version__,
-        "onnx": onnx.__version__,
-        "numpy": np.__version__,
-        "opset": OPSET,
-    }
 
 
 def build_metadata(
@@ -177,22 +162,12 @@ def export_onnx(model: GraspCNN, out_path: str | Path, metadata: Mapping[str, An
     return meta
 
 
-def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def export_checkpoint(checkpoint: str | Path, out_path: str | Path) -> dict[str, Any]:
     """Export a training checkpoint (:func:`policy.train.load_checkpoint`) to ONNX; returns the metadata written.
 
     The lineage is the checkpoint's lineage (training, and any fine-tuning) with the checkpoint's weights hash recorded in an
     ``export`` entry, so a model file can be traced back to the exact weights it came from.
     """
-    from policy.train import load_checkpoint, weights_path
-
     model, meta = load_checkpoint(checkpoint)
     lineage = list(meta.get("lineage", []))
     lineage.append({"kind": "export", "created_utc": utc_now(), "weights_sha256": file_sha256(weights_path(checkpoint))})

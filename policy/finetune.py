@@ -52,7 +52,8 @@ from numpy.typing import NDArray
 from torch import nn
 
 from hal.config import check_choice, check_positive, check_range
-from hal.errors import ConfigError, HalError
+from hal.digest import file_sha256
+from hal.errors import ConfigError, VtgraspError
 from policy.inputs import SkipAttempt, Split, TrainingData, attempt_group, encode_attempt, split_by_group
 from policy.metrics import evaluate_predictions, json_safe
 from policy.model import GraspCNN, ModelConfig, ProbabilityWrapper
@@ -79,7 +80,7 @@ REBUILD_TOLERANCE = 1e-4  # max |torch - onnxruntime| of a network rebuilt from 
 PARITY_TOLERANCE = 1e-5  # the same bound `vtgrasp export` uses for an exported model
 
 
-class FinetuneError(HalError):
+class FinetuneError(VtgraspError):
     """Fine-tuning cannot run: no usable logged attempts, too few groups for a held-out split, an unusable base model."""
 
 
@@ -177,14 +178,6 @@ class BaseModel:
         return out
 
 
-def _file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def load_base(path: str | Path) -> BaseModel:
     """The base model at ``path``: a training run directory (or its ``checkpoint.json`` / ``weights.pt``) or an exported
     ``.onnx`` file. Raises :class:`~policy.train.CheckpointError`, a :class:`~policy.predictor.PredictorError`, or
@@ -194,11 +187,11 @@ def load_base(path: str | Path) -> BaseModel:
     p = Path(path)
     if p.suffix == ".onnx" or (p.is_file() and p.suffix not in (".json", ".pt")):
         model, meta = model_from_onnx(p)
-        return BaseModel(model=model, metadata=meta, path=p, kind="onnx", sha256=_file_sha256(p))
+        return BaseModel(model=model, metadata=meta, path=p, kind="onnx", sha256=file_sha256(p))
     if not p.exists():
         raise CheckpointError(f"no base model at {p}", hint="pass an exported .onnx file or a `vtgrasp train` run directory")
     model, meta = load_checkpoint(p)
-    return BaseModel(model=model, metadata=meta, path=p, kind="checkpoint", sha256=_file_sha256(weights_path(p)))
+    return BaseModel(model=model, metadata=meta, path=p, kind="checkpoint", sha256=file_sha256(weights_path(p)))
 
 
 def _tensor_values(proto: Any, names: Sequence[str], input_shape: tuple[int, ...]) -> dict[str, NDArray[np.float32]]:
@@ -469,7 +462,7 @@ def load_logs(
                 except SkipAttempt as exc:
                     entry["unencodable"][str(exc)] += 1
                     continue
-                except (HalError, ValueError, KeyError) as exc:  # a record the encoder refuses: counted, never fatal
+                except (VtgraspError, ValueError, KeyError) as exc:  # a record the encoder refuses: counted, never fatal
                     entry["unencodable"][f"{type(exc).__name__}: {exc}"] += 1
                     continue
                 xs.append(x)
@@ -691,7 +684,7 @@ def finetune(
     meta["lineage"] = [*copy.deepcopy(list(base.metadata.get("lineage", []))), entry]
     meta["training"]["finetune"] = {k: report[k] for k in ("held_out", "val", "split", "counts")}
     meta = dict(json_safe(meta))
-    from policy.export import utc_now
+    from policy.provenance import utc_now
 
     entry_out = meta["lineage"][-1]
     entry_out.setdefault("created_utc", utc_now())

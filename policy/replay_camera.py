@@ -11,7 +11,8 @@ Differs from the interface docstrings only where said here:
 - Corrupt observations are skipped with a warning (the reader lists them in ``skipped``); a dataset with none readable
   is an error.
 
-The lead registers it as ``hal.registry.BACKENDS["camera"]["replay"] = "policy.replay_camera:ReplayCamera"``.
+It reaches the registry as ``camera.type: replay`` through the ``vtgrasp.backends`` entry point in pyproject.toml (the
+HAL floor never imports this one).
 """
 
 from __future__ import annotations

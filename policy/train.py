@@ -22,7 +22,6 @@ What :func:`train_model` guarantees:
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
 import logging
 import math
@@ -39,10 +38,12 @@ from numpy.typing import NDArray
 from torch import nn
 
 from hal.config import check_positive, check_range, config_from_dict
+from hal.digest import file_sha256
 from hal.errors import ConfigError, VtgraspError
 from policy.inputs import Split, TrainingData, split_by_group
 from policy.metrics import classification_metrics, evaluate_predictions, json_safe
 from policy.model import GraspCNN, ModelConfig
+from policy.provenance import utc_now, versions
 
 log = logging.getLogger(__name__)
 
@@ -359,8 +360,6 @@ def train_model(
 
 
 def _base_metadata(model_cfg: ModelConfig, cfg: TrainConfig, data: TrainingData, split: Split) -> dict[str, Any]:
-    from policy.export import utc_now, versions
-
     source = json_safe(dict(data.source))
     return {
         "format": CHECKPOINT_FORMAT,
@@ -413,10 +412,6 @@ def _atomic_write(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def _checkpoint_dir(path: str | Path) -> Path:
     p = Path(path)
     return p.parent if p.is_file() or p.suffix in (".json", ".pt") else p
@@ -437,7 +432,7 @@ def save_checkpoint(run_dir: str | Path, model: GraspCNN, metadata: Mapping[str,
     doc = dict(metadata)
     doc["normalisation"] = model.normalisation()
     doc["weights_file"] = WEIGHTS_FILE
-    doc["weights_sha256"] = _sha256(d / WEIGHTS_FILE)
+    doc["weights_sha256"] = file_sha256(d / WEIGHTS_FILE)
     _atomic_write(d / CHECKPOINT_FILE, json.dumps(json_safe(doc), indent=1, sort_keys=True))
     return d
 
@@ -463,7 +458,7 @@ def load_checkpoint(path: str | Path) -> tuple[GraspCNN, dict[str, Any]]:
     if not isinstance(version, int) or not 1 <= version <= CHECKPOINT_VERSION:
         raise CheckpointError(f"{doc_path}: checkpoint version {version!r} is not supported (1..{CHECKPOINT_VERSION})")
     recorded = meta.get("weights_sha256")
-    if recorded is not None and recorded != _sha256(w_path):
+    if recorded is not None and recorded != file_sha256(w_path):
         raise CheckpointError(f"{w_path} does not match the SHA-256 recorded in {doc_path.name} (corrupt or replaced)")
     try:
         state = torch.load(w_path, map_location="cpu", weights_only=True)

@@ -120,3 +120,19 @@ def test_hal_never_imports_the_floors_above() -> None:
     pattern = re.compile(r"^\s*(from|import)\s+(perception|policy|runtime)\b", re.MULTILINE)
     offenders = [str(p.relative_to(root.parent)) for p in root.rglob("*.py") if pattern.search(p.read_text())]
     assert offenders == []
+
+
+def test_a_backend_from_an_upper_floor_registers_without_the_hal_importing_it() -> None:
+    from hal.registry import _registered, backends, register_backend
+
+    register_backend("camera", "ghost2", "vtgrasp_no_such_module.cam:Cam")
+    try:
+        assert backends("camera")["ghost2"] == "vtgrasp_no_such_module.cam:Cam"
+        with pytest.raises(BackendUnavailableError, match="vtgrasp_no_such_module"):
+            resolve("camera", "ghost2")
+    finally:
+        _registered["camera"].pop("ghost2")
+    with pytest.raises(ConfigError, match="module:Class"):
+        register_backend("camera", "bad", "no_colon")
+    with pytest.raises(ConfigError, match="category"):
+        register_backend("teleporter", "x", "a:b")

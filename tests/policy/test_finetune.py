@@ -142,7 +142,8 @@ def test_corrupt_and_unlabelled_attempts_are_skipped_and_counted(base: dict[str,
 
 
 def test_finetune_cli_end_to_end(base: dict[str, Path], logs: tuple[Path, dict[str, Any]], tmp_path: Path, capsys) -> None:
-    from policy.export import file_sha256, parity_max_abs_diff
+    from hal.digest import file_sha256
+    from policy.export import parity_max_abs_diff
     from policy.predictor import GraspPredictor, read_metadata
     from policy.train import load_checkpoint
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hal.errors import ConfigError, DeviceInitError, DeviceTimeoutError
-from hal.registry import BACKENDS, create
+from hal.registry import BACKENDS, backends, create
 from policy.dataset import DatasetWriter, Observation
 from policy.dataset import synthetic as syn
 from policy.replay_camera import ReplayCamera, ReplayCameraConfig
@@ -30,9 +30,9 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[Observ
     return path, written
 
 
-def test_conformance_through_the_registry(dataset: tuple[Path, list[Observation]],
-                                          monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(BACKENDS["camera"], "replay", "policy.replay_camera:ReplayCamera")
+def test_conformance_through_the_registry(dataset: tuple[Path, list[Observation]]) -> None:
+    # found through the package's "vtgrasp.backends" entry point: hal.registry names no module above the HAL floor
+    assert "replay" not in BACKENDS["camera"] and backends("camera")["replay"] == "policy.replay_camera:ReplayCamera"
     cam = create("camera", {"type": "replay", "dataset_path": str(dataset[0])})
     assert isinstance(cam, ReplayCamera)
     cam.connect()
