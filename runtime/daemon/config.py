@@ -27,6 +27,7 @@ from __future__ import annotations
 import ipaddress
 import math
 import os
+import stat
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,12 +38,15 @@ import numpy as np
 from hal.config import check_positive, config_from_dict
 from hal.errors import ConfigError
 from hal.geometry import as_pose
-from hal.registry import BACKENDS, resolve
+from hal.registry import backends, resolve
 from policy.executor import ExecutorConfig
+from policy.predictor import MAX_MODEL_FILE_BYTES
 from policy.selection import SelectionConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_MODEL_PATH = REPO_ROOT / "models" / "vtgrasp-default.onnx"  # the shipped default model
+# the shipped default model, as package data so that a wheel (the robot install, no checkout) carries it; in a checkout
+# runtime/daemon/models/vtgrasp-default.onnx is a link to models/vtgrasp-default.onnx, which scripts/build_default_model.sh writes
+DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "models" / "vtgrasp-default.onnx"
 DEFAULT_PORT = 8080
 CATEGORIES = ("gripper", "tactile", "camera", "arm")
 
@@ -67,6 +71,54 @@ def parse_bind(bind: str, *, field_name: str = "api.bind") -> tuple[str, int]:
     return host, int(port_s)
 
 
+def check_finite(name: str, value: Any, *, allow_zero: bool = False) -> None:
+    """A positive (or zero) finite number: ``.inf`` for a timeout or a wait is a mistake, not "for ever"."""
+    check_positive(name, value, allow_zero=allow_zero)
+    if not math.isfinite(value):
+        raise ConfigError(name, f"must be a finite number, got {value!r}")
+
+
+def check_int(name: str, value: Any, lo: int, hi: int | None = None) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo or (hi is not None and value > hi):
+        raise ConfigError(name, f"must be an integer {f'in {lo}..{hi}' if hi is not None else f'>= {lo}'}, got {value!r}")
+
+
+def check_optional_str(name: str, value: Any) -> None:
+    if value is not None and (not isinstance(value, str) or not value):
+        raise ConfigError(name, f"must be a non-empty string (a path) or null, got {value!r}")
+
+
+MIN_TOKEN_CHARS = 8
+
+
+def check_token(name: str, token: Any) -> None:
+    """At least 8 visible ASCII characters: what every HTTP client can send in a header (latin-1 at best, and the
+    vtgrasp CLI sends ASCII), so a token with an accent or a space could never be used."""
+    if not isinstance(token, str) or len(token) < MIN_TOKEN_CHARS:
+        raise ConfigError(name, f"must be a string of at least {MIN_TOKEN_CHARS} characters")
+    if not all("!" <= c <= "~" for c in token):
+        raise ConfigError(name, "must be visible ASCII characters only (no spaces, no accents, no control characters)",
+                          hint="e.g. python3 -c 'import secrets; print(secrets.token_urlsafe(24))'")
+
+
+def read_token_file(path: str, *, field_name: str = "api.token_file") -> str:
+    """The token in ``path``: refused when the file is missing, unreadable, accessible to every user, or the token is
+    invalid (:func:`check_token`). A group-readable file is accepted (``root:vtgrasp 640`` is a sound setup)."""
+    p = Path(path)
+    try:
+        mode = p.stat().st_mode
+        if not stat.S_ISREG(mode):
+            raise ConfigError(field_name, f"{p} is not a regular file")
+        if mode & 0o007:
+            raise ConfigError(field_name, f"{p} is accessible to every user (mode {stat.S_IMODE(mode):04o}): anyone on the "
+                              "computer could read the token", hint=f"chmod 600 {p} (or 640 with the daemon's group)")
+        token = p.read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(field_name, f"cannot read {p}: {exc}") from exc
+    check_token(field_name, token)
+    return token
+
+
 def is_loopback(host: str) -> bool:
     if host == "localhost":
         return True
@@ -88,6 +140,21 @@ class ApiConfig:
     model_dir: str | None = None
     # how long GET /grasps/{id}?wait_s=... may hold a request open waiting for the result
     max_wait_s: float = 30.0
+    # extra Host header names the API answers to when it has no token (a loopback name and the bound address always
+    # are): the names a reverse proxy passes on. Without a token, any other Host is refused (DNS rebinding)
+    allowed_hosts: tuple[str, ...] = ()
+    # extra origins ("https://robot.example") allowed to send state-changing requests besides the daemon's own (the
+    # live page): the public origin of a reverse proxy that passes the browser's Origin header on
+    allowed_origins: tuple[str, ...] = ()
+    # request bodies above this are refused (413) before they are read; the API's bodies are a few hundred bytes
+    max_body_bytes: int = 64 * 1024
+    # a connection must send a complete request (headers and body) within this, or it is closed (slow or idle clients
+    # cannot hold connections open)
+    header_timeout_s: float = 10.0
+    # open connections beyond this are closed at once
+    max_connections: int = 64
+    # longest wait of the API process for the worker's answer to one call (a model load with its warm-up); then 504
+    worker_call_timeout_s: float = 60.0
     # seconds uvicorn waits for open requests to finish on SIGTERM before cancelling them
     graceful_shutdown_s: float = 2.0
     # niceness added to the worker process (0..19). The API process then wins the CPU when the worker saturates it (the
@@ -96,14 +163,26 @@ class ApiConfig:
 
     def __post_init__(self) -> None:
         host, _ = parse_bind(self.bind, field_name="bind")
-        if self.token is not None and (not isinstance(self.token, str) or len(self.token) < 8):
-            raise ConfigError("token", "must be a string of at least 8 characters")
+        if self.token is not None:
+            check_token("token", self.token)
+        check_optional_str("token_file", self.token_file)
+        check_optional_str("model_dir", self.model_dir)
         if self.token is not None and self.token_file is not None:
             raise ConfigError("token_file", "give token or token_file, not both")
-        check_positive("max_wait_s", self.max_wait_s)
-        check_positive("graceful_shutdown_s", self.graceful_shutdown_s)
-        if isinstance(self.worker_nice, bool) or not isinstance(self.worker_nice, int) or not 0 <= self.worker_nice <= 19:
-            raise ConfigError("worker_nice", f"must be an integer in 0..19, got {self.worker_nice!r}")
+        check_finite("max_wait_s", self.max_wait_s)
+        check_finite("graceful_shutdown_s", self.graceful_shutdown_s)
+        check_finite("header_timeout_s", self.header_timeout_s)
+        check_finite("worker_call_timeout_s", self.worker_call_timeout_s)
+        check_int("worker_nice", self.worker_nice, 0, 19)
+        check_int("max_body_bytes", self.max_body_bytes, 1024)
+        check_int("max_connections", self.max_connections, 1)
+        for name in ("allowed_hosts", "allowed_origins"):
+            values = getattr(self, name)
+            if not isinstance(values, tuple) or not all(isinstance(v, str) and v and v == v.strip() for v in values):
+                raise ConfigError(name, f"must be a list of non-empty strings, got {values!r}")
+        for origin in self.allowed_origins:
+            if not origin.startswith(("http://", "https://")) or origin.endswith("/"):
+                raise ConfigError("allowed_origins", f"an origin is 'scheme://host[:port]' with no path, got {origin!r}")
 
     @property
     def host(self) -> str:
@@ -114,16 +193,11 @@ class ApiConfig:
         return parse_bind(self.bind)[1]
 
     def resolved_token(self) -> str | None:
-        """The token (read from ``token_file`` when given)."""
+        """The token (read from ``token_file`` when given: see :func:`read_token_file`). The daemon calls this before it
+        starts anything, so a bad token file exits 2 at once."""
         if self.token_file is None:
             return self.token
-        try:
-            token = Path(self.token_file).read_text(encoding="utf-8").strip()
-        except OSError as exc:
-            raise ConfigError("api.token_file", f"cannot read {self.token_file}: {exc}") from exc
-        if len(token) < 8:
-            raise ConfigError("api.token_file", "the token in the file must be at least 8 characters")
-        return token
+        return read_token_file(self.token_file)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -167,6 +241,8 @@ class ModelConfig:
     intra_op_threads: int = 1
     # inferences at load, so the first grasp pays no allocation cost
     warmup_runs: int = 2
+    # model files above this are refused before they are read (PUT /model included); the shipped model is under 1 MB
+    max_file_bytes: int = MAX_MODEL_FILE_BYTES
 
     def __post_init__(self) -> None:
         if not isinstance(self.path, str) or not self.path:
@@ -175,6 +251,7 @@ class ModelConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "intra_op_threads" else 0):
                 raise ConfigError(name, f"must be an integer >= {1 if name == 'intra_op_threads' else 0}, got {v!r}")
+        check_int("max_file_bytes", self.max_file_bytes, 1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -202,7 +279,7 @@ class HealthConfig:
     def __post_init__(self) -> None:
         for name in ("probe_period_s", "camera_probe_period_s", "stale_after_s", "tactile_timeout_s", "camera_timeout_s",
                      "reconnect_period_s", "watchdog_period_s"):
-            check_positive(name, getattr(self, name))
+            check_finite(name, getattr(self, name))
         if not 0.0 <= self.max_dropped_fraction <= 1.0 or math.isnan(self.max_dropped_fraction):
             raise ConfigError("max_dropped_fraction", f"must be in [0, 1], got {self.max_dropped_fraction!r}")
         if isinstance(self.drop_window_frames, bool) or not isinstance(self.drop_window_frames, int) or self.drop_window_frames < 1:
@@ -242,7 +319,7 @@ class SimConfig:
     def __post_init__(self) -> None:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError("seed", f"must be an integer >= 0, got {self.seed!r}")
-        check_positive("hold_s", self.hold_s, allow_zero=True)
+        check_finite("hold_s", self.hold_s, allow_zero=True)
         if not isinstance(self.world, Mapping):
             raise ConfigError("world", "must be a mapping of SimWorldConfig fields")
 
@@ -282,7 +359,7 @@ class DaemonConfig:
             raise ConfigError("tare_on_start", f"must be true or false, got {self.tare_on_start!r}")
         for cat in CATEGORIES:
             if getattr(self, cat) is None:
-                raise ConfigError(cat, "is required", hint=f"a mapping with a 'type', one of {sorted(BACKENDS[cat])}")
+                raise ConfigError(cat, "is required", hint=f"a mapping with a 'type', one of {sorted(backends(cat))}")
             self.validate_device(cat)
         if self.hand_eye is not None:
             if not isinstance(self.hand_eye, Mapping):
@@ -326,7 +403,7 @@ class DaemonConfig:
         if not isinstance(section, Mapping):
             raise ConfigError(category, f"must be a mapping with a 'type', got {type(section).__name__}")
         if "type" not in section:
-            raise ConfigError(f"{category}.type", "is required", hint=f"one of {sorted(BACKENDS[category])}")
+            raise ConfigError(f"{category}.type", "is required", hint=f"one of {sorted(backends(category))}")
         fields = dict(section)
         type_name = str(fields.pop("type"))
         return config_from_dict(resolve(category, type_name).config_class, fields, path=category)
