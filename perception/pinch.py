@@ -1,0 +1,472 @@
+"""The 3-Finger pinch planner (type ``pinch``, the default): height map *and* point cloud with normals, task-conditioned.
+
+It keeps the antipodal planner's gripper model, collision check and wrist placement (:mod:`perception.antipodal`: the URDF's
+pinch profile, the open gripper's surface points tested against the seen free space, the closing sweep above the table) and
+adds the grasps a 2.5D height map cannot represent:
+
+1. **Cloud seeds.** The depth image (holes inpainted) becomes an organised point cloud; each point's normal is the cross
+   product of its neighbours ``normal_step_px`` pixels apart along the image rows and columns, oriented toward the camera,
+   and dropped across depth discontinuities (an object's silhouette is no wall). Seeds are object points whose normal leaves
+   a closing axis within ``max_axis_elevation_rad`` of the horizontal inside the friction cone: side walls at any height,
+   so a cap above a neck, a lid above a box, a can's top, a mug's handle bar or a bowl's rim seed grasps as much as the
+   outline does (the antipodal planner seeds only on the footprint's outline, at a fixed depth below the top).
+2. **Closing line through the seen occupancy.** From the seed (the B/C contact) the line along the inward normal (jittered)
+   is followed in 3D. A point is *inside* when it is both under the height map's column there and at or behind the observed
+   surface seen from the camera; the far contact (A) is where the line leaves. A bowl's or mug's wall is left after its
+   thickness, into the seen empty inside: a rim pinch with one finger inside, which the height map's level march turns
+   into a 0-width sliver. The far normal is the cloud's where the far side is seen, the height map's gradient where it is
+   not, and, on a thin wall with neither, the wall's own normal (a shell's two faces are parallel).
+3. **Tests** as the antipodal planner's, with their counts in ``last_rejections``: width (no far side within the opening,
+   or thinner than ``min_width_m``), friction (both contacts, the cone of ``friction_coefficient``), table (a contact lower
+   than ``min_contact_height_m``, or fingers that would reach the table), collision, and top (a contact closer than
+   ``grasp_depth_range_m[0]`` below the top of its column: the pad would sit on an edge).
+4. **Approaches**: straight down to tilted (``max_tilt_rad`` about the closing axis, which itself may tilt out of the
+   horizontal for sloped walls and lying tools). The height-map sampler of the antipodal planner contributes
+   ``1 - cloud_fraction`` of the seeds (its level march is the better model of solid walls seen from one side).
+5. **Distinct candidates**: in score order, a collision-free grasp is kept only when its centre is at least
+   ``separation_m`` from every kept one or its closing axis differs by ``separation_rad``; so ``n_candidates`` different
+   grasps come back whenever the scene offers them, not sixteen copies of the best.
+6. **Task-conditioned** (``task_map``: per-pixel compatibility in [0, 1]): ``task_seed_fraction`` of the seeds are drawn
+   from the compatible pixels (the map, dilated by ``task_window_px``, at least ``task_threshold``), and the returned set is
+   filled with grasps whose two contacts read as compatible first, then the others; the list stays ordered by the
+   geometric score (the caller blends the map into its ranking). Without a map the planner is task-blind.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from hal.config import check_positive, check_range, config_to_dict
+from hal.errors import ConfigError
+from hal.geometry import invert
+from hal.types import DepthFrame
+from perception.antipodal import AntipodalPlanner, AntipodalPlannerConfig, SceneModel
+from perception.planner import GraspCandidate, check_n_candidates, check_task_map
+from perception.projection import backproject
+
+log = logging.getLogger(__name__)
+
+Arrays = dict[str, NDArray[np.float64]]
+
+
+@dataclass(frozen=True, kw_only=True)
+class PinchPlannerConfig(AntipodalPlannerConfig):
+    """Config of :class:`PinchPlanner`: the antipodal planner's fields (some with new defaults) and the cloud's own."""
+
+    min_width_m: float = 0.003  # a bowl's or mug's 5 mm wall is pinched (the pads meet at 0 width)
+    grasp_depth_range_m: tuple[float, float] = (0.004, 0.03)  # contacts at least 4 mm below their column's top (a lid, a
+    # can's top or a rim is only 6-15 mm tall); the height-map seeds draw their depth in this range
+    min_contact_height_m: float = 0.012  # above the table (a lying tool's handle is 2-4 cm tall)
+    max_tilt_rad: float = 0.7
+    samples_per_candidate: int = 6
+    cloud_fraction: float = 0.75  # share of the seeds drawn on the point cloud (the rest on the height map's outline)
+    max_axis_elevation_rad: float = 0.45  # the closing axis may leave the horizontal this far (flared bowls, sloped walls)
+    normal_step_px: int = 3  # normals from neighbours this many cloud pixels apart (x cloud_stride_px image pixels)
+    max_normal_jump_m: float = 0.012  # neighbours further apart than this are across a silhouette: no normal there
+    march_step_m: float = 0.002  # step along the closing line (the width's resolution)
+    entry_within_m: float = 0.006  # the closing line must be inside within this distance of the seed (depth noise)
+    surface_margin_m: float = 0.002  # a point more than this in front of the observed surface is seen free space
+    column_margin_m: float = 0.002  # ... or more than this above the height map's column
+    thin_wall_m: float = 0.02  # narrower than this with no seen far side: a shell, its far face parallel to the near one
+    separation_m: float = 0.01  # returned grasps are this far apart (grasp centres) ...
+    separation_rad: float = 0.4  # ... or their closing axes differ by this much
+    task_seed_fraction: float = 0.8  # with a task map: this share of the cloud seeds from compatible pixels
+    task_threshold: float = 0.5  # a pixel (and a grasp's mean over its two contacts) is compatible from this value
+    task_window_px: int = 4  # the map is read as its maximum within this many pixels (as the selection's ranking reads it)
+    weight_centering: float = 0.15  # a rim or a handle is far from the footprint's centre and still a grasp
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_range("cloud_fraction", self.cloud_fraction, 0.0, 1.0)
+        check_range("max_axis_elevation_rad", self.max_axis_elevation_rad, 0.0, math.pi / 3)
+        for name in ("normal_step_px", "task_window_px"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "normal_step_px" else 0):
+                raise ConfigError(name, f"must be an integer >= {1 if name == 'normal_step_px' else 0}, got {v!r}")
+        for name in ("max_normal_jump_m", "march_step_m", "thin_wall_m"):
+            check_positive(name, getattr(self, name))
+        for name in ("entry_within_m", "surface_margin_m", "column_margin_m", "separation_m", "separation_rad"):
+            check_positive(name, getattr(self, name), allow_zero=True)
+        check_range("task_seed_fraction", self.task_seed_fraction, 0.0, 1.0)
+        check_range("task_threshold", self.task_threshold, 0.0, 1.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "pinch", **config_to_dict(self)}
+
+
+@dataclass(frozen=True, eq=False)
+class CloudModel:
+    """The object points of one frame with their normals (world frame) and pixels (exposed for tests and pictures)."""
+
+    points_world: NDArray[np.float64]  # (N, 3) object points with a valid normal
+    normals_world: NDArray[np.float64]  # (N, 3) unit, toward the camera
+    pixels: NDArray[np.int64]  # (N, 2) (u, v) in the full image
+
+
+class PinchPlanner(AntipodalPlanner):
+    """3-Finger pinch grasps on the height map and the point cloud; see the module text."""
+
+    config_class = PinchPlannerConfig
+    name = "pinch"
+
+    config: PinchPlannerConfig
+
+    def __init__(self, config: PinchPlannerConfig | None = None) -> None:
+        super().__init__(config if config is not None else PinchPlannerConfig())
+
+    def __repr__(self) -> str:
+        return f"PinchPlanner(max_width={self.max_width_m:.3f} m, mu={self.config.friction_coefficient})"
+
+    # ---------------------------------------------------------------- the cloud
+
+    def cloud_model(self, frame: DepthFrame, scene: SceneModel) -> CloudModel:
+        """Object points with normals from the inpainted depth image of ``scene``."""
+        cfg = self.config
+        s, k = cfg.cloud_stride_px, cfg.normal_step_px
+        P = backproject(scene.depth_filled, frame.intrinsics, stride=s)  # (H', W', 3) camera frame
+        h, w = P.shape[:2]
+        # central differences k cloud pixels either side; a neighbour across a silhouette (a jump in depth) gives no normal
+        du = np.zeros_like(P)
+        dv = np.zeros_like(P)
+        du[:, k:-k] = P[:, 2 * k:] - P[:, : -2 * k]
+        dv[k:-k, :] = P[2 * k:, :] - P[: -2 * k, :]
+        ok = np.zeros((h, w), dtype=bool)
+        ok[k:-k, k:-k] = True
+        jump = 2.0 * cfg.max_normal_jump_m
+        ok &= (np.abs(du[..., 2]) < jump) & (np.abs(dv[..., 2]) < jump) & (P[..., 2] > 1e-3)
+        n = np.cross(du, dv)
+        nn = np.linalg.norm(n, axis=-1)
+        ok &= nn > 1e-12
+        n = n / np.maximum(nn, 1e-12)[..., None]
+        flip = np.einsum("hwk,hwk->hw", n, P) > 0  # toward the camera (the camera sits at the origin)
+        n[flip] *= -1.0
+        T_wc = np.asarray(frame.T_world_camera, dtype=np.float64)
+        Pw = np.einsum("ij,hwj->hwi", T_wc[:3, :3], P) + T_wc[:3, 3]
+        rel = Pw[..., 2] - scene.table_z_m
+        ok &= (rel > cfg.object_min_height_m) & (rel < cfg.max_object_height_m)
+        rows, cols = np.nonzero(ok)
+        nw = np.einsum("ij,nj->ni", T_wc[:3, :3], n[rows, cols])
+        pix = np.stack([cols * s, rows * s], axis=1).astype(np.int64)
+        return CloudModel(points_world=Pw[rows, cols], normals_world=nw, pixels=pix)
+
+    # ---------------------------------------------------------------- planning
+
+    def plan(self, frame: DepthFrame, *, n_candidates: int, seed: int, task_map: Any = None) -> list[GraspCandidate]:
+        check_n_candidates(n_candidates)
+        tm = check_task_map(task_map, frame)
+        self.last_rejections = self._new_rejections()
+        self.last_rejections["top"] = 0
+        if n_candidates == 0:
+            return []
+        scene = self.scene_model(frame)
+        if scene is None:
+            log.info("planner: no object above the table in frame %d", frame.seq)
+            self.last_rejections["no_object"] = 1
+            return []
+        cloud = self.cloud_model(frame, scene)
+        cfg = self.config
+        tmd = None
+        if tm is not None and cfg.task_window_px > 0:
+            kk = 2 * cfg.task_window_px + 1
+            tmd = cv2.dilate(tm, np.ones((kk, kk), np.uint8))
+        elif tm is not None:
+            tmd = tm
+        rng = np.random.default_rng(seed)
+        pools: list[Arrays] = []
+        kept: list[int] = []
+        kept_pool: list[Arrays] = []
+        n_total = 0
+        for _ in range(cfg.max_rounds):
+            n = cfg.samples_per_candidate * n_candidates
+            n_cloud = int(round(cfg.cloud_fraction * n))
+            parts = [b for b in (self._sample_cloud(scene, frame, cloud, rng, n_cloud, tmd),
+                                 self._sample(scene, rng, n - n_cloud) if n - n_cloud > 0 else None) if b is not None]
+            if not parts:
+                continue
+            batch = _concat(parts)
+            m = len(batch["score"])
+            batch["task"] = self._task_values(frame, tmd, batch) if tmd is not None else np.zeros(m)
+            batch["free"] = np.zeros(m)  # collision-free (once checked)
+            batch["checked"] = np.zeros(m)
+            pools.append(batch)
+            pool = _concat(pools)
+            kept, kept_pool = self._select(scene, frame, pool, n_candidates, tmd is not None)
+            pools = [kept_pool]  # what survived the collision check (checked once) stays; the rest was tried
+            n_total = len(kept)
+            if n_total >= n_candidates:
+                break
+        if n_total == 0:
+            return []
+        c = kept_pool
+        order = sorted(kept, key=lambda i: (-c["score"][i], i))[:n_candidates]
+        return [self._candidate(c, int(i)) for i in order]
+
+    def _select(self, scene: SceneModel, frame: DepthFrame, pool: Arrays, n_wanted: int,
+                task_first: bool) -> tuple[list[int], Arrays]:
+        """Collision-check ``pool`` in score order (task-compatible first with a map) and keep up to ``n_wanted`` distinct
+        free grasps. Returns the kept indices into the returned pool, which holds only collision-free grasps."""
+        cfg = self.config
+        score = pool["score"]
+        compatible = pool["task"] >= cfg.task_threshold if task_first else np.zeros(len(score), dtype=bool)
+        order = np.lexsort((-score, ~compatible))  # compatible first, then by score
+        free = pool["free"].astype(bool)
+        done = pool["checked"].astype(bool)
+        kept: list[int] = []
+        cos_sep = math.cos(cfg.separation_rad)
+        pos = 0
+        while pos < len(order) and len(kept) < n_wanted:
+            chunk = order[pos: pos + max(16, int(1.5 * (n_wanted - len(kept))))]
+            pos += len(chunk)
+            # only grasps distinct from those kept so far are worth a collision check
+            todo = np.array([i for i in chunk if not done[i] and self._distinct(pool, i, kept, cos_sep)], dtype=np.int64)
+            if len(todo):
+                free[todo] = self._collision_free(scene, frame, pool["T"][todo], pool["count"][todo])
+                done[todo] = True
+            for i in chunk:
+                if free[i] and len(kept) < n_wanted and self._distinct(pool, int(i), kept, cos_sep):
+                    kept.append(int(i))
+        # keep the checked free ones for the next round (so they are not checked again), plus the flags
+        keep_idx = np.flatnonzero(free)
+        remap = {int(old): new for new, old in enumerate(keep_idx)}
+        out = {k: v[keep_idx] for k, v in pool.items()}
+        out["free"] = np.ones(len(keep_idx))
+        out["checked"] = np.ones(len(keep_idx))
+        return [remap[i] for i in kept], out
+
+    def _distinct(self, pool: Arrays, i: int, kept: list[int], cos_sep: float) -> bool:
+        if not kept:
+            return True
+        k = np.asarray(kept)
+        near = np.linalg.norm(pool["center"][k] - pool["center"][i], axis=1) < self.config.separation_m
+        same_axis = pool["axis"][k] @ pool["axis"][i] > cos_sep
+        return not bool(np.any(near & same_axis))
+
+    def _task_values(self, frame: DepthFrame, tmd: NDArray[np.float32], batch: Arrays) -> NDArray[np.float64]:
+        """Mean of the (dilated) map at the two contacts' pixels; 0 outside the image."""
+        T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
+        K = frame.intrinsics.K
+        h, w = tmd.shape
+        vals = []
+        for key in ("p_bc", "p_a"):
+            pc = batch[key] @ T_cw[:3, :3].T + T_cw[:3, 3]
+            z = np.maximum(pc[:, 2], 1e-6)
+            u = np.floor(K[0, 0] * pc[:, 0] / z + K[0, 1] * pc[:, 1] / z + K[0, 2]).astype(np.int64)
+            v = np.floor(K[1, 1] * pc[:, 1] / z + K[1, 2]).astype(np.int64)
+            inside = (pc[:, 2] > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+            vals.append(np.where(inside, tmd[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)], 0.0))
+        return np.asarray(0.5 * (vals[0] + vals[1]), dtype=np.float64)
+
+    def _inside(self, scene: SceneModel, frame: DepthFrame, x: NDArray[np.float64], T_cw: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """(..., 3) world points: under the height map's column *and* at or behind the observed surface."""
+        cfg = self.config
+        under = x[..., 2] <= self._height_at(scene, x[..., :2]) + cfg.column_margin_m
+        pc = np.einsum("ij,...j->...i", T_cw[:3, :3], x) + T_cw[:3, 3]
+        K = frame.intrinsics.K
+        z = np.maximum(pc[..., 2], 1e-6)
+        u = np.floor(K[0, 0] * pc[..., 0] / z + K[0, 1] * pc[..., 1] / z + K[0, 2]).astype(np.int64)
+        v = np.floor(K[1, 1] * pc[..., 1] / z + K[1, 2]).astype(np.int64)
+        depth = scene.depth_filled
+        h, w = depth.shape
+        inimg = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        obs = depth[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)]
+        behind = inimg & (obs > 0) & (pc[..., 2] >= obs - cfg.surface_margin_m)
+        return np.asarray(under & behind)
+
+    def _sample_cloud(self, scene: SceneModel, frame: DepthFrame, cloud: CloudModel, rng: np.random.Generator, n: int,
+                      tmd: NDArray[np.float32] | None) -> Arrays | None:
+        """Grasps seeded on the cloud: width, friction and top tests passed, scored (not yet collision-checked)."""
+        cfg = self.config
+        cone = math.atan(cfg.friction_coefficient)
+        emax = cfg.max_axis_elevation_rad
+        nz = cloud.normals_world[:, 2]
+        # a seed's normal must leave a closing axis within emax of the horizontal inside its friction cone
+        eligible = np.flatnonzero(np.abs(nz) < math.sin(min(math.pi / 2, emax + cone)))
+        if n <= 0 or len(eligible) == 0:
+            if n > 0:
+                self._reject("no_normal", n)
+            return None
+        pick = self._draw_seeds(cloud, eligible, rng, n, tmd)
+        p1 = cloud.points_world[pick]
+        n1 = cloud.normals_world[pick]
+        d0 = -n1
+        yaw = np.arctan2(d0[:, 1], d0[:, 0]) + rng.uniform(-cfg.axis_jitter_rad, cfg.axis_jitter_rad, n) * 0.5
+        # the closing axis as near the horizontal as the friction cone at the seed allows: a tilted axis lowers one open
+        # finger by half the opening times its sine (4 cm at 25 degrees), into the table beside a low object
+        e0 = np.arcsin(np.clip(d0[:, 2], -1.0, 1.0))
+        elev = np.sign(e0) * np.maximum(0.0, np.abs(e0) - 0.7 * cone) + rng.uniform(-0.05, 0.05, n)
+        elev = np.clip(elev, -emax, emax)
+        d = np.stack([np.cos(elev) * np.cos(yaw), np.cos(elev) * np.sin(yaw), np.sin(elev)], axis=1)
+        ang1 = np.arccos(np.clip(np.einsum("ij,ij->i", d, d0), -1.0, 1.0))
+        ok = ang1 <= cone
+        self._reject("friction", np.sum(~ok))
+        # contacts on a column's top edge: the pad would half hang over it
+        z_top1 = self._height_at(scene, (p1 + 1.5 * scene.resolution_m * d)[:, :2])
+        table = scene.table_z_m
+        low = ok & (p1[:, 2] < table + cfg.min_contact_height_m)
+        self._reject("table", np.sum(low))
+        ok &= ~low
+        top = ok & (p1[:, 2] > z_top1 - cfg.grasp_depth_range_m[0])
+        self._reject("top", np.sum(top))
+        ok &= ~top
+        idx = np.flatnonzero(ok)
+        if len(idx) == 0:
+            return None
+        p1, n1, d, ang1 = p1[idx], n1[idx], d[idx], ang1[idx]
+        m = len(idx)
+        # march along the closing line through the seen occupancy
+        step = cfg.march_step_m
+        n_steps = int(math.ceil((self.max_width_m + cfg.entry_within_m) / step)) + 2
+        t = (np.arange(n_steps) + 0.5) * step
+        T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
+        x = p1[:, None, :] + t[None, :, None] * d[:, None, :]
+        inside = self._inside(scene, frame, x, T_cw)
+        k_entry_max = max(1, int(cfg.entry_within_m / step))
+        entered = inside[:, :k_entry_max].any(axis=1)
+        k_in = np.argmax(inside[:, :k_entry_max], axis=1)
+        ar = np.arange(n_steps)[None, :]
+        out_after = ~inside & (ar > k_in[:, None])
+        # leaving needs two free samples in a row (one noisy pixel is no far side)
+        out2 = out_after[:, :-1] & out_after[:, 1:]
+        k_out = np.argmax(out2, axis=1)
+        left = out2[np.arange(m), k_out]
+        width = k_out * step  # the boundary between the last inside sample and the first outside one
+        ok = entered & left & (width >= cfg.min_width_m) & (width <= self.max_width_m)
+        self._reject("width", m - int(np.sum(ok)))
+        idx = np.flatnonzero(ok)
+        if len(idx) == 0:
+            return None
+        p1, n1, d, ang1, width = p1[idx], n1[idx], d[idx], ang1[idx], width[idx]
+        p2 = p1 + width[:, None] * d
+        n2, assumed = self._far_normals(scene, frame, cloud, p2, d, n1, width, T_cw)
+        ang2 = np.arccos(np.clip(np.einsum("ij,ij->i", d, n2), -1.0, 1.0))
+        z_top2 = self._height_at(scene, (p2 - 1.5 * scene.resolution_m * d)[:, :2])
+        ok = ang2 <= cone
+        self._reject("friction", np.sum(~ok))
+        top = ok & (p2[:, 2] > z_top2 - cfg.grasp_depth_range_m[0])
+        self._reject("top", np.sum(top))
+        ok &= ~top
+        idx = np.flatnonzero(ok)
+        if len(idx) == 0:
+            return None
+        p1, d, ang1, ang2, width, p2, assumed = p1[idx], d[idx], ang1[idx], ang2[idx], width[idx], p2[idx], assumed[idx]
+        return self._poses(scene, rng, p1, p2, d, width, np.maximum(ang1, ang2), assumed)
+
+    def _draw_seeds(self, cloud: CloudModel, eligible: NDArray[np.int64], rng: np.random.Generator, n: int,
+                    tmd: NDArray[np.float32] | None) -> NDArray[np.int64]:
+        if tmd is None:
+            return np.asarray(eligible[rng.integers(0, len(eligible), size=n)])
+        u, v = cloud.pixels[eligible, 0], cloud.pixels[eligible, 1]
+        good = eligible[tmd[v, u] >= self.config.task_threshold]
+        n_task = int(round(self.config.task_seed_fraction * n)) if len(good) else 0
+        a = good[rng.integers(0, len(good), size=n_task)] if n_task else np.zeros(0, dtype=np.int64)
+        b = eligible[rng.integers(0, len(eligible), size=n - n_task)]
+        return np.concatenate([a, b]).astype(np.int64)
+
+    def _far_normals(self, scene: SceneModel, frame: DepthFrame, cloud: CloudModel, p2: NDArray[np.float64],
+                     d: NDArray[np.float64], n1: NDArray[np.float64], width: NDArray[np.float64],
+                     T_cw: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """Outward normals at the far contacts: the cloud's where it is seen there, else the height map's gradient, else
+        (a thin wall) the near face's; and whether the normal was assumed (the last case)."""
+        cfg = self.config
+        m = len(p2)
+        n2 = np.zeros((m, 3))
+        have = np.zeros(m, dtype=bool)
+        # seen: the cloud point at p2's pixel lies within 4 mm of p2
+        pc = p2 @ T_cw[:3, :3].T + T_cw[:3, 3]
+        K = frame.intrinsics.K
+        z = np.maximum(pc[:, 2], 1e-6)
+        u = K[0, 0] * pc[:, 0] / z + K[0, 1] * pc[:, 1] / z + K[0, 2]
+        v = K[1, 1] * pc[:, 1] / z + K[1, 2]
+        s = cfg.cloud_stride_px
+        grid = self._cloud_grid(cloud, scene.depth_filled.shape, s)
+        gi = np.clip(np.round(v / s).astype(np.int64), 0, grid.shape[0] - 1)
+        gj = np.clip(np.round(u / s).astype(np.int64), 0, grid.shape[1] - 1)
+        j = grid[gi, gj]
+        seen = j >= 0
+        if np.any(seen):
+            q = cloud.points_world[np.maximum(j, 0)]
+            close = seen & (np.linalg.norm(q - p2, axis=1) < 0.004)
+            nq = cloud.normals_world[np.maximum(j, 0)]
+            n2[close] = nq[close]
+            have |= close
+        g = self._grad_at(scene, p2[:, :2])
+        gn = np.linalg.norm(g, axis=1)
+        use_g = ~have & (gn > 0.5)  # a wall in the height map (slope > 0.5): its outward normal is -gradient
+        n2[use_g, :2] = -g[use_g] / gn[use_g, None]
+        n2[use_g, 2] = 0.0
+        have |= use_g
+        thin = ~have & (width < cfg.thin_wall_m)
+        n2[thin] = -n1[thin]
+        have |= thin
+        n2[~have] = -d[~have]  # no evidence: fails the friction test
+        return n2, thin
+
+    @staticmethod
+    def _cloud_grid(cloud: CloudModel, shape: tuple[int, ...], s: int) -> NDArray[np.int64]:
+        h, w = (shape[0] + s - 1) // s, (shape[1] + s - 1) // s
+        grid = np.full((h, w), -1, dtype=np.int64)
+        grid[cloud.pixels[:, 1] // s, cloud.pixels[:, 0] // s] = np.arange(len(cloud.pixels))
+        return grid
+
+    def _poses(self, scene: SceneModel, rng: np.random.Generator, p_bc: NDArray[np.float64], p_a: NDArray[np.float64],
+               d: NDArray[np.float64], width: NDArray[np.float64], worst_angle: NDArray[np.float64],
+               assumed: NDArray[np.bool_]) -> Arrays | None:
+        """Wrist poses (tilted about the closing axis), scores, and the arrays the antipodal planner's steps use."""
+        cfg = self.config
+        m = len(d)
+        # tilts drawn toward straight down (u^2): a tilt about the closing axis lowers the fingers' spread (wrist z) toward
+        # the table, which low contacts (a bowl's rim at 4 cm, a lying handle) cannot afford
+        tilt = cfg.max_tilt_rad * rng.uniform(0.0, 1.0, size=m) ** 2 * rng.choice([-1.0, 1.0], size=m)
+        down = np.array([0.0, 0.0, -1.0])
+        dp = down[None, :] - (d @ down)[:, None] * d
+        dn = np.linalg.norm(dp, axis=1)
+        ok = dn > 0.3  # the closing axis is never that steep here (max_axis_elevation_rad); kept as a guard
+        self._reject("reach", np.sum(~ok))
+        if not np.any(ok):
+            return None
+        sel = np.flatnonzero(ok)
+        d, dp, dn, tilt, p_bc, p_a, width = d[sel], dp[sel], dn[sel], tilt[sel], p_bc[sel], p_a[sel], width[sel]
+        worst_angle, assumed = worst_angle[sel], assumed[sel]
+        m = len(sel)
+        dp = dp / dn[:, None]
+        side = np.cross(d, dp)
+        y_w = np.cos(tilt)[:, None] * dp + np.sin(tilt)[:, None] * side
+        z_w = np.cross(d, y_w)
+        R = np.stack([d, y_w, z_w], axis=2)
+        center = 0.5 * (p_bc + p_a)
+        origin = center - np.einsum("mij,mj->mi", R, self.geometry.contact_center_for_width(width))
+        T = np.zeros((m, 4, 4))
+        T[:, :3, :3] = R
+        T[:, :3, 3] = origin
+        T[:, 3, 3] = 1.0
+        cone = math.atan(cfg.friction_coefficient)
+        q_f = np.clip(1.0 - worst_angle / cone, 0.0, 1.0) * np.where(assumed, 0.7, 1.0)
+        r, c, _ = self._cells(scene, p_bc[:, :2] + 0.5 * scene.resolution_m * d[:, :2])
+        lab = scene.labels[r, c]
+        dist = np.linalg.norm(center[:, :2] - scene.centroids_xy[lab], axis=1)
+        q_c = np.where(lab > 0, np.clip(1.0 - dist / np.maximum(scene.radii_m[lab], 1e-6), 0.0, 1.0), 0.0)
+        q_w = np.clip(1.0 - width / self.max_width_m, 0.0, 1.0)
+        q_a = 1.0 - np.abs(tilt) / (math.pi / 2.0)
+        wts = np.array([cfg.weight_friction, cfg.weight_centering, cfg.weight_width, cfg.weight_approach])
+        wts = wts / wts.sum()
+        score = wts[0] * q_f + wts[1] * q_c + wts[2] * q_w + wts[3] * q_a
+        return {
+            "T": T, "score": score, "width": width, "p_a": p_a, "p_bc": p_bc, "approach": y_w, "axis": d.copy(),
+            "center": center, "count": self.geometry.count_for_width(width), "q_friction": q_f, "q_centering": q_c,
+            "q_width": q_w, "q_approach": q_a,
+        }
+
+
+def _concat(parts: list[Arrays]) -> Arrays:
+    keys = [k for k in parts[0] if all(k in p for p in parts)]
+    return {k: np.concatenate([p[k] for p in parts]) for k in keys}
+
+
+__all__ = ["CloudModel", "PinchPlanner", "PinchPlannerConfig"]
