@@ -1,7 +1,8 @@
 """The ``vtgrasp`` command-line tool. Subcommands live in :mod:`runtime.commands`, one module each.
 
 Exit codes shared by every command unless the command documents its own: 0 success, 1 unexpected failure,
-2 communication/usage/config failure, 3 device fault.
+2 communication/usage/config failure, 3 device fault. A reader that closes the pipe early (``vtgrasp ... | head``) ends the
+command quietly with 141, as SIGPIPE ends a Unix tool.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import pkgutil
 import sys
 from collections.abc import Sequence
@@ -20,6 +22,7 @@ EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_COMMS = 2
 EXIT_FAULT = 3
+EXIT_PIPE = 141  # 128 + SIGPIPE
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,7 +46,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_COMMS
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # here, not at exit: a closed pipe is then caught below instead of printing a traceback
+        return code
+    except BrokenPipeError:
+        # the reader went away (`| head`): nothing more to say to it; stdout goes to /dev/null so that the interpreter's
+        # own flush at exit does not fail again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_PIPE
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -5,6 +5,11 @@
 prints the same shape with outcome "error", the reason and the HTTP status. Exit code: 0 success, 1 failure or aborted,
 2 refused or unreachable, 3 error (a device or the model failed).
 
+A daemon that is still starting is waited for, up to ``--wait-ready-s`` (default 300 s: a sim daemon's start, shader
+compile included, on a loaded two-core machine): a port not open yet (connection refused) and a 503 while the daemon's
+state is "starting" are retried, after the answer's ``Retry-After`` when it has one, and the client says on stderr what it
+waits for. A fault or a shutdown is not waited for: it is refused at once.
+
 ``status`` prints the daemon's status as one JSON object (exit 0), or ``{"state": "unreachable", ...}`` (exit 2).
 URL and token default to $VTGRASP_URL (else http://127.0.0.1:8080) and $VTGRASP_TOKEN.
 """
@@ -14,11 +19,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from typing import Any
+
 from hal.tasks import TASKS
 
 DEFAULT_URL = "http://127.0.0.1:8080"
+DEFAULT_WAIT_READY_S = 300.0
+RETRY_S = 0.5  # between tries when the daemon gives no Retry-After
+MAX_RETRY_AFTER_S = 10.0  # a longer Retry-After is capped: the start may finish sooner
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -33,6 +43,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--seed", type=int, default=None, help="sim daemons: the scene's seed")
     g.add_argument("--max-attempts", type=int, default=None, help="closed grasps to try (default: the daemon's)")
     g.add_argument("--timeout-s", type=float, default=300.0, help="give up waiting for the result after this long")
+    g.add_argument("--wait-ready-s", type=float, default=DEFAULT_WAIT_READY_S,
+                   help=f"wait this long for a daemon that is still starting (port not open, 503 starting; default "
+                        f"{DEFAULT_WAIT_READY_S:.0f} s, 0: do not wait)")
     _common(g)
     g.set_defaults(func=grasp)
     s = sub.add_parser("status", help="the daemon's status (prints JSON)")
@@ -68,7 +81,9 @@ def grasp(args: argparse.Namespace) -> int:
 
     try:
         with httpx.Client(headers=_headers(args.token), timeout=args.request_timeout_s) as client:
-            r = client.post(f"{base}/grasps", json=body)
+            r = _post_when_ready(client, f"{base}/grasps", body, base=base, wait_s=max(0.0, args.wait_ready_s))
+            if isinstance(r, str):
+                return refused(r, None)
             if r.status_code != 202:
                 return refused(_detail(r), r.status_code)
             job = r.json()
@@ -88,6 +103,71 @@ def grasp(args: argparse.Namespace) -> int:
         return refused(f"cannot reach the daemon at {base}: {exc}", None)
     print(json.dumps(job))
     return {"success": 0, "failure": 1, "aborted": 1}.get(job.get("outcome") or "error", 3)
+
+
+def _retry_after_s(resp: Any) -> float:
+    """The answer's Retry-After in seconds (the delay form; an HTTP date or nothing: the default pause)."""
+    try:
+        return min(MAX_RETRY_AFTER_S, max(0.1, float(resp.headers.get("retry-after", ""))))
+    except ValueError:
+        return RETRY_S
+
+
+def _post_when_ready(client: Any, url: str, body: dict[str, Any], *, base: str, wait_s: float) -> Any:
+    """POST ``body`` once the daemon has started, waiting for up to ``wait_s``. Returns the response, or why it gave up.
+
+    Readiness is asked of ``GET /status`` (idempotent, so a try that times out can be repeated): while it is refused (the
+    port is not open yet), times out (a starting worker can hold the interpreter for seconds) or says "starting", the
+    client waits. The POST itself is sent once per start-up wait; a 503 from it while the daemon still starts waits again."""
+    import httpx
+
+    deadline = time.monotonic() + wait_s
+    said: set[str] = set()
+
+    def wait(why: str, pause_s: float) -> bool:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        if why not in said:  # once per reason: a log stays readable
+            said.add(why)
+            print(f"waiting for the daemon at {base}: {why} (up to {left:.0f} s more, --wait-ready-s)", file=sys.stderr,
+                  flush=True)
+        time.sleep(min(pause_s, left))
+        return True
+
+    def gave_up(why: str) -> str:
+        return f"{why} (waited {wait_s:.0f} s for it to start, --wait-ready-s)" if wait_s else why
+
+    while True:
+        try:
+            st = client.get(f"{base}/status")
+        except httpx.ConnectError as exc:
+            if wait("its port is not open yet (connection refused): starting?", RETRY_S):
+                continue
+            return gave_up(f"cannot reach the daemon at {base}: {exc}")
+        except httpx.TimeoutException as exc:
+            if wait("it does not answer yet (busy starting?)", RETRY_S):
+                continue
+            return gave_up(f"the daemon at {base} does not answer: {exc}")
+        if st.status_code == 200 and _state(st) == "starting":
+            if wait("it is starting (its devices connect, the simulator compiles its shaders)", _retry_after_s(st)):
+                continue
+            return gave_up(f"the daemon at {base} is still starting")
+        r = client.post(url, json=body)
+        if r.status_code == 503 and "starting" in _detail(r):
+            if wait(f"it is starting ({_detail(r)})", _retry_after_s(r)):
+                continue
+            return gave_up(f"the daemon at {base} is still starting: {_detail(r)}")
+        if said:
+            print(f"the daemon at {base} is ready", file=sys.stderr, flush=True)
+        return r
+
+
+def _state(resp: Any) -> str | None:
+    try:
+        return str(resp.json().get("state"))
+    except (ValueError, AttributeError):
+        return None
 
 
 def _stopping(client: Any, base: str) -> bool:

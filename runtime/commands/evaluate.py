@@ -1,6 +1,6 @@
 """`vtgrasp evaluate`: score an exported model on a grasp dataset (onnxruntime only: works on a robot-side install).
 
-    vtgrasp evaluate --model MODEL.onnx --data DIR [--split all|test] [--plot FILE.svg] [--threshold P]
+    vtgrasp evaluate --model MODEL.onnx --data DIR [--split all|test] [--out DIR | --plot FILE.svg] [--threshold P]
 
 The inputs are rebuilt from the raw records with the encoder config stored in the model, so they are what the model was
 trained on. ``--split test`` keeps only the groups (objects, families) the model's training run held out for its test;
@@ -8,8 +8,9 @@ trained on. ``--split test`` keeps only the groups (objects, families) the model
 
 Prints one JSON object: ``error_rate``, ``balanced_accuracy``, ``roc_auc``, ``calibration_error``, ``n`` and the rest of
 :func:`policy.metrics.classification_metrics`, ``per_task`` (grasp and task-success metrics per task), ``task_success``
-when the model has a task head, and ``plot``: an SVG of the training run's validation error against training steps (the
-paper's Fig. 6), with this evaluation's error as a reference line.
+when the model has a task head, and ``plot``: where the SVG of the training run's validation error against training steps
+(the paper's Fig. 6, with this evaluation's error as a reference line) was written, or null. The plot is written only
+where asked: ``--plot FILE.svg``, or ``--out DIR`` (as DIR/error_vs_steps.svg); without either, nothing is written.
 
 Exit codes: 0 evaluated; 2 unreadable model or dataset, nothing to evaluate, bad usage.
 """
@@ -24,6 +25,7 @@ from typing import Any
 
 EXIT_OK = 0
 EXIT_USAGE = 2
+PLOT_NAME = "error_vs_steps.svg"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,7 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, metavar="DIR", help="grasp dataset directory")
     p.add_argument("--split", choices=("all", "test"), default="all",
                    help="all attempts, or only the groups the model's training run held out for its test")
-    p.add_argument("--plot", metavar="FILE.svg", default="error_vs_steps.svg", help="where to write the error-vs-steps plot")
+    p.add_argument("--out", metavar="DIR", default=None, help="write the error-vs-steps plot as DIR/error_vs_steps.svg")
+    p.add_argument("--plot", metavar="FILE.svg", default=None,
+                   help="write the error-vs-steps plot to this file (default: none, or DIR/error_vs_steps.svg with --out)")
     p.add_argument("--threshold", type=float, help="decision threshold (default: the model's, 0.5)")
     p.add_argument("--max-attempts", type=int, help="evaluate at most this many attempts")
     p.add_argument("--threads", type=int, default=1, help="onnxruntime threads")
@@ -91,11 +95,14 @@ def _evaluate(args: argparse.Namespace) -> int:
         "corrupt_records": data.source.get("corrupt", 0),
     }
     curve = training_curve(meta)
-    if curve:
+    plot = Path(args.plot) if args.plot else (Path(args.out) / PLOT_NAME if args.out else None)
+    if plot is None:
+        result["plot"] = None
+    elif curve:
         last = curve[-1][0]
         curves = {"validation error (training run)": curve,
                   f"this evaluation ({args.split})": [(0.0, metrics["error_rate"]), (last, metrics["error_rate"])]}
-        result["plot"] = str(write_error_plot(Path(args.plot), curves, title=f"{Path(args.model).name}: error vs training steps"))
+        result["plot"] = str(write_error_plot(plot, curves, title=f"{Path(args.model).name}: error vs training steps"))
     else:
         result["plot"] = None
         print("note: the model carries no training history; no plot written", file=sys.stderr)
