@@ -3,16 +3,25 @@
     pred = GraspPredictor("models/vtgrasp-default.onnx", encoder_config=encoder.config)   # validates, warms up
     out = pred.predict(x)              # x float32 (B, C, H, W) from the encoder; out.grasp_success (B,), out.task_success or None
 
-What is checked when a model is opened, each failure with its own error (all :class:`PredictorError`, a :class:`~hal.errors.HalError`):
+What is checked when a model is opened, each failure with its own error (all :class:`PredictorError`, a :class:`~hal.errors.VtgraspError`):
 
 - the file exists and is a complete ONNX protobuf (:class:`ModelFileError` for missing, empty, truncated or corrupt files; the
   graph's SHA-256 recorded at export is recomputed, so flipped bytes inside the weights are caught too, not scored silently);
-- the vtgrasp metadata is there and of a known format version (:class:`ModelMetadataError`);
+- the file is no larger than ``max_file_bytes`` (checked before it is read: a huge file is refused, not loaded into memory);
+- the vtgrasp metadata is there, of a known format version, and every field of it has its type and range
+  (:func:`validate_metadata`: a threshold outside [0, 1], NaN, a string where a number goes, no ``graph_sha256``:
+  :class:`ModelMetadataError`);
 - the graph's inputs and outputs agree with the metadata;
 - the model's encoder config equals the runtime's (:class:`ModelMismatchError`, a :class:`~hal.errors.ConfigError` naming the
   first differing field and listing all of them), and so does the input shape when the caller knows it.
 
 Inputs to :meth:`GraspPredictor.predict` with the wrong rank, shape or dtype, or with NaN/inf, raise :class:`InputShapeError`.
+:meth:`GraspPredictor.cancel` stops the inferences in flight (:class:`InferenceCancelled`): a daemon shutting down does not
+wait for a slow model.
+
+Whether a model fits the runtime is decided in one place, :func:`check_model_fits`: the encoder config it carries (equal to
+the runtime's when the runtime has one), the input shape that config builds, and the task channel (only where task heat maps
+can be fed). Every caller (the daemon, the grasp selector, fine-tuning) asks it.
 
 This module must never import torch (a test checks it in a fresh interpreter).
 """
@@ -23,6 +32,8 @@ import hashlib
 import json
 import logging
 import math
+import re
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.config import check_positive
-from hal.errors import ConfigError, HalError
+from hal.errors import ConfigError, VtgraspError
 
 log = logging.getLogger(__name__)
 
@@ -40,11 +51,12 @@ FORMAT = "vtgrasp-grasp-predictor"
 FORMAT_VERSION = 1
 METADATA_KEY = "vtgrasp.metadata"
 FORMAT_VERSION_KEY = "vtgrasp.format_version"
+MAX_MODEL_FILE_BYTES = 256 * 2**20  # the shipped model is under 1 MB; a file above this is refused before it is read
 GRAPH_FIELD = 7  # ModelProto.graph
 METADATA_FIELD = 14  # ModelProto.metadata_props (StringStringEntryProto: key = 1, value = 2)
 
 
-class PredictorError(HalError):
+class PredictorError(VtgraspError):
     """Base of the errors raised when opening or running a grasp-success model."""
 
 
@@ -64,8 +76,16 @@ class ModelMismatchError(ConfigError, PredictorError):
         super().__init__(field, message, hint=hint)
 
 
+class TaskChannelUnavailableError(ModelMismatchError):
+    """The model has a task channel, but the runtime has no task heat map source to feed it."""
+
+
 class InputShapeError(PredictorError, ValueError):
     """An input batch has the wrong rank, shape or dtype, or holds non-finite values."""
+
+
+class InferenceCancelled(PredictorError):
+    """An inference was stopped by :meth:`GraspPredictor.cancel` (the daemon is shutting down)."""
 
 
 class _HasToDict(Protocol):
@@ -144,20 +164,36 @@ def _metadata_props(model_bytes: bytes) -> dict[str, str]:
     return props
 
 
-def _read_model_bytes(path: Path) -> bytes:
+def _read_model_bytes(path: Path, max_bytes: int = MAX_MODEL_FILE_BYTES) -> bytes:
     if not path.exists():
         raise ModelFileError(f"model file not found: {path}", hint="train and export one (vtgrasp export), or pass the right path")
     if not path.is_file():
         raise ModelFileError(f"model path is not a file: {path}")
+    size = path.stat().st_size
+    if size > max_bytes:  # before reading: a 2 GB (even sparse) file must not be pulled into memory to be refused
+        raise ModelFileError(f"model file {path} is {size} bytes, above the limit of {max_bytes} bytes",
+                             hint="a vtgrasp model is a few MB; raise model.max_file_bytes only for a model that needs it")
     data = path.read_bytes()
     if not data:
         raise ModelFileError(f"model file is empty: {path}", hint="re-export the model")
     return data
 
 
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is no JSON number")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"{text} overflows a float")
+    return value
+
+
 def parse_metadata(model_bytes: bytes, *, source: str = "model") -> dict[str, Any]:
     """The vtgrasp metadata dict of a serialized model; ModelFileError if the bytes are not a complete protobuf,
-    ModelMetadataError if the metadata is missing, malformed or of an unknown version."""
+    ModelMetadataError if the metadata is missing, malformed, of an unknown version, or a field fails
+    :func:`validate_metadata`."""
     try:
         props = _metadata_props(model_bytes)
     except (ValueError, UnicodeDecodeError) as exc:
@@ -169,15 +205,15 @@ def parse_metadata(model_bytes: bytes, *, source: str = "model") -> dict[str, An
             f"{source} has no '{METADATA_KEY}' metadata (keys: {sorted(props)})",
             hint="export the model with `vtgrasp export`, which embeds the metadata",
         )
-    try:
-        meta = json.loads(props[METADATA_KEY])
-    except json.JSONDecodeError as exc:
+    try:  # strict JSON: NaN, Infinity and numbers that overflow a float are refused, not read as values
+        meta = json.loads(props[METADATA_KEY], parse_constant=_no_constant, parse_float=_finite_float)
+    except ValueError as exc:  # json.JSONDecodeError is a ValueError
         raise ModelMetadataError(f"{source}: metadata is not valid JSON ({exc})") from exc
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ModelMetadataError(f"{source}: metadata format is {meta.get('format') if isinstance(meta, dict) else meta!r}, "
                                  f"expected '{FORMAT}'")
     version = meta.get("format_version")
-    if not isinstance(version, int) or version > FORMAT_VERSION or version < 1:
+    if isinstance(version, bool) or not isinstance(version, int) or version > FORMAT_VERSION or version < 1:
         raise ModelMetadataError(
             f"{source}: metadata format version {version!r} is not supported (this vtgrasp reads 1..{FORMAT_VERSION})",
             hint="upgrade vtgrasp to open models exported by a newer version",
@@ -185,13 +221,79 @@ def parse_metadata(model_bytes: bytes, *, source: str = "model") -> dict[str, An
     for key in ("inputs", "outputs", "model_config"):
         if key not in meta:
             raise ModelMetadataError(f"{source}: metadata lacks '{key}'")
+    validate_metadata(meta, source=source)
     return meta
 
 
-def read_metadata(path: str | Path) -> dict[str, Any]:
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _bad(source: str, key: str, expected: str, value: Any) -> ModelMetadataError:
+    shown = repr(value)
+    return ModelMetadataError(f"{source}: metadata field '{key}' must be {expected}, got {shown[:80]}",
+                              hint="re-export the model with `vtgrasp export` (the metadata was edited or written by hand)")
+
+
+def validate_metadata(meta: Mapping[str, Any], *, source: str = "model") -> None:
+    """Check the type and range of every known metadata field; :class:`ModelMetadataError` names the first bad one.
+
+    Required: ``inputs`` (one ``{name, shape: [batch, C, H, W]}``), ``outputs`` (``grasp_success`` first, then optionally
+    ``task_success``), ``model_config`` and ``graph_sha256`` (the export's checksum of the graph: without it, bytes flipped
+    inside the weights would load and score silently, so it is not optional). Optional, checked when present:
+    ``threshold`` (a finite number in [0, 1]: a negative one would commit every grasp, NaN none), ``encoder_config``
+    (a mapping or null), ``channel_names`` (one string per input channel, or none), ``created_utc`` (a string), ``training``,
+    ``normalisation``, ``versions`` (mappings) and ``lineage`` (a list of mappings). Unknown fields are kept (a newer
+    exporter may add some)."""
+    sha = meta.get("graph_sha256")
+    if sha is None:
+        raise ModelMetadataError(
+            f"{source}: metadata lacks 'graph_sha256', the checksum of the graph recorded at export; it is required so that "
+            "a corrupt or edited graph is refused instead of scored", hint="re-export the model with `vtgrasp export`")
+    if not isinstance(sha, str) or not _SHA256.fullmatch(sha):
+        raise _bad(source, "graph_sha256", "64 lowercase hex digits", sha)
+    inputs = meta.get("inputs")
+    if not isinstance(inputs, list) or len(inputs) != 1 or not isinstance(inputs[0], dict):
+        raise _bad(source, "inputs", "a list of one {name, shape} mapping", inputs)
+    name, shape = inputs[0].get("name"), inputs[0].get("shape")
+    if not isinstance(name, str) or not name:
+        raise _bad(source, "inputs[0].name", "a non-empty string", name)
+    if (not isinstance(shape, list) or len(shape) != 4 or not isinstance(shape[0], (str, int)) or isinstance(shape[0], bool)
+            or not all(isinstance(d, int) and not isinstance(d, bool) and d > 0 for d in shape[1:])):
+        raise _bad(source, "inputs[0].shape", "[batch, C, H, W] with positive integer C, H, W", shape)
+    if inputs[0].get("dtype", "float32") != "float32":
+        raise _bad(source, "inputs[0].dtype", "'float32'", inputs[0].get("dtype"))
+    outputs = meta.get("outputs")
+    if not isinstance(outputs, list) or not outputs or not all(isinstance(o, dict) and isinstance(o.get("name"), str)
+                                                                  for o in outputs):
+        raise _bad(source, "outputs", "a non-empty list of {name} mappings", outputs)
+    names = [o["name"] for o in outputs]
+    if names not in (["grasp_success"], ["grasp_success", "task_success"]):
+        raise _bad(source, "outputs", "grasp_success, then optionally task_success", names)
+    for key in ("model_config", "training", "normalisation", "versions"):
+        if key in meta and not isinstance(meta[key], dict):
+            raise _bad(source, key, "a mapping", meta[key])
+    if "threshold" in meta and not (_is_number(meta["threshold"]) and 0.0 <= meta["threshold"] <= 1.0):
+        raise _bad(source, "threshold", "a number in [0, 1]", meta["threshold"])
+    if meta.get("encoder_config") is not None and not isinstance(meta["encoder_config"], dict):
+        raise _bad(source, "encoder_config", "a mapping or null", meta["encoder_config"])
+    if "channel_names" in meta:
+        ch = meta["channel_names"]
+        if not isinstance(ch, list) or not all(isinstance(c, str) for c in ch) or len(ch) not in (0, shape[1]):
+            raise _bad(source, "channel_names", f"a list of {shape[1]} strings (one per input channel) or none", ch)
+    if meta.get("created_utc") is not None and not isinstance(meta["created_utc"], str):
+        raise _bad(source, "created_utc", "a string", meta["created_utc"])
+    if "lineage" in meta and (not isinstance(meta["lineage"], list) or not all(isinstance(e, dict) for e in meta["lineage"])):
+        raise _bad(source, "lineage", "a list of mappings", meta["lineage"])
+
+
+def read_metadata(path: str | Path, *, max_file_bytes: int = MAX_MODEL_FILE_BYTES) -> dict[str, Any]:
     """The metadata embedded in an exported model file, without creating an inference session."""
     p = Path(path)
-    return parse_metadata(_read_model_bytes(p), source=str(p))
+    return parse_metadata(_read_model_bytes(p, max_file_bytes), source=str(p))
 
 
 def _plain(config: Mapping[str, Any] | _HasToDict) -> dict[str, Any]:
@@ -290,22 +392,28 @@ class GraspPredictor:
         intra_op_threads: int = 1,
         warmup_runs: int = 2,
         max_batch: int = 256,
+        max_file_bytes: int = MAX_MODEL_FILE_BYTES,
     ) -> None:
-        """Open ``model_path``. ``encoder_config`` (the runtime's EncoderConfig or its dict) must equal the model's; pass
+        """Open ``model_path`` (refused above ``max_file_bytes``). ``encoder_config`` (the runtime's EncoderConfig or its
+        dict) must equal the model's; pass
         ``input_shape`` (the encoder's ``(C, H, W)``) to check that too. Without ``encoder_config`` no encoder check is done
         (offline tools that take the model's own config); the robot side always passes it."""
         import onnxruntime as ort
 
         self.path = Path(model_path)
         self.max_batch = int(max_batch)
-        data = _read_model_bytes(self.path)
+        # the run options of the inferences in flight: cancel() sets their terminate flag, which onnxruntime checks
+        # between nodes (also inside a Loop's body), so even a model that loops for minutes stops at once
+        self._runs: set[Any] = set()
+        self._runs_lock = threading.Lock()
+        self._cancelled = False
+        data = _read_model_bytes(self.path, int(max_file_bytes))
         self.metadata = parse_metadata(data, source=str(self.path))
         try:
             digest = graph_sha256(data)
         except ValueError as exc:
             raise ModelFileError(f"{self.path} is not a complete ONNX file ({exc})", hint="re-export the model") from exc
-        recorded = self.metadata.get("graph_sha256")
-        if recorded is not None and recorded != digest:
+        if self.metadata["graph_sha256"] != digest:  # required by validate_metadata
             raise ModelFileError(
                 f"{self.path}: the graph does not match the checksum recorded at export (file corrupt or edited)",
                 hint="re-export or re-download the model",
@@ -403,6 +511,31 @@ class GraspPredictor:
             raise InputShapeError("input holds NaN or inf values", device=str(self), hint="check the encoder's inputs")
         return np.ascontiguousarray(x)
 
+    def cancel(self) -> None:
+        """Stop every inference in flight and refuse later ones (:class:`InferenceCancelled`); for a shutdown."""
+        with self._runs_lock:
+            self._cancelled = True
+            for run in self._runs:
+                run.terminate = True
+
+    def _run(self, chunk: NDArray[np.float32]) -> list[Any]:
+        import onnxruntime as ort
+
+        run = ort.RunOptions()
+        with self._runs_lock:
+            if self._cancelled:
+                raise InferenceCancelled("inference cancelled: the model is being shut down", device=str(self))
+            self._runs.add(run)
+        try:
+            return list(self.session.run(self.output_names, {self.input_name: chunk}, run_options=run))
+        except _ort_errors() as exc:
+            if run.terminate:
+                raise InferenceCancelled("inference cancelled: the model is being shut down", device=str(self)) from exc
+            raise PredictorError(f"inference failed on a batch of {chunk.shape}: {exc}", device=str(self)) from exc
+        finally:
+            with self._runs_lock:
+                self._runs.discard(run)
+
     def predict(self, x: NDArray[np.floating[Any]]) -> PredictionBatch:
         """Scores of a batch ``(B, C, H, W)`` (or one ``(C, H, W)`` input); B may be 0."""
         batch = self._validate(x)
@@ -411,11 +544,7 @@ class GraspPredictor:
             return PredictionBatch(empty, empty.copy() if self.has_task_head else None)
         parts: list[list[NDArray[np.float32]]] = []
         for start in range(0, batch.shape[0], self.max_batch):
-            chunk = batch[start : start + self.max_batch]
-            try:
-                outs = self.session.run(self.output_names, {self.input_name: chunk})
-            except _ort_errors() as exc:
-                raise PredictorError(f"inference failed on a batch of {chunk.shape}: {exc}", device=str(self)) from exc
+            outs = self._run(batch[start : start + self.max_batch])
             parts.append([np.asarray(o, dtype=np.float32).reshape(-1) for o in outs])
         grasp = np.concatenate([p[0] for p in parts])
         task = np.concatenate([p[1] for p in parts]) if self.has_task_head else None
@@ -424,3 +553,51 @@ class GraspPredictor:
     def score(self, x: NDArray[np.floating[Any]]) -> NDArray[np.float32]:
         """Grasp-success probabilities only, ``(B,)``."""
         return self.predict(x).grasp_success
+
+
+def check_model_fits(
+    model: GraspPredictor | Mapping[str, Any],
+    encoder_config: Mapping[str, Any] | _HasToDict | None = None,
+    *,
+    task_map_available: bool,
+) -> Any:
+    """The one check that a model can run here; returns the :class:`~perception.encoder.EncoderConfig` to build its inputs.
+
+    ``model`` is an opened :class:`GraspPredictor` or a model's metadata (:func:`read_metadata`). ``encoder_config`` is
+    the runtime's encoder config (an EncoderConfig or its dict); None takes the model's own (the daemon builds the inputs
+    from what the model carries). ``task_map_available``: the runtime can feed a task heat map (sim ground truth, a learned
+    task-map model). Raises :class:`ModelMismatchError` (a ConfigError and a PredictorError) naming the field:
+    ``encoder_config`` (the model records none, or one this encoder cannot build), ``encoder_config.<field>`` (it differs
+    from the runtime's), ``input_shape`` (the graph takes another shape than the config builds) and
+    :class:`TaskChannelUnavailableError` (field ``task_channel``: a task channel with no task map source)."""
+    from perception.encoder import EncoderConfig, VisuotactileEncoder
+
+    meta = model.metadata if isinstance(model, GraspPredictor) else model
+    where = model.path.name if isinstance(model, GraspPredictor) else "the model"
+    recorded = meta.get("encoder_config")
+    if recorded is None:
+        raise ModelMismatchError("encoder_config", f"{where} carries no encoder config in its metadata; it cannot run here",
+                                 hint="re-export it with its encoder config (vtgrasp export does)")
+    if encoder_config is None:
+        try:
+            config = EncoderConfig.from_dict(dict(recorded))
+        except (ValueError, TypeError, KeyError) as exc:  # ConfigError is a ValueError
+            raise ModelMismatchError("encoder_config", f"{where}'s encoder config is not valid for this encoder: {exc}") from exc
+    else:
+        diffs = encoder_config_differences(recorded, encoder_config)
+        if diffs:
+            field = diffs[0].split(":", 1)[0]
+            raise ModelMismatchError(
+                field if field.startswith("encoder_config") else f"encoder_config.{field}",
+                f"{where} was trained with a different encoder config: " + "; ".join(diffs), differences=diffs,
+                hint="use the model's encoder config (see its metadata) or a model trained for this one")
+        config = encoder_config if isinstance(encoder_config, EncoderConfig) else EncoderConfig.from_dict(_plain(encoder_config))
+    shape = tuple(int(d) for d in meta["inputs"][0]["shape"][1:])
+    built = tuple(VisuotactileEncoder(config).input_shape)
+    if built != shape:
+        raise ModelMismatchError("input_shape", f"{where} takes {shape}, its encoder config builds {built}")
+    if config.task_channel and not task_map_available:
+        raise TaskChannelUnavailableError("task_channel", f"{where} has a task channel, but no task heat map source is "
+                                          "available here", hint="use a model trained without the task channel, or "
+                                          "configure a task map source (task_map.source)")
+    return config

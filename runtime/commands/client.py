@@ -21,8 +21,10 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
+from hal.errors import ConfigError
 from hal.tasks import TASKS
 
 DEFAULT_URL = "http://127.0.0.1:8080"
@@ -33,7 +35,9 @@ MAX_RETRY_AFTER_S = 10.0  # a longer Retry-After is capped: the start may finish
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--url", default=os.environ.get("VTGRASP_URL", DEFAULT_URL), help="daemon URL (default $VTGRASP_URL)")
-    p.add_argument("--token", default=os.environ.get("VTGRASP_TOKEN"), help="bearer token (default $VTGRASP_TOKEN)")
+    p.add_argument("--token", default=os.environ.get("VTGRASP_TOKEN"),
+                   help="bearer token (default $VTGRASP_TOKEN; a --token value is visible to every user in `ps`)")
+    p.add_argument("--token-file", default=None, help="read the bearer token from this file instead of --token")
     p.add_argument("--request-timeout-s", type=float, default=10.0, help="timeout of each HTTP request")
 
 
@@ -55,6 +59,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _headers(token: str | None) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"} if token else {}
+
+
+def _token(args: argparse.Namespace) -> str | None:
+    """--token-file wins over --token / $VTGRASP_TOKEN; an unreadable file is a ConfigError (exit 2)."""
+    path = getattr(args, "token_file", None)
+    if path is None:
+        return args.token
+    try:
+        return Path(path).read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError("--token-file", f"cannot read {path}: {exc}") from exc
 
 
 def _detail(resp: Any) -> str:
@@ -80,7 +95,7 @@ def grasp(args: argparse.Namespace) -> int:
         return 2
 
     try:
-        with httpx.Client(headers=_headers(args.token), timeout=args.request_timeout_s) as client:
+        with httpx.Client(headers=_headers(_token(args)), timeout=args.request_timeout_s) as client:
             r = _post_when_ready(client, f"{base}/grasps", body, base=base, wait_s=max(0.0, args.wait_ready_s))
             if isinstance(r, str):
                 return refused(r, None)
@@ -180,7 +195,7 @@ def status(args: argparse.Namespace) -> int:
 
     base = args.url.rstrip("/")
     try:
-        r = httpx.get(f"{base}/status", headers=_headers(args.token), timeout=args.request_timeout_s)
+        r = httpx.get(f"{base}/status", headers=_headers(_token(args)), timeout=args.request_timeout_s)
     except httpx.HTTPError as exc:
         print(json.dumps({"state": "unreachable", "reason": f"cannot reach the daemon at {base}: {exc}", "url": base}))
         return 2

@@ -5,8 +5,10 @@
   exists (``--model`` gives another one).
 - ``--sim --regime realistic``: the simulated scenes under a randomizing regime (hal.sim.regime, docs/regime.md; default
   nominal). With ``--config`` the regime is the file's ``sim.world.regime``.
-- ``--bind HOST:PORT`` (default 127.0.0.1:8080), ``--token T`` (required off loopback), ``--model PATH``, ``--log-dir DIR``
-  override the config.
+- ``--bind HOST:PORT`` (default 127.0.0.1:8080), ``--model PATH``, ``--log-dir DIR`` override the config.
+- The token (required off loopback), first found of: ``--token T`` (visible to every user of the computer in ``ps``: for
+  tests), ``--token-file FILE`` (not accessible to every user: chmod 600), ``$VTGRASP_TOKEN``, the config's
+  ``api.token`` / ``api.token_file``. It is read and checked before anything is started.
 
 The service (devices, model, log) runs in a worker process and the HTTP API in the main one (runtime.daemon.remote), so the
 API answers while a device call holds the interpreter; ``--single-process`` keeps both in one process.
@@ -29,7 +31,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--config", help="YAML config file (see docs/deploy.md)")
     src.add_argument("--sim", action="store_true", help="simulated devices with the shipped default model")
     p.add_argument("--bind", default=None, help="HOST:PORT to listen on (default from the config: 127.0.0.1:8080)")
-    p.add_argument("--token", default=None, help="bearer token clients must send (required when binding off loopback)")
+    p.add_argument("--token", default=None,
+                   help="bearer token clients must send (required off loopback). VISIBLE to every user in `ps`: prefer "
+                        "--token-file or $VTGRASP_TOKEN")
+    p.add_argument("--token-file", default=None, help="read the bearer token from this file (mode 600 or 640)")
     p.add_argument("--model", default=None, help="ONNX model to use instead of the config's")
     p.add_argument("--log-dir", default=None, help="dataset directory for the attempt log instead of the config's")
     p.add_argument("--seed", type=int, default=None, help="--sim: seed of the first scene")
@@ -49,8 +54,14 @@ def build_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     overrides: dict[str, dict] = {}
     if args.bind is not None:
         overrides.setdefault("api", {})["bind"] = args.bind
+    token_file = getattr(args, "token_file", None)
+    env_token = os.environ.get("VTGRASP_TOKEN") or None
     if args.token is not None:
         overrides.setdefault("api", {}).update(token=args.token, token_file=None)
+    elif token_file is not None:
+        overrides.setdefault("api", {}).update(token=None, token_file=os.path.abspath(token_file))
+    elif env_token is not None:
+        overrides.setdefault("api", {}).update(token=env_token, token_file=None)
     if args.model is not None:
         overrides["model"] = {"path": os.path.abspath(args.model)}
     if args.log_dir is not None:
@@ -70,6 +81,7 @@ def daemon(args: argparse.Namespace) -> int:
     from runtime.daemon.server import serve
 
     cfg = build_config(args)
+    token = cfg.api.resolved_token()  # a bad token file exits 2 here, before a device or the worker process starts
     logging.getLogger("runtime.daemon").setLevel(logging.INFO)
     logging.getLogger(__name__).info("vtgrasp daemon on %s (%s)", cfg.api.bind, "sim" if cfg.uses_sim else "robot")
-    return serve(cfg, split=not args.single_process)
+    return serve(cfg, token=token, split=not args.single_process)

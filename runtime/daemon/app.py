@@ -16,24 +16,31 @@
     GET  /metrics                Prometheus text format
     GET  /                       the live page (runtime.daemon.live): devices, the job, recent attempts with pictures
 
-With a token configured (always when bound off loopback), every request needs ``Authorization: Bearer <token>``; without
-it the answer is 401. Refusals carry ``{"detail": "<why>"}``.
+With a token configured (always when bound off loopback), every request needs ``Authorization: Bearer <token>``, the
+schema and the docs included; without it the answer is 401, before the body is read. Without a token only loopback Host
+names are answered, and a browser's cross-origin state-changing request is refused (403); bodies above
+``api.max_body_bytes`` get 413; request fields have strict types (``"3"`` is no integer). See runtime.daemon.guard.
+Refusals carry ``{"detail": "<why>"}``.
 """
 
 from __future__ import annotations
 
 import asyncio
 import hmac
+import math
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any, Literal, Protocol
 
 from fastapi import Depends, FastAPI, HTTPException, Path, Query, Request, Response
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field
 
+from runtime.daemon.guard import RequestGuard
 from runtime.daemon.live import create_live_router
 from runtime.daemon.service import ServiceError
 
@@ -42,14 +49,15 @@ API_VERSION = "1"
 
 
 class GraspRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # strict: "3", 3.0 and true are no integers (lax parsing would turn them into 3, 3 and 1 silently)
+    model_config = ConfigDict(extra="forbid", strict=True)
     task: TaskName = Field(description="what the object is grasped for; decides the task map and the task-success check")
     seed: int | None = Field(default=None, ge=0, le=2**31 - 1, description="sim only: the scene's seed (default: the next one)")
     max_attempts: int | None = Field(default=None, ge=1, le=20, description="closed grasps to try (default: the config's)")
 
 
 class ModelSwapRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     path: str = Field(min_length=1, max_length=4096, description="an exported vtgrasp ONNX model file on the robot computer")
 
 
@@ -102,6 +110,7 @@ class StatusView(BaseModel):
     start_error: str | None
     age_s: float = 0.0  # how old this status is: 0 in one process; the worker's last snapshot when split (remote)
     pid: int | None = None  # the process that owns the devices (the worker process when split)
+    model_loading: str | None = None  # the model file a PUT /model is loading and warming up right now, if any
 
 
 class HealthView(BaseModel):
@@ -129,11 +138,32 @@ class ModelView(BaseModel):
 
 
 def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
-    texts = {400: "malformed request (a body that is not JSON)", 401: "missing or wrong bearer token",
-             403: "the model is outside api.model_dir", 404: "no such job or model file",
-             409: "busy (one job at a time) or holding an object",
-             422: "invalid request, or the model was refused", 503: "starting, shutting down, or a device fault"}
-    return {c: {"model": ErrorView, "description": texts[c]} for c in (400, *codes)}
+    texts = {400: "malformed request (an invalid Content-Length)", 401: "missing or wrong bearer token",
+             403: "a foreign Host (no token) or a cross-origin request; PUT /model: the model is outside api.model_dir",
+             404: "no such job or model file", 409: "busy (one job at a time) or holding an object",
+             413: "request body above api.max_body_bytes", 422: "invalid request, or the model was refused",
+             503: "starting, shutting down, or a device fault",
+             504: "the worker process did not answer within api.worker_call_timeout_s (a slow model load goes on)"}
+    # every call may meet a malformed or refused request, a daemon shutting down, or (split) a worker not answering
+    return {c: {"model": ErrorView, "description": texts[c]} for c in sorted({400, 403, 413, 503, 504, *codes})}
+
+
+def _json_safe(value: Any) -> Any:
+    """``value`` with what JSON cannot carry replaced (NaN -> "nan", a lone surrogate escaped): a refusal that quotes
+    the rejected input must never fail to serialise (that was a 500)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return repr(value)
+    if isinstance(value, str):
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            return value.encode("utf-8", "backslashreplace").decode("utf-8")
+        return value
+    if isinstance(value, dict):
+        return {str(_json_safe(k)): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 class ServiceAPI(Protocol):
@@ -189,10 +219,18 @@ def create_app(service: ServiceAPI, *, token: str | None = None, manage_service:
     app = FastAPI(title="vtgrasp daemon", version=API_VERSION, lifespan=lifespan, dependencies=[Depends(authorize)],
                   description="Task-aware tactile-visual grasping on the robot: request grasps, watch devices, swap models.")
     app.state.service = service
+    api = service.config.api
+    # before routing, the docs and the schema: Host, Origin, the token, the body's size and its JSON (runtime.daemon.guard)
+    app.add_middleware(RequestGuard, token=token, bind_host=api.host, allowed_hosts=api.allowed_hosts,
+                       allowed_origins=api.allowed_origins, max_body_bytes=api.max_body_bytes)
 
     @app.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError) -> JSONResponse:
         return JSONResponse(status_code=exc.http_status, content={"detail": exc.message})
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse(status_code=422, content={"detail": _json_safe(jsonable_encoder(exc.errors()))})
 
     common = _errors(401)
 
@@ -250,7 +288,8 @@ def create_app(service: ServiceAPI, *, token: str | None = None, manage_service:
     async def model() -> dict[str, Any]:
         return await asyncio.to_thread(service.model_info)
 
-    @app.put("/model", response_model=ModelView, responses=_errors(401, 403, 404, 422), summary="load, validate and swap the model")
+    @app.put("/model", response_model=ModelView, responses=_errors(401, 403, 404, 422),
+             summary="load, validate and swap the model")
     async def swap_model(req: ModelSwapRequest) -> dict[str, Any]:
         return await asyncio.to_thread(service.swap_model, req.path)
 

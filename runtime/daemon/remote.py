@@ -5,13 +5,20 @@ render on the CPU holds it for about 100 ms per frame; a vendor SDK call may too
 answered. With the service in a process of its own, the API process only relays: ``GET /status`` and ``GET /health`` are
 answered from the last snapshot the worker pushed (every ``SNAPSHOT_PERIOD_S``, and at once on every change), so they stay
 fast whatever the devices do; ``age_s`` in the status says how old the snapshot is. Every other call is a request to the
-worker over a pipe (a lock serialises them) and answers as the in-process service would, errors included.
+worker over a pipe and answers as the in-process service would, errors included.
+
+Calls carry an id and their replies the same id: a thread of the API process hands each reply to the call waiting for it,
+and a reply nobody waits for any more (its call gave up after ``api.worker_call_timeout_s`` with 504) is dropped, so a slow
+call can never hand its answer to a later one. In the worker, quick calls are answered by the command loop at once and a
+model swap runs on a thread of its own (one at a time), so abort, status and the job calls never queue behind a slow load.
 
 Lifecycle: :class:`RemoteService` starts the worker (``spawn``) and waits for it to open the model: a missing or invalid
 model raises ConfigError in the API process before it serves anything. ``begin_shutdown`` / ``shutdown`` are relayed; the
 worker then stops the job safely, closes the devices and the log and exits. If the API process dies (even SIGKILL), the
 worker sees its pipe close and shuts down the same way. The worker ignores SIGINT (a Ctrl-C reaches the whole process
-group; the API process handles it) and treats SIGTERM as a shutdown request (systemd may signal the whole group).
+group; the API process handles it) and treats SIGTERM as a shutdown request (systemd may signal the whole group). A
+shutdown cancels a model load in flight (onnxruntime stops the warm-up inference), and the worker leaves with ``os._exit``
+once its devices and log are closed, so no thread still inside native code can abort the process on its way out.
 """
 
 from __future__ import annotations
@@ -20,12 +27,13 @@ import logging
 import multiprocessing
 import multiprocessing.connection
 import os
+import queue
 import signal
 import threading
 import time
 from typing import Any
 
-from hal.errors import ConfigError, HalError
+from hal.errors import ConfigError, VtgraspError
 from runtime.daemon.config import DaemonConfig
 from runtime.daemon.service import (
     Busy,
@@ -42,7 +50,7 @@ log = logging.getLogger(__name__)
 
 SNAPSHOT_PERIOD_S = 0.05
 START_TIMEOUT_S = 120.0  # opening and warming up the model (the devices connect after, in the worker's own thread)
-CALL_TIMEOUT_S = 60.0
+SLOW_CALLS = ("swap_model",)  # run off the command loop (a model load and its warm-up may take long)
 ERRORS: dict[str, type[ServiceError]] = {c.__name__: c for c in (ServiceError, Busy, NotReady, UnknownJob, ModelRejected,
                                                                   ModelNotFound, Forbidden)}
 CALLS = ("submit", "job_info", "job_list", "abort_job", "model_info", "swap_model", "rollback_model", "metrics_text",
@@ -50,9 +58,15 @@ CALLS = ("submit", "job_info", "job_list", "abort_job", "model_info", "swap_mode
 
 
 class RemoteError(ServiceError):
-    """The worker failed a request in an unexpected way (a bug), or did not answer."""
+    """The worker failed a request in an unexpected way (a bug)."""
 
     http_status = 500
+
+
+class WorkerTimeout(RemoteError):
+    """The worker did not answer a call in time (its late answer, if any, is dropped)."""
+
+    http_status = 504
 
 
 # --------------------------------------------------------------------------------------------------------------------- worker
@@ -90,7 +104,7 @@ def worker_main(config: DaemonConfig, commands: multiprocessing.connection.Conne
         os.nice(config.api.worker_nice)  # before any thread starts: the device, render and reader threads inherit it
     try:
         service = DaemonService(config)
-    except (HalError, OSError, ValueError) as exc:
+    except (VtgraspError, OSError, ValueError) as exc:
         commands.send(("error", type(exc).__name__, getattr(exc, "field", None), str(exc)))
         return
     signal.signal(signal.SIGTERM, lambda sig, frame: service.begin_shutdown())
@@ -99,37 +113,73 @@ def worker_main(config: DaemonConfig, commands: multiprocessing.connection.Conne
     stop = threading.Event()
     pub = threading.Thread(target=_publisher, args=(service, updates, stop), name="vtgrasp-publisher", daemon=True)
     pub.start()
+    send_lock = threading.Lock()  # replies come from the command loop and from the slow-call thread
+
+    def reply(message: tuple[Any, ...]) -> None:
+        with send_lock:
+            try:
+                commands.send(message)
+            except (OSError, EOFError, BrokenPipeError):
+                pass  # the API process is gone; the command loop sees it and shuts down
+
+    def answer(call_id: int, method: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
+        try:
+            result = getattr(service, method)(*args, **kwargs)
+        except ServiceError as exc:
+            reply(("err", call_id, type(exc).__name__, exc.message))
+        except Exception as exc:  # reported to the API process as a 500, never a dead worker; logged here
+            log.exception("call %s failed", method)
+            reply(("err", call_id, "RemoteError", f"{type(exc).__name__}: {exc}"))
+        else:
+            reply(("ok", call_id, result))
+
+    slow: queue.Queue[tuple[int, str, tuple[Any, ...], dict[str, Any]] | None] = queue.Queue()
+
+    def slow_calls() -> None:
+        while (item := slow.get()) is not None:
+            answer(*item)
+
+    slow_thread = threading.Thread(target=slow_calls, name="vtgrasp-slow-calls", daemon=True)
+    slow_thread.start()
     try:
         while True:
             try:
-                method, args, kwargs = commands.recv()
+                call_id, method, args, kwargs = commands.recv()
             except (EOFError, OSError):
                 log.warning("the API process is gone: shutting down")
                 break
             if method not in CALLS:
-                commands.send(("err", "RemoteError", f"unknown call {method!r}"))
-                continue
-            try:
-                result = getattr(service, method)(*args, **kwargs)
-            except ServiceError as exc:
-                commands.send(("err", type(exc).__name__, exc.message))
-                continue
-            except Exception as exc:  # reported to the API process as a 500, never a dead worker; logged here
-                log.exception("call %s failed", method)
-                commands.send(("err", "RemoteError", f"{type(exc).__name__}: {exc}"))
-                continue
-            commands.send(("ok", result))
+                reply(("err", call_id, "RemoteError", f"unknown call {method!r}"))
+            elif method in SLOW_CALLS:
+                slow.put((call_id, method, args, kwargs))
+            else:
+                answer(call_id, method, args, kwargs)
             if method == "shutdown":
                 break
     finally:
-        service.shutdown()
+        service.shutdown()  # cancels a model load in flight (begin_shutdown), stops the job, closes devices and log
+        slow.put(None)
+        slow_thread.join(timeout=2.0)
         stop.set()
         pub.join(timeout=1.0)
         for c in (commands, updates):
             c.close()
+        logging.shutdown()
+    # Everything that must persist is closed. A normal interpreter exit would run native static destructors while a
+    # daemon thread may still be inside onnxruntime or the renderer ("terminate called"): leave at once instead.
+    os._exit(0)
 
 
 # --------------------------------------------------------------------------------------------------------------------- API side
+
+
+class _Pending:
+    """A call waiting for its reply."""
+
+    def __init__(self) -> None:
+        self.call_id = 0
+        self.done = threading.Event()
+        self.reply: tuple[Any, ...] | None = None
 
 
 class RemoteService:
@@ -150,7 +200,12 @@ class RemoteService:
         upd_child.close()
         self._cmd = cmd_parent
         self._upd = upd_parent
-        self._lock = threading.Lock()
+        self.call_timeout_s = float(config.api.worker_call_timeout_s)
+        self._send_lock = threading.Lock()  # one writer on the pipe at a time; nobody holds it while waiting for a reply
+        self._calls_lock = threading.Lock()
+        self._pending: dict[int, _Pending] = {}  # call id -> the call waiting for its reply
+        self._unawaited: set[int] = set()  # calls sent without waiting (begin_shutdown): their replies are dropped quietly
+        self._next_id = 0
         self._snap: dict[str, Any] | None = None
         self._snap_cond = threading.Condition()
         self._closed = False
@@ -170,6 +225,8 @@ class RemoteService:
         self.model_version = first[1]
         self._receiver = threading.Thread(target=self._receive, name="vtgrasp-snapshots", daemon=True)
         self._receiver.start()
+        self._replies = threading.Thread(target=self._receive_replies, name="vtgrasp-replies", daemon=True)
+        self._replies.start()
 
     def __str__(self) -> str:
         return f"RemoteService(pid {self._proc.pid})"
@@ -188,6 +245,29 @@ class RemoteService:
                 self._snap = snap
                 self._snap_cond.notify_all()
 
+    def _receive_replies(self) -> None:
+        """Hand each reply to the call waiting for it (by id); drop the replies of calls that gave up."""
+        while True:
+            try:
+                reply = self._cmd.recv()
+            except (EOFError, OSError):
+                break
+            with self._calls_lock:
+                pending = self._pending.pop(reply[1], None)
+                unawaited = reply[1] in self._unawaited
+                self._unawaited.discard(reply[1])
+            if pending is None:
+                if not unawaited:
+                    log.warning("dropped a late reply of the worker (call %s: its caller gave up)", reply[1])
+                continue
+            pending.reply = reply
+            pending.done.set()
+        with self._calls_lock:  # the worker is gone: every waiting call ends now, not at its timeout
+            self._closed = True
+            waiting, self._pending = list(self._pending.values()), {}
+        for pending in waiting:
+            pending.done.set()
+
     def _snapshot(self, timeout_s: float = 10.0) -> dict[str, Any]:
         with self._snap_cond:
             if self._snap is None:
@@ -196,21 +276,45 @@ class RemoteService:
                 raise RemoteError("the worker has sent no status yet")
             return self._snap
 
-    def _call(self, method: str, *args: Any, timeout_s: float = CALL_TIMEOUT_S, **kwargs: Any) -> Any:
-        with self._lock:
+    def _send(self, method: str, args: tuple[Any, ...], kwargs: dict[str, Any], *, wait: bool) -> _Pending | None:
+        pending = _Pending() if wait else None
+        with self._calls_lock:
             if self._closed:
                 raise NotReady("the daemon is shutting down")
-            try:
-                self._cmd.send((method, args, kwargs))
-                if not self._cmd.poll(timeout_s):
-                    raise RemoteError(f"the worker did not answer {method} within {timeout_s} s")
-                reply = self._cmd.recv()
-            except (EOFError, OSError, BrokenPipeError) as exc:
+            self._next_id += 1
+            call_id = self._next_id
+            if pending is not None:
+                self._pending[call_id] = pending
+            else:
+                self._unawaited.add(call_id)
+        try:
+            with self._send_lock:
+                self._cmd.send((call_id, method, args, kwargs))
+        except (EOFError, OSError, BrokenPipeError) as exc:
+            with self._calls_lock:
                 self._closed = True
-                raise NotReady(f"the worker process is gone ({exc or 'pipe closed'})") from exc
+                self._pending.pop(call_id, None)
+            raise NotReady(f"the worker process is gone ({exc or 'pipe closed'})") from exc
+        if pending is not None:
+            pending.call_id = call_id
+        return pending
+
+    def _call(self, method: str, *args: Any, timeout_s: float | None = None, **kwargs: Any) -> Any:
+        timeout = self.call_timeout_s if timeout_s is None else timeout_s
+        pending = self._send(method, args, kwargs, wait=True)
+        assert pending is not None
+        if not pending.done.wait(timeout):
+            with self._calls_lock:
+                self._pending.pop(pending.call_id, None)
+            if not pending.done.is_set():  # (the reply may have come in between: then it is used)
+                raise WorkerTimeout(f"the worker did not answer {method} within {timeout:g} s "
+                                    f"(api.worker_call_timeout_s); it may still finish: check GET /model or /grasps")
+        reply = pending.reply
+        if reply is None:
+            raise NotReady("the worker process is gone (pipe closed)")
         if reply[0] == "ok":
-            return reply[1]
-        raise ERRORS.get(reply[1], RemoteError)(reply[2])
+            return reply[2]
+        raise ERRORS.get(reply[2], RemoteError)(reply[3])
 
     # --- the API's interface -------------------------------------------------------------------------------------------
 
@@ -260,7 +364,7 @@ class RemoteService:
         return dict(self._call("model_info"))
 
     def swap_model(self, path: str) -> dict[str, Any]:
-        return dict(self._call("swap_model", path, timeout_s=CALL_TIMEOUT_S))
+        return dict(self._call("swap_model", path))
 
     def rollback_model(self) -> dict[str, Any]:
         return dict(self._call("rollback_model"))
@@ -278,9 +382,10 @@ class RemoteService:
         return DaemonMetrics.content_type
 
     def begin_shutdown(self) -> None:
+        """Tell the worker, without waiting for its answer (this runs in the signal handler, on the event loop)."""
         try:
-            self._call("begin_shutdown", timeout_s=5.0)
-        except (NotReady, RemoteError) as exc:
+            self._send("begin_shutdown", (), {}, wait=False)
+        except NotReady as exc:
             log.warning("could not relay the shutdown to the worker: %s", exc)
 
     def shutdown(self, *, timeout_s: float = 8.0) -> bool:
@@ -290,7 +395,7 @@ class RemoteService:
                 self._call("shutdown", timeout_s=timeout_s)
             except (NotReady, RemoteError) as exc:
                 log.warning("shutdown of the worker: %s", exc)
-            with self._lock:
+            with self._calls_lock:
                 self._closed = True
         self._proc.join(timeout=timeout_s)
         finished = not self._proc.is_alive()
@@ -303,4 +408,4 @@ class RemoteService:
         return finished
 
 
-__all__ = ["RemoteError", "RemoteService", "worker_main"]
+__all__ = ["RemoteError", "RemoteService", "WorkerTimeout", "worker_main"]

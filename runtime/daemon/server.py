@@ -24,6 +24,7 @@ import uvicorn
 
 from runtime.daemon.app import ServiceAPI, create_app
 from runtime.daemon.config import DaemonConfig
+from runtime.daemon.guard import guarded_protocol
 from runtime.daemon.service import DaemonService
 
 log = logging.getLogger(__name__)
@@ -64,9 +65,12 @@ class DaemonServer(uvicorn.Server):
 
 
 def make_server(config: DaemonConfig, *, service: ServiceAPI | None = None, token: str | None = None,
-                log_level: str = "warning", split: bool = False) -> DaemonServer:
+                log_level: str = "warning", split: bool = False, manage_service: bool = True) -> DaemonServer:
     """The service (validating the model: raises when it is missing or invalid) and its uvicorn server, not started.
-    ``split``: the service runs in a worker process of its own (:mod:`runtime.daemon.remote`), the API in this one."""
+    ``split``: the service runs in a worker process of its own (:mod:`runtime.daemon.remote`), the API in this one.
+    Every secret is read and checked first (a bad ``api.token_file`` raises ConfigError before any device or process is
+    started: a worker already running would keep a failed daemon alive)."""
+    tok = token if token is not None else config.api.resolved_token()
     svc: ServiceAPI
     if service is not None:
         svc = service
@@ -76,11 +80,16 @@ def make_server(config: DaemonConfig, *, service: ServiceAPI | None = None, toke
         svc = RemoteService(config)
     else:
         svc = DaemonService(config)
-    tok = token if token is not None else config.api.resolved_token()
-    app = create_app(svc, token=tok)
-    uv = uvicorn.Config(app, host=config.api.host, port=config.api.port, log_level=log_level, lifespan="on",
-                        access_log=False, timeout_graceful_shutdown=int(max(1, round(config.api.graceful_shutdown_s))),
-                        timeout_keep_alive=5)
+    api = config.api
+    try:
+        app = create_app(svc, token=tok, manage_service=manage_service)
+        uv = uvicorn.Config(app, host=api.host, port=api.port, log_level=log_level, lifespan="on", access_log=False,
+                            timeout_graceful_shutdown=int(max(1, round(api.graceful_shutdown_s))), timeout_keep_alive=5,
+                            http=guarded_protocol(header_timeout_s=api.header_timeout_s, max_connections=api.max_connections))
+    except BaseException:
+        if service is None:
+            svc.shutdown()  # never leave a worker process behind a server that will not run
+        raise
     return DaemonServer(uv, svc)
 
 
@@ -96,8 +105,8 @@ class ServerThread:
     """The daemon's server in a background thread of this process (tests, benchmarks): ``url``, ``stop()``."""
 
     def __init__(self, config: DaemonConfig, *, service: ServiceAPI | None = None, token: str | None = None,
-                 split: bool = False) -> None:
-        self.server = make_server(config, service=service, token=token, split=split)
+                 split: bool = False, manage_service: bool = True) -> None:
+        self.server = make_server(config, service=service, token=token, split=split, manage_service=manage_service)
         self.service: Any = self.server.service
         self.thread = threading.Thread(target=self.server.run, name="vtgrasp-uvicorn", daemon=True)
 

@@ -26,7 +26,7 @@ success or error to the :class:`~runtime.daemon.health.HealthMonitor`; a watchdo
 
 from __future__ import annotations
 
-import hashlib
+import json
 import logging
 import os
 import queue
@@ -41,13 +41,24 @@ from typing import Any
 
 import numpy as np
 
-from hal.errors import ConfigError, DeviceFaultError, DeviceInitError, FaultSeverity, HalError, NotConnectedError
+from hal.digest import file_sha256
+from hal.errors import ConfigError, DeviceFaultError, DeviceInitError, FaultSeverity, HalError, NotConnectedError, VtgraspError
 from hal.interfaces import Arm, DepthCamera, Gripper, TactileArray
-from perception.encoder import EncoderConfig, VisuotactileEncoder
+from hal.sim.world import SimulationDivergedError
+from perception.encoder import VisuotactileEncoder
 from perception.planner import create_planner
 from policy.dataset.errors import DatasetError
 from policy.executor import AttemptExecutor
-from policy.selection import AttemptResult, GraspSelector, ModelScorer, SelectionResult, SimGroundTruth
+from policy.predictor import (
+    MAX_MODEL_FILE_BYTES,
+    GraspPredictor,
+    InferenceCancelled,
+    InputShapeError,
+    PredictorError,
+    check_model_fits,
+)
+from policy.selection import AttemptResult, GraspSelector, ModelScorer, SelectionResult, SimGroundTruth, TaskMapSource
+from policy.taskmap import OnnxTaskMapSource
 from runtime.daemon.attempt_log import AttemptLog
 from runtime.daemon.config import CATEGORIES, DaemonConfig
 from runtime.daemon.devices import DaemonHal
@@ -58,6 +69,7 @@ from runtime.daemon.metrics import DaemonMetrics
 log = logging.getLogger(__name__)
 
 LOG_DEVICE = "log"
+MODEL_PART = "model"  # names a failed model in a job's reason (it is no device: no health entry, no reconnect)
 JOB_HISTORY = 200
 JOB_KINDS = ("grasp", "release", "recover")
 
@@ -102,21 +114,13 @@ class Forbidden(ModelRejected):
 # --------------------------------------------------------------------------------------------------------------------- model
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 @dataclass
 class LoadedModel:
     """An opened, validated model with the encoder its metadata asks for."""
 
     path: Path
     sha256: str
-    predictor: Any  # policy.predictor.GraspPredictor
+    predictor: GraspPredictor
     scorer: ModelScorer
     loaded_wall_s: float
 
@@ -148,27 +152,52 @@ def check_model_file(path: str | Path) -> Path:
     return p
 
 
-def load_model(path: str | Path, *, intra_op_threads: int = 1, warmup_runs: int = 2, task_maps_available: bool) -> LoadedModel:
-    """Open and validate a model for this robot: a complete, checksummed vtgrasp ONNX file whose encoder config the
-    encoder accepts, whose input shape the encoder builds, and whose task channel (if any) this robot can feed.
-    Raises :class:`~hal.errors.ConfigError` (field ``model.path``) or a :class:`~policy.predictor.PredictorError`."""
-    from policy.predictor import GraspPredictor
+class ModelLoading:
+    """One model load in progress, cancellable from another thread (a shutdown must not wait for a slow warm-up)."""
 
+    def __init__(self, path: str = "") -> None:
+        self.path = path  # shown in the status while the load runs (model_loading)
+        self._lock = threading.Lock()
+        self._cancelled = False
+        self._predictor: GraspPredictor | None = None
+
+    @property
+    def cancelled(self) -> bool:
+        return self._cancelled
+
+    def opened(self, predictor: GraspPredictor) -> None:
+        with self._lock:
+            self._predictor = predictor
+            if self._cancelled:
+                predictor.cancel()
+
+    def cancel(self) -> None:
+        with self._lock:
+            self._cancelled = True
+            if self._predictor is not None:
+                self._predictor.cancel()  # stops a warm-up inference in flight (InferenceCancelled)
+
+
+def load_model(path: str | Path, *, intra_op_threads: int = 1, warmup_runs: int = 2, task_maps_available: bool,
+               max_file_bytes: int = MAX_MODEL_FILE_BYTES, loading: ModelLoading | None = None) -> LoadedModel:
+    """Open and validate a model for this robot: a complete, checksummed vtgrasp ONNX file of at most ``max_file_bytes``
+    whose metadata is valid and which fits this robot (:func:`~policy.predictor.check_model_fits`: its encoder config,
+    input shape, task channel). Raises :class:`~hal.errors.ConfigError` (field ``model.path``) or a
+    :class:`~policy.predictor.PredictorError` (:class:`~policy.predictor.InferenceCancelled` when ``loading`` is cancelled)."""
     p = check_model_file(path)
-    pred = GraspPredictor(p, intra_op_threads=intra_op_threads, warmup_runs=0)
-    enc_dict = pred.encoder_config
-    if enc_dict is None:
-        raise ConfigError("model.path", f"{p.name} carries no encoder config in its metadata; it cannot run on the robot")
-    encoder = VisuotactileEncoder(EncoderConfig.from_dict(enc_dict))
-    if tuple(encoder.input_shape) != tuple(pred.input_shape):
-        raise ConfigError("model.path", f"{p.name} takes {pred.input_shape}, its encoder config builds {encoder.input_shape}")
-    if encoder.config.task_channel and not task_maps_available:
-        raise ConfigError("model.path", f"{p.name} has a task channel, but this robot has no task heat map source",
-                          hint="use a model trained without the task channel")
+    pred = GraspPredictor(p, intra_op_threads=intra_op_threads, warmup_runs=0, max_file_bytes=max_file_bytes)
+    if loading is not None:
+        loading.opened(pred)
+    encoder = VisuotactileEncoder(check_model_fits(pred, task_map_available=task_maps_available))
     scorer = ModelScorer(pred, encoder)
     for _ in range(int(warmup_runs)):
         pred.predict(np.zeros((1, *pred.input_shape), dtype=np.float32))
-    return LoadedModel(path=p.resolve(), sha256=_sha256(p), predictor=pred, scorer=scorer, loaded_wall_s=time.time())
+    return LoadedModel(path=p.resolve(), sha256=file_sha256(p), predictor=pred, scorer=scorer, loaded_wall_s=time.time())
+
+
+def for_log(value: object) -> str:
+    """``value`` as one printable ASCII line: what a caller sent (a path with a newline) cannot forge a log line."""
+    return json.dumps(str(value), ensure_ascii=True)[1:-1]
 
 
 # --------------------------------------------------------------------------------------------------------------------- jobs
@@ -217,10 +246,13 @@ class DaemonService:
 
     def __init__(self, config: DaemonConfig, *, hal: DaemonHal | None = None) -> None:
         self.config = config
-        self.task_maps_available = config.device_type("camera") == "sim"
+        self.task_maps_available = config.task_maps_available
+        # the task-map model is opened (and a corrupt or mismatched one refused) before anything else is
+        tm = config.task_map
+        self.task_map_model = OnnxTaskMapSource(tm.model_path, intra_op_threads=tm.intra_op_threads) if tm.source == "model" else None
         m = config.model
         self.model = load_model(m.path, intra_op_threads=m.intra_op_threads, warmup_runs=m.warmup_runs,
-                                task_maps_available=self.task_maps_available)
+                                task_maps_available=self.task_maps_available, max_file_bytes=m.max_file_bytes)
         # the model in use before the last swap: `rollback_model` returns to it, and a swapped-in model whose inference
         # fails mid-grasp is replaced by it at once (a fine-tuned model that validates can still fail at run time)
         self.previous_model: LoadedModel | None = None
@@ -234,6 +266,8 @@ class DaemonService:
         self.health.suspended.add(LOG_DEVICE)
         self.watchdog = Watchdog(self.health, period_s=h.watchdog_period_s, tick=self._refresh_metrics)
         self._lock = threading.RLock()
+        self._swap_lock = threading.Lock()  # PUT /model: one load at a time
+        self._loading: set[ModelLoading] = set()  # loads in progress, cancelled by begin_shutdown
         self._queue: queue.Queue[Job | None] = queue.Queue()
         self._jobs: OrderedDict[str, Job] = OrderedDict()
         self._current: Job | None = None
@@ -254,7 +288,7 @@ class DaemonService:
         # called on the worker thread with every finished grasp's full result (frames, observations): pictures, the demo
         self.on_result: Callable[[Job, SelectionResult], None] | None = None
         self._ground_truth: SimGroundTruth | None = None
-        self._task_maps: SimGroundTruth | None = None
+        self._task_maps: TaskMapSource | None = None
         self.views = ViewKeeper()  # the live page's last attempt views, pictures included (runtime.daemon.live)
 
     # ----------------------------------------------------------------------------------------------------------- lifecycle
@@ -283,6 +317,9 @@ class DaemonService:
             self._phase = "stopping"
             if self._current is not None:
                 self._current.abort.set()
+            loads = list(self._loading)
+        for loading in loads:  # a slow warm-up stops at once instead of holding the shutdown (and the worker's exit)
+            loading.cancel()
         self._stop.set()
         self._queue.put(None)
         self.metrics.set_state("stopping")
@@ -344,12 +381,13 @@ class DaemonService:
                                                           "state": self._current.state, "task": self._current.task}
             holding = self._holding
             n_jobs = len(self._jobs)
+            loading = next((m.path for m in self._loading), None)
         return {
             "state": state, "reason": reason, "health": level.label, "health_reasons": reasons, "job": current,
             "holding": holding, "mode": self.mode, "model": self.model.version,
             "strategy": self.config.selection.strategy, "jobs": n_jobs, "session": self.session,
             "uptime_s": round(time.time() - self.started_wall_s, 3), "start_error": self._start_error, "age_s": 0.0,
-            "pid": os.getpid(),
+            "pid": os.getpid(), "model_loading": loading,
         }
 
     # ----------------------------------------------------------------------------------------------------------- requests
@@ -469,19 +507,19 @@ class DaemonService:
 
     def _model_failed(self, model: LoadedModel, exc: BaseException) -> None:
         """The model's inference failed mid-grasp: fall back to the previous model, if there is one."""
-        from policy.predictor import InputShapeError, PredictorError
-
-        if not isinstance(exc, PredictorError) or isinstance(exc, InputShapeError):  # inputs are the encoder's business
-            return
+        if not isinstance(exc, PredictorError) or isinstance(exc, InputShapeError | InferenceCancelled):
+            return  # inputs are the encoder's business; a cancelled inference (shutdown) is no fault of the model
         with self._lock:
             if self.model is not model or self.previous_model is None:
                 return
             self.model, self.previous_model = self.previous_model, model
-        log.error("model %s failed (%s): fell back to %s", model.version, exc, self.model.version)
+        log.error("model %s failed (%s): fell back to %s", for_log(model.version), for_log(exc), for_log(self.model.version))
 
     def swap_model(self, path: str) -> dict[str, Any]:
         """Load and validate ``path``; on success it replaces the model for the next grasp, otherwise the current one
         stays and :class:`ModelRejected` says why."""
+        if self.stopping:
+            raise NotReady("the daemon is shutting down; the current model stays")
         p = Path(path)
         allowed = self.config.api.model_dir
         try:
@@ -497,16 +535,32 @@ class DaemonService:
         if not exists:
             raise ModelNotFound(f"no model file at {path!r}; the current model ({self.model.version}) stays")
         m = self.config.model
-        try:
-            new = load_model(p, intra_op_threads=m.intra_op_threads, warmup_runs=m.warmup_runs,
-                             task_maps_available=self.task_maps_available)
-        except (HalError, OSError, ValueError) as exc:
-            log.warning("model %s refused: %s", p, exc)
-            raise ModelRejected(f"model refused, the current one ({self.model.version}) stays: {exc}") from exc
-        with self._lock:
-            old, self.model = self.model, new
-            self.previous_model = old
-        log.info("model swapped: %s -> %s (fallback)", new.version, old.version)
+        loading = ModelLoading(str(p))
+        with self._swap_lock:  # one load at a time; status, abort and the jobs never wait for it (no _lock held)
+            with self._lock:
+                if self.stopping:
+                    raise NotReady("the daemon is shutting down; the current model stays")
+                self._loading.add(loading)
+            log.info("model %s: loading and warming up", for_log(p))
+            try:
+                new = load_model(p, intra_op_threads=m.intra_op_threads, warmup_runs=m.warmup_runs,
+                                 task_maps_available=self.task_maps_available, max_file_bytes=m.max_file_bytes,
+                                 loading=loading)
+            except InferenceCancelled as exc:
+                raise NotReady(f"the daemon is shutting down: the load of {p.name!r} was cancelled, the current model "
+                               f"({self.model.version}) stays") from exc
+            except (VtgraspError, OSError, ValueError) as exc:
+                log.warning("model %s refused: %s", for_log(p), for_log(exc))
+                raise ModelRejected(f"model refused, the current one ({self.model.version}) stays: {exc}") from exc
+            finally:
+                with self._lock:
+                    self._loading.discard(loading)
+            with self._lock:
+                if self.stopping:
+                    raise NotReady("the daemon is shutting down; the current model stays")
+                old, self.model = self.model, new
+                self.previous_model = old
+        log.info("model swapped: %s -> %s (fallback)", for_log(new.version), for_log(old.version))
         return self.model_info()
 
     # ----------------------------------------------------------------------------------------------------------- worker
@@ -594,7 +648,8 @@ class DaemonService:
         if self._executor is None and self.hal.all_connected:
             self._executor = AttemptExecutor(self.hal.bundle(), config=self.config.executor)
             gt = self.hal.ground_truth()
-            self._task_maps = gt
+            self._task_maps = self.task_map_model if self.config.task_map.source == "model" else (
+                gt if self.config.task_map.source == "ground_truth" else None)
             self._ground_truth = gt if (gt is not None and self.config.all_sim) else None
 
     def _initial_holding(self) -> None:
@@ -765,13 +820,13 @@ class DaemonService:
         alog = self._attempt_log
         objects = self.hal.scene_objects()
 
-        def on_observation(frame: Any, task_map: Any) -> None:
+        def on_observation(frame: Any, task_map: Any, plan: dict[str, Any]) -> None:
             if alog is None:
                 return
             try:
                 job.observation_id = alog.log_observation(
                     job.id, frame, task=job.task, task_map=task_map, seed=seed, objects=objects,
-                    meta={"model": model.version, "strategy": self.config.selection.strategy})
+                    meta={"model": model.version, "strategy": self.config.selection.strategy, "plan": plan})
                 self.health.report_ok(LOG_DEVICE)
             except (DatasetError, OSError) as exc:
                 self.health.report_error(LOG_DEVICE, exc)
@@ -808,7 +863,7 @@ class DaemonService:
         try:
             result = selector.run(job.task, seed=seed or 0, should_abort=lambda: job.abort.is_set() or self._stop.is_set(),
                                   on_observation=on_observation, on_attempt=on_attempt, max_attempts=job.max_attempts)
-        except (HalError, DatasetError, OSError) as exc:
+        except (VtgraspError, OSError) as exc:  # a device, the model (PredictorError) or the log (DatasetError, OSError)
             self._model_failed(model, exc)
             self._device_error(job, exc)
             return
@@ -842,15 +897,17 @@ class DaemonService:
         job.outcome = "error"
         if isinstance(exc, HalError):  # before OSError: DeviceTimeoutError is a TimeoutError, hence an OSError
             device = self.hal.device_name_of(exc.device)
+        elif isinstance(exc, PredictorError):
+            device = MODEL_PART  # the model failed: not a device, not the simulation
         else:
             device = LOG_DEVICE  # DatasetError or OSError from the attempt log
         job.reason = f"{device or 'error'}: {exc}"
         log.error("job %s: %s", job.id, job.reason)
-        if device is not None and device != LOG_DEVICE:
+        if device is not None and device not in (LOG_DEVICE, MODEL_PART):
             self.health.report_error(device, exc)
             self._failures[device] = self._failures.get(device, 0) + 1
         self._make_safe()
-        if self.config.uses_sim and device is None:
+        if self.config.uses_sim and isinstance(exc, SimulationDivergedError):
             # the simulation itself failed (diverged): a fresh scene gives the devices a sane world again
             try:
                 self.hal.new_scene(self._next_seed)
@@ -936,5 +993,5 @@ def run_until(predicate: Callable[[], bool], *, timeout_s: float, poll_s: float 
     return predicate()
 
 
-__all__ = ["Busy", "DaemonService", "Forbidden", "Job", "LoadedModel", "ModelNotFound", "ModelRejected", "NotReady",
-           "ServiceError", "UnknownJob", "load_model"]
+__all__ = ["Busy", "DaemonService", "Forbidden", "Job", "LoadedModel", "ModelLoading", "ModelNotFound", "ModelRejected",
+           "NotReady", "ServiceError", "UnknownJob", "for_log", "load_model"]

@@ -12,7 +12,7 @@ import numpy as np
 import onnx
 import pytest
 
-from hal.errors import ConfigError, HalError
+from hal.errors import ConfigError, VtgraspError
 from policy.predictor import (
     METADATA_KEY,
     GraspPredictor,
@@ -155,7 +155,7 @@ def test_truncated_files_never_load(pred_trained, tmp_path) -> None:
         p.write_bytes(data[:cut])
         with pytest.raises((ModelFileError, ModelMetadataError)) as info:
             GraspPredictor(p)
-        assert isinstance(info.value, HalError)
+        assert isinstance(info.value, VtgraspError)
 
 
 def test_corrupt_files_are_refused(pred_trained, tmp_path) -> None:
@@ -209,3 +209,122 @@ def test_predictor_config(pred_trained) -> None:
         PredictorConfig(model_path="")
     with pytest.raises(ConfigError):
         PredictorConfig(model_path="m.onnx", intra_op_threads=0)
+
+
+# ------------------------------------------------------------------------------------------------------------------------------
+# issue 19: every metadata field checked (defect 3), the checksum required (11), the file size capped (9), inferences
+# cancellable (16), and the one check that a model fits the runtime (check_model_fits)
+
+
+@pytest.mark.parametrize("change, field", [
+    (lambda m: {**m, "threshold": -1}, "threshold"),
+    (lambda m: {**m, "threshold": float("nan")}, "not valid JSON"),  # json.dumps writes NaN; strict JSON refuses it
+    (lambda m: {**m, "threshold": "abc"}, "threshold"),
+    (lambda m: {**m, "threshold": 1.5}, "threshold"),
+    (lambda m: {**m, "threshold": True}, "threshold"),
+    (lambda m: {**m, "threshold": None}, "threshold"),
+    (lambda m: {**m, "training": {"loss": float("inf")}}, "not valid JSON"),
+    (lambda m: {**m, "format_version": True}, "format version"),
+    (lambda m: {k: v for k, v in m.items() if k != "graph_sha256"}, "graph_sha256"),
+    (lambda m: {**m, "graph_sha256": "abc"}, "graph_sha256"),
+    (lambda m: {**m, "graph_sha256": 5}, "graph_sha256"),
+    (lambda m: {**m, "inputs": [{**m["inputs"][0], "shape": ["batch", 2, 0, 32]}]}, "inputs[0].shape"),
+    (lambda m: {**m, "inputs": [{**m["inputs"][0], "shape": ["batch", "2", 32, 32]}]}, "inputs[0].shape"),
+    (lambda m: {**m, "inputs": [{**m["inputs"][0], "name": 7}]}, "inputs[0].name"),
+    (lambda m: {**m, "inputs": m["inputs"] * 2}, "inputs"),
+    (lambda m: {**m, "outputs": [{"name": "score"}]}, "outputs"),
+    (lambda m: {**m, "outputs": "grasp_success"}, "outputs"),
+    (lambda m: {**m, "model_config": []}, "model_config"),
+    (lambda m: {**m, "channel_names": ["depth"]}, "channel_names"),
+    (lambda m: {**m, "channel_names": "depth,tactile"}, "channel_names"),
+    (lambda m: {**m, "encoder_config": "crop"}, "encoder_config"),
+    (lambda m: {**m, "created_utc": 5}, "created_utc"),
+    (lambda m: {**m, "training": [1, 2]}, "training"),
+    (lambda m: {**m, "lineage": {"kind": "train"}}, "lineage"),
+    (lambda m: {**m, "lineage": ["train"]}, "lineage"),
+])
+def test_every_bad_metadata_field_is_refused_with_its_name(pred_trained, tmp_path, change, field: str) -> None:
+    p = tmp_path / "m.onnx"
+    _rewrite_metadata(pred_trained.onnx_path, p, change)
+    with pytest.raises(ModelMetadataError) as info:
+        GraspPredictor(p, warmup_runs=0)
+    assert field in str(info.value)
+    with pytest.raises(ModelMetadataError):
+        read_metadata(p)
+
+
+def test_valid_edge_thresholds_load(pred_trained, tmp_path) -> None:
+    p = tmp_path / "m.onnx"
+    for t in (0, 0.0, 1, 1.0):
+        _rewrite_metadata(pred_trained.onnx_path, p, lambda m, t=t: {**m, "threshold": t})
+        assert GraspPredictor(p, warmup_runs=0).threshold == float(t)
+    _rewrite_metadata(pred_trained.onnx_path, p, lambda m: {**m, "future_field": {"any": "thing"}})  # unknown: kept
+    assert read_metadata(p)["future_field"] == {"any": "thing"}
+
+
+def test_files_above_the_size_limit_are_refused_before_they_are_read(pred_trained, tmp_path) -> None:
+    huge = tmp_path / "huge.onnx"
+    with open(huge, "wb") as f:
+        f.truncate(2 * 2**30)  # a 2 GB sparse file: refused from its size, never read into memory
+    with pytest.raises(ModelFileError, match="above the limit"):
+        GraspPredictor(huge)
+    with pytest.raises(ModelFileError, match="above the limit"):
+        read_metadata(huge)
+    size = pred_trained.onnx_path.stat().st_size
+    with pytest.raises(ModelFileError, match=f"{size} bytes, above the limit of {size - 1}"):
+        GraspPredictor(pred_trained.onnx_path, max_file_bytes=size - 1)
+    GraspPredictor(pred_trained.onnx_path, max_file_bytes=size, warmup_runs=0)
+
+
+@pytest.fixture(scope="module")
+def fit_models(tmp_path_factory) -> dict[str, Path]:
+    from tests.runtime.daemon.helpers import export_untrained_model
+
+    d = tmp_path_factory.mktemp("fit")
+    return {"plain": export_untrained_model(d / "plain.onnx"),
+            "task": export_untrained_model(d / "task.onnx", encoder={"task_channel": True}, task_head=True)}
+
+
+def test_cancel_stops_an_inference_in_flight(fit_models, tmp_path) -> None:
+    import threading
+
+    from policy.predictor import InferenceCancelled
+    from tests.runtime.daemon.helpers import slow_model
+
+    pred = GraspPredictor(slow_model(fit_models["plain"], tmp_path / "slow.onnx", trips=2**40), warmup_runs=0)  # hours
+    x = np.zeros((1, *pred.input_shape), np.float32)
+    started = threading.Timer(0.5, pred.cancel)
+    started.start()
+    with pytest.raises(InferenceCancelled):
+        pred.predict(x)
+    with pytest.raises(InferenceCancelled):  # and later ones are refused at once
+        pred.predict(x)
+    started.join()
+    fast = GraspPredictor(slow_model(fit_models["plain"], tmp_path / "fast.onnx", trips=3), warmup_runs=0)
+    plain = GraspPredictor(fit_models["plain"], warmup_runs=0)
+    assert np.array_equal(fast.score(x), plain.score(x))  # the loop is folded in times zero: same scores
+
+
+def test_check_model_fits_is_the_one_check(fit_models) -> None:
+    from perception.encoder import EncoderConfig
+    from policy.predictor import TaskChannelUnavailableError, check_model_fits
+
+    pred = GraspPredictor(fit_models["plain"], warmup_runs=0)
+    cfg = check_model_fits(pred, task_map_available=False)  # the model's own config
+    assert isinstance(cfg, EncoderConfig) and cfg.to_dict() == EncoderConfig.from_dict(pred.encoder_config).to_dict()
+    assert check_model_fits(pred.metadata, cfg, task_map_available=False) == cfg  # metadata or predictor, a runtime config
+    with pytest.raises(ModelMismatchError) as info:
+        check_model_fits(pred, {**cfg.to_dict(), "output_width_px": 48}, task_map_available=True)
+    assert info.value.field == "encoder_config.output_width_px"
+    with pytest.raises(ModelMismatchError) as info:
+        check_model_fits({**pred.metadata, "inputs": [{**pred.metadata["inputs"][0], "shape": ["batch", 2, 30, 41]}]},
+                         task_map_available=True)
+    assert info.value.field == "input_shape"
+    with pytest.raises(ModelMismatchError) as info:
+        check_model_fits({**pred.metadata, "encoder_config": None}, task_map_available=True)
+    assert info.value.field == "encoder_config"
+    task = GraspPredictor(fit_models["task"], warmup_runs=0)
+    assert check_model_fits(task, task_map_available=True).task_channel
+    with pytest.raises(TaskChannelUnavailableError) as info:
+        check_model_fits(task, task_map_available=False)
+    assert info.value.field == "task_channel" and isinstance(info.value, ConfigError)

@@ -22,13 +22,15 @@ def daemon_models(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     }
 
 
-def sim_overrides(model: Path, log_dir: Path, **sections: Any) -> dict[str, Any]:
+def sim_overrides(model_file: Path, log_dir: Path, /, **sections: Any) -> dict[str, Any]:
     """Overrides for runtime.daemon.config.sim_config: the model, the log, an ephemeral loopback port, quick probes."""
     out: dict[str, Any] = {
-        "model": {"path": str(model)},
+        "model": {"path": str(model_file)},
         "log": {"dir": str(log_dir), "durable": False},
         "api": {"bind": "127.0.0.1:0"},
         "health": {"probe_period_s": 0.1, "camera_probe_period_s": 30.0},
+        # the simulator's own task maps, as the daemon tests always had: they need no task-map model file
+        "task_map": {"source": "ground_truth"},
     }
     for k, v in sections.items():
         out[k] = {**out.get(k, {}), **v}

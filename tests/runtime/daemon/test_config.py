@@ -90,6 +90,23 @@ def _with(path: str, value: Any) -> dict[str, Any]:
     ("planner", {"friction_coefficient": 0.5}, "planner.type"),
     ("sim.world", {"split": "both"}, "sim.world.split"),
     ("log.durable", "yes", "log.durable"),
+    # issue 19, defect 15: strict types, finite numbers; defect 13: visible ASCII tokens
+    ("api.max_wait_s", float("inf"), "api.max_wait_s"),
+    ("api.max_wait_s", "30", "api.max_wait_s"),
+    ("api.model_dir", 5, "api.model_dir"),
+    ("api.token_file", 5, "api.token_file"),
+    ("api.token", "pässwörd-1234", "api.token"),
+    ("api.token", "with a space", "api.token"),
+    ("api.token", 123456789, "api.token"),
+    ("api.header_timeout_s", float("inf"), "api.header_timeout_s"),
+    ("api.worker_call_timeout_s", 0, "api.worker_call_timeout_s"),
+    ("api.max_connections", True, "api.max_connections"),
+    ("api.max_body_bytes", 10, "api.max_body_bytes"),
+    ("api.allowed_origins", ["https://robot.example/"], "api.allowed_origins"),
+    ("api.allowed_hosts", "robot.lan", "api.allowed_hosts"),
+    ("model.max_file_bytes", "1GB", "model.max_file_bytes"),
+    ("health.probe_period_s", float("inf"), "health.probe_period_s"),
+    ("sim.hold_s", float("inf"), "sim.hold_s"),
 ])
 def test_errors_name_the_field(tmp_path: Path, path: str, value: Any, field: str) -> None:
     assert field_of(tmp_path, _with(path, value)) == field
@@ -119,6 +136,7 @@ def test_off_loopback_with_a_token_or_token_file(tmp_path: Path) -> None:
     cfg = load_config(write(tmp_path, _with("api.bind", "0.0.0.0:9000") | {"api": {"bind": "0.0.0.0:9000", "token": "s3cret-token"}}))
     assert cfg.api.resolved_token() == "s3cret-token"
     (tmp_path / "token").write_text("from-a-file-token\n")
+    (tmp_path / "token").chmod(0o600)
     cfg = load_config(write(tmp_path, {**ROBOT, "api": {"bind": "[::]:9000", "token_file": "token"}}))
     assert cfg.api.host == "::" and cfg.api.resolved_token() == "from-a-file-token"
 

@@ -1,5 +1,6 @@
 """`vtgrasp daemon --sim` as its own process, with the real CLI clients: killed with SIGKILL while it logs (nothing
-reported as logged is lost or corrupted), restarted on the same log, then stopped with SIGTERM mid-grasp (exit 0 within 10 s).
+reported as logged is lost or corrupted), restarted on the same log, then stopped with SIGTERM mid-grasp and in the middle
+of a model load whose warm-up would take hours (exit 0 within 10 s, the worker not aborted: issue 19, defect 16).
 
 Two daemon processes in all (each pays the simulator's one-time shader compile), so the module is marked slow.
 """
@@ -11,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,7 +23,7 @@ import pytest
 
 from policy.dataset import DatasetReader, check_dataset
 from runtime.daemon.server import free_port
-from tests.runtime.daemon.helpers import eventually
+from tests.runtime.daemon.helpers import eventually, slow_model
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
 
@@ -139,16 +141,32 @@ def test_restart_on_the_same_log_then_sigterm_mid_grasp_exits_0_within_10_s(shar
     assert c.get("/grasps").json()[0]["task"] == "handover"
     job = dmn.client.post("/grasps", json={"task": "open", "seed": 105}).json()
     eventually(lambda: dmn.client.get(f"/grasps/{job['id']}").json()["state"] == "running", timeout_s=30, poll_s=0.01)
+    # and a model load in flight whose warm-up inference would take hours
+    endless = slow_model(daemon_models["plain"], shared["dir"] / "endless.onnx", trips=2**40)
+    put: dict[str, Any] = {}
+
+    def load() -> None:
+        try:
+            put["r"] = httpx.put(f"{dmn.url}/model", json={"path": str(endless)}, timeout=60.0)
+        except httpx.HTTPError as exc:
+            put["error"] = exc
+
+    loader = threading.Thread(target=load)
+    loader.start()
+    eventually(lambda: dmn.client.get("/status").json()["model_loading"] == str(endless), timeout_s=30, poll_s=0.01)
     worker = dmn.client.get("/status").json()["pid"]
     t0 = time.monotonic()
     os.kill(dmn.proc.pid, signal.SIGTERM)
     rc = dmn.proc.wait(30)
     took = time.monotonic() - t0
+    loader.join(30)
     assert rc == 0, dmn.out.read_text()[-3000:]
     assert took < 10.0, f"took {took:.1f} s to stop"
     assert not _alive(worker)  # the worker process stopped with it
     text = dmn.out.read_text()
     assert "shutdown requested" in text and "worker stopped" in text
+    assert "terminate called" not in text  # the worker left cleanly, not from inside onnxruntime
+    assert "r" not in put or put["r"].status_code == 503  # the load was cancelled (or the connection closed with it)
     report = check_dataset(shared["log_dir"])
     assert report.ok, report.problems
     with DatasetReader(shared["log_dir"]) as r:

@@ -53,7 +53,8 @@ def secured(daemon_models: dict[str, Path], tmp_path_factory: pytest.TempPathFac
 
 @pytest.mark.parametrize("method,path", [("GET", "/status"), ("GET", "/health"), ("POST", "/grasps"), ("GET", "/grasps"),
                                          ("GET", "/grasps/x"), ("POST", "/abort"), ("POST", "/release"), ("POST", "/recover"),
-                                         ("GET", "/model"), ("PUT", "/model"), ("GET", "/metrics")])
+                                         ("GET", "/model"), ("PUT", "/model"), ("POST", "/model/rollback"), ("GET", "/metrics"),
+                                         ("GET", "/openapi.json"), ("GET", "/docs"), ("GET", "/redoc"), ("GET", "/")])
 def test_every_endpoint_needs_the_token(secured: dict[str, Any], method: str, path: str) -> None:
     with httpx.Client(base_url=secured["url"], timeout=10.0) as anon:
         body = {"task": "pour"} if path == "/grasps" and method == "POST" else ({"path": "/x"} if method == "PUT" else None)
@@ -77,10 +78,12 @@ def test_fuzzing_every_endpoint_finds_no_server_error(secured: dict[str, Any]) -
     # does not work with pytest 9), checking responses against the schema: no 500, documented status codes and bodies.
     from hypothesis import given
 
-    schema = schemathesis.openapi.from_asgi("/openapi.json", secured["app"])
-    operations = [r.ok() for r in schema.get_all_operations()]
-    assert {f"{op.method.upper()} {op.path}" for op in operations} >= {"POST /grasps", "PUT /model", "GET /grasps/{job_id}"}
     headers = {"Authorization": f"Bearer {TOKEN}"}
+    schema = schemathesis.openapi.from_asgi("/openapi.json", secured["app"], headers=headers)  # the schema needs it too
+    operations = [r.ok() for r in schema.get_all_operations()]
+    assert {f"{op.method.upper()} {op.path}" for op in operations} >= {  # every endpoint of the API is fuzzed
+        "GET /status", "GET /health", "POST /grasps", "GET /grasps", "GET /grasps/{job_id}", "POST /abort", "POST /release",
+        "POST /recover", "GET /model", "PUT /model", "POST /model/rollback", "GET /metrics"}
     seen: dict[str, set[int]] = {}
 
     def fuzzer(op: Any, mode: GenerationMode) -> Any:
