@@ -1,8 +1,8 @@
 """Runtime benchmark: touch-verified grasp selection vs the top vision candidate, in closed loop in simulation, on the same
 held-out seeded scenes in the same run; decision latency; status-endpoint latency under load during grasps.
 
-    .venv/bin/python benchmarks/bench_runtime.py [--trials 100] [--model MODEL.onnx | --train-from DATASET]
-                                                [--collect-scenes 60] [--status-grasps 4]
+    .venv/bin/python benchmarks/bench_runtime.py [--trials 100] [--seed-base 50000] [--model MODEL.onnx | --train-from DATASET]
+                                                [--collect-scenes 60] [--status-grasps 4] [--planner pinch]
 
 1. The model: ``--model`` (default: the shipped models/vtgrasp-default.onnx when it exists); else one trained here on
    ``--train-from`` (a dataset of ``vtgrasp collect``); else one trained here on ``--collect-scenes`` scenes collected now
@@ -17,8 +17,13 @@ held-out seeded scenes in the same run; decision latency; status-endpoint latenc
 4. Status latency: the daemon (HTTP API, uvicorn, in this process) runs ``--status-grasps`` grasps while a client thread
    sends GET /status at 100 requests/s; the latency of each request as the client sees it.
 
+Task success (sim oracle: held *and* gripped only on task-compatible parts, ``SelectionResult.task_success``) per strategy:
+scene i asks task ``TASKS[i % 4]``; a scene makes its task possible when one of its objects has a part compatible with it
+(:meth:`hal.sim.objects.ObjectSpec.supports`): the task rates are over those scenes, overall and per task.
+
 Prints a comparison, then ends with one JSON line: touch_success_rate, vision_success_rate, trials, decision_ms_p50,
-decision_ms_p99, status_ms_p50, status_ms_p99 (and more).
+decision_ms_p99, status_ms_p50, status_ms_p99, task_success_rate_vision, task_success_rate_touch, task_possible_scenes and
+their per-task dicts (…_by_task) (and more).
 """
 
 from __future__ import annotations
@@ -39,9 +44,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from runtime.daemon.config import DEFAULT_MODEL_PATH  # noqa: E402
 from hal.tasks import TASKS  # noqa: E402
-
+from runtime.daemon.config import DEFAULT_MODEL_PATH  # noqa: E402
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -90,15 +94,16 @@ class TrialRig:
     does, so the vision and the touch run of a scene start from the same state and see the same frame, the same candidates
     and the same ranking: they can only differ where the model's decision differs (or where the physics is chaotic)."""
 
-    def __init__(self, n_objects: tuple[int, int], *, extrinsics_error_m: float = 0.0, extrinsics_error_rad: float = 0.0) -> None:
+    def __init__(self, n_objects: tuple[int, int], *, extrinsics_error_m: float = 0.0, extrinsics_error_rad: float = 0.0,
+                 planner: str = "pinch") -> None:
         from hal.sim.config import SimWorldConfig
         from hal.sim.oracle import Oracle
         from hal.sim.world import SimWorld
-        from perception.planner import AntipodalPlanner
+        from perception.planner import create_planner
 
         self.world = SimWorld(SimWorldConfig(split="test", n_objects=n_objects))
         self.oracle = Oracle(self.world)
-        self.planner = AntipodalPlanner()
+        self.planner = create_planner({"type": planner})
         self.extrinsics_error_m = extrinsics_error_m
         self.extrinsics_error_rad = extrinsics_error_rad
 
@@ -140,6 +145,10 @@ class TrialRig:
             for d in devices.values():
                 d.close()
 
+    def task_possible(self, task: str) -> bool:
+        """The scene now loaded has an object with a part compatible with ``task``."""
+        return any(o.spec.supports(task) for o in self.world.objects)
+
     def close(self) -> None:
         self.world.close()
 
@@ -158,11 +167,14 @@ def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[f
         try:
             res = trig.run(seed, task, {"strategy": "vision"}, scorer)
             row["vision"] = bool(res.oracle_success) if res.committed else False
+            row["vision_task"] = bool(res.task_success)
+            row["task_possible"] = trig.task_possible(task)
             row["candidates"] = res.n_candidates
             for thr in thresholds:
                 res = trig.run(seed, task, {"strategy": "touch", "max_attempts": max_attempts, "threshold": thr,
                                             "on_exhausted": on_exhausted}, scorer)
                 row[f"touch@{thr}"] = bool(res.oracle_success) if res.committed else False
+                row[f"touch_task@{thr}"] = bool(res.task_success)
                 row[f"closes@{thr}"] = len([a for a in res.attempts if a.outcome is not None])
                 decisions[thr] += [a.decision_s for a in res.attempts if a.outcome is not None]
         except SimulationDivergedError as exc:
@@ -238,7 +250,8 @@ def status_latency(model: Path, grasps: int, rate_hz: float, log_dir: Path, *, w
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--trials", type=int, default=100)
-    ap.add_argument("--seed0", type=int, default=50000, help="first scene seed of the trials")
+    ap.add_argument("--seed-base", "--seed0", dest="seed0", type=int, default=50000, help="first scene seed of the trials")
+    ap.add_argument("--planner", default="pinch", help="planner type string (perception.planner.PLANNERS), e.g. antipodal")
     ap.add_argument("--model", default=None)
     ap.add_argument("--train-from", default=None, help="train the model on this dataset")
     ap.add_argument("--collect-scenes", type=int, default=60, help="without a model or dataset: collect this many scenes")
@@ -281,7 +294,7 @@ def main() -> int:
 
     scorer = ModelScorer(GraspPredictor(model))
     trig = TrialRig((lo, hi), extrinsics_error_m=args.extrinsics_error_mm / 1e3,
-                    extrinsics_error_rad=np.deg2rad(args.extrinsics_error_deg))
+                    extrinsics_error_rad=np.deg2rad(args.extrinsics_error_deg), planner=args.planner)
     thresholds = [float(x) for x in args.thresholds.split(",")]
     if args.latency_only:
         args.trials, args.val_trials, thresholds = 10, 0, thresholds[:1]  # a few closes for the decision latency
@@ -319,6 +332,18 @@ def main() -> int:
     ceiling = len(with_cand) / n if n else float("nan")
     print(f"  scenes with at least one candidate: {len(with_cand)} of {n} (the most either strategy can reach: {ceiling:.3f}); "
           f"on those, vision {vision_c:.3f}, touch {touch_c:.3f}")
+    possible = [r for r in ok if r.get("task_possible")]
+
+    def task_rate(rs: list[dict[str, Any]], key: str) -> float:
+        return sum(r[key] for r in rs) / len(rs) if rs else float("nan")
+
+    task_vision = task_rate(possible, "vision_task")
+    task_touch = task_rate(possible, f"touch_task@{chosen}")
+    by_task = {t: [r for r in possible if r["task"] == t] for t in TASKS}
+    print(f"  task success (held, gripped on task-compatible parts) on the {len(possible)} scenes where the task is possible: "
+          f"vision {task_vision:.3f}, touch {task_touch:.3f}; per task: "
+          + ", ".join(f"{t} {task_rate(rs, 'vision_task'):.2f}/{task_rate(rs, f'touch_task@{chosen}'):.2f} of {len(rs)}"
+                      for t, rs in by_task.items()))
     print(f"  decision latency (tactile frame -> decision), {len(dec_ms)} closes: p50 {pct(dec_ms, 50):.2f} ms, "
           f"p99 {pct(dec_ms, 99):.2f} ms")
 
@@ -346,6 +371,14 @@ def main() -> int:
         "extrinsics_error_deg": args.extrinsics_error_deg,
         "scenes_with_candidate": len(with_cand), "success_ceiling": round(ceiling, 4),
         "vision_success_rate_with_candidate": round(vision_c, 4), "touch_success_rate_with_candidate": round(touch_c, 4),
+        "planner": args.planner, "seed_base": args.seed0,
+        "task_success_rate_vision": round(task_vision, 4), "task_success_rate_touch": round(task_touch, 4),
+        "task_possible_scenes": len(possible),
+        "task_success_rate_vision_all_scenes": round(task_rate(ok, "vision_task"), 4),
+        "task_success_rate_touch_all_scenes": round(task_rate(ok, f"touch_task@{chosen}"), 4),
+        "task_success_rate_vision_by_task": {t: round(task_rate(rs, "vision_task"), 4) for t, rs in by_task.items()},
+        "task_success_rate_touch_by_task": {t: round(task_rate(rs, f"touch_task@{chosen}"), 4) for t, rs in by_task.items()},
+        "task_possible_scenes_by_task": {t: len(rs) for t, rs in by_task.items()},
     }
     print(json.dumps(doc))
     return 0

@@ -216,37 +216,54 @@ class PinchPlanner(AntipodalPlanner):
         score = pool["score"]
         compatible = pool["task"] >= cfg.task_threshold if task_first else np.zeros(len(score), dtype=bool)
         order = np.lexsort((-score, ~compatible))  # compatible first, then by score
+        # the first of each (centre cell, axis bin) only: near-copies of a better grasp are never checked (cheap, exact
+        # separation is enforced below on what survives)
+        keys = self._keys(pool)[order]
+        _, first = np.unique(keys, axis=0, return_index=True)
+        order = order[np.sort(first)]
         free = pool["free"].astype(bool)
         done = pool["checked"].astype(bool)
         kept: list[int] = []
-        cos_sep = math.cos(cfg.separation_rad)
         pos = 0
         while pos < len(order) and len(kept) < n_wanted:
-            chunk = order[pos: pos + max(16, int(1.5 * (n_wanted - len(kept))))]
+            chunk = order[pos: pos + max(32, 2 * (n_wanted - len(kept)))]
             pos += len(chunk)
-            # only grasps distinct from those kept so far are worth a collision check
-            todo = np.array([i for i in chunk if not done[i] and self._distinct(pool, i, kept, cos_sep)], dtype=np.int64)
+            chunk = chunk[self._distinct_from(pool, chunk, kept)]  # only grasps distinct from the kept are worth a check
+            todo = chunk[~done[chunk]]
             if len(todo):
                 free[todo] = self._collision_free(scene, frame, pool["T"][todo], pool["count"][todo])
                 done[todo] = True
-            for i in chunk:
-                if free[i] and len(kept) < n_wanted and self._distinct(pool, int(i), kept, cos_sep):
+            for i in chunk[free[chunk]]:
+                if len(kept) >= n_wanted:
+                    break
+                if self._distinct_from(pool, np.array([i]), kept)[0]:
                     kept.append(int(i))
-        # keep the checked free ones for the next round (so they are not checked again), plus the flags
-        keep_idx = np.flatnonzero(free)
+        # the checked free ones stay for the next round (never checked twice)
+        keep_idx = np.flatnonzero(free & done)
         remap = {int(old): new for new, old in enumerate(keep_idx)}
         out = {k: v[keep_idx] for k, v in pool.items()}
         out["free"] = np.ones(len(keep_idx))
         out["checked"] = np.ones(len(keep_idx))
         return [remap[i] for i in kept], out
 
-    def _distinct(self, pool: Arrays, i: int, kept: list[int], cos_sep: float) -> bool:
+    def _keys(self, pool: Arrays) -> NDArray[np.int64]:
+        cfg = self.config
+        sep_rad = max(cfg.separation_rad, 1e-3)
+        cell = np.floor(pool["center"] / max(cfg.separation_m, 1e-4))
+        ax = pool["axis"]
+        yaw = np.floor((np.arctan2(ax[:, 1], ax[:, 0]) + math.pi) / sep_rad)
+        elev = np.floor((np.arcsin(np.clip(ax[:, 2], -1.0, 1.0)) + math.pi / 2) / sep_rad)
+        return np.concatenate([cell, yaw[:, None], elev[:, None]], axis=1).astype(np.int64)
+
+    def _distinct_from(self, pool: Arrays, idx: NDArray[np.int64], kept: list[int]) -> NDArray[np.bool_]:
+        """(len(idx),) True where the grasp is far enough (centre or axis) from every kept one."""
         if not kept:
-            return True
+            return np.ones(len(idx), dtype=bool)
         k = np.asarray(kept)
-        near = np.linalg.norm(pool["center"][k] - pool["center"][i], axis=1) < self.config.separation_m
-        same_axis = pool["axis"][k] @ pool["axis"][i] > cos_sep
-        return not bool(np.any(near & same_axis))
+        dc = pool["center"][idx][:, None, :] - pool["center"][k][None, :, :]
+        near = np.einsum("ijk,ijk->ij", dc, dc) < self.config.separation_m ** 2
+        same = pool["axis"][idx] @ pool["axis"][k].T > math.cos(self.config.separation_rad)
+        return np.asarray(~np.any(near & same, axis=1))
 
     def _task_values(self, frame: DepthFrame, tmd: NDArray[np.float32], batch: Arrays) -> NDArray[np.float64]:
         """Mean of the (dilated) map at the two contacts' pixels; 0 outside the image."""

@@ -51,7 +51,7 @@ class CollectConfig:
     hold_s: float = 0.5  # after the 50 cm lift the object is held this long (simulated) before the oracle judges the grasp
     max_tries_factor: int = 2  # at most grasps_per_scene * this candidates are tried (an attempt aborts when the arm is blocked)
     heatmaps: bool = True  # render and store the ground-truth task heat map of every task with the depth frame
-    planner: str = "antipodal"  # perception.planner type string (the candidates' source)
+    planner: str = "pinch"  # perception.planner type string (the candidates' source; "antipodal": the height-map planner)
     # hal.sim.regime: "nominal" (the simulator as before) or "realistic" (randomized mass, centre of mass, friction, hand-eye,
     # depth, finger force and speed; docs/regime.md); collect.json of datasets from before regimes existed read as nominal
     regime: str = "nominal"

@@ -8,7 +8,7 @@
     camera_override: {T_world_camera: null, intrinsics: null}   # for camera backends without their own calibration
     api:        {bind: "127.0.0.1:8080", token: null, token_file: null, model_dir: null}
     model:      {path: models/vtgrasp-default.onnx, intra_op_threads: 1, warmup_runs: 2}
-    planner:    {type: antipodal, ...}                  # perception.planner
+    planner:    {type: pinch, ...}                      # perception.planner (pinch: the default; antipodal: the height-map one)
     selection:  {strategy: touch, threshold: null, max_attempts: 3, ...}   # policy.selection.SelectionConfig
     executor:   {lift_height_m: 0.5, ...}               # policy.executor.ExecutorConfig
     health:     {probe_period_s: 0.5, ...}              # watchdogs (runtime.daemon.health)
@@ -344,7 +344,7 @@ class DaemonConfig:
     camera_override: CameraCalibration = field(default_factory=CameraCalibration)
     api: ApiConfig = field(default_factory=ApiConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
-    planner: Mapping[str, Any] = field(default_factory=lambda: {"type": "antipodal"})
+    planner: Mapping[str, Any] = field(default_factory=lambda: {"type": "pinch"})
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
     health: HealthConfig = field(default_factory=HealthConfig)
@@ -372,7 +372,7 @@ class DaemonConfig:
                 if self.camera_override.T_world_camera is not None:
                     raise ConfigError("camera_override.T_world_camera", "conflicts with hand_eye.T_wrist_camera (eye-in-hand)")
         if not isinstance(self.planner, Mapping) or "type" not in self.planner:
-            raise ConfigError("planner.type", "is required", hint="e.g. antipodal")
+            raise ConfigError("planner.type", "is required", hint="e.g. pinch (or antipodal)")
         if self.uses_sim:
             self.sim.world_config()
         host = self.api.host
