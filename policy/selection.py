@@ -7,14 +7,18 @@ One loop for sim and robot; only the HAL (and the optional sim ground truth) beh
         -> encode -> predict grasp success (and task success) with the ONNX model
         -> prediction clears the threshold: commit, lift, judge the hold (gripper object detection and taxels; in sim also
            the oracle) and stop;
-           otherwise: open, retreat and try the next candidate, up to ``max_attempts`` closed grasps
-           (then, with ``on_exhausted="best"``, close once more on the best-scored rejected grasp and lift it).
+           otherwise: open, retreat and try again, up to ``max_attempts`` closed grasps: with ``retry="touch"`` first the
+           rejected grasp corrected by where its taxels felt the object (:mod:`policy.touch_retry`), else (and after it)
+           the next candidate of the ranking (then, with ``on_exhausted="best"``, close once more on the best-scored
+           rejected grasp and lift it).
 
 Strategies: ``"touch"`` (the above) and ``"vision"`` (the baseline: commit the top vision candidate without asking the
 model; the model, when there is one, still scores it so the log has its prediction).
 
-Ranking: the planner's geometric score, blended with the task heat map when there is one (``task_weight``): the map's value
-at the two contact points, projected into the frame. Candidates within ``retry_separation_m`` of a rejected one are skipped
+Planning and ranking: the planner is given the task heat map when there is one (task-conditioned sampling: contacts are
+drawn from the task's compatible regions first); the ranking is the planner's geometric score blended with the map
+(``task_weight``): the map's value at the two contact points, projected into the frame. When the planner offers nothing,
+the result's reason and ``planner_rejections`` say why (the planner's counts of grasps thrown away per test). Candidates within ``retry_separation_m`` of a rejected one are skipped
 (the model has just said no to that grasp).
 
 Approach failures (the arm stops short of a goal and the executor refuses to close there, or a goal is outside the arm's
@@ -46,6 +50,7 @@ from perception.encoder import EncoderConfig, VisuotactileEncoder
 from perception.planner import GraspCandidate, GraspPlanner
 from perception.projection import project_points
 from policy.executor import AttemptExecutor, AttemptOutcome, GraspObservation
+from policy.touch_retry import RETRY_MODES, TouchRetryConfig, corrected_candidate, touch_correction
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +76,10 @@ class SelectionConfig:
     # more on the rejected grasp the model liked best and lift it, when its P(success) >= min_fallback_probability)
     on_exhausted: str = "fail"
     min_fallback_probability: float = 0.3
+    # after the model rejects a closed grasp: "next" (the next candidate of the ranking) or "touch" (first a grasp corrected
+    # by where the taxels felt the object, see policy.touch_retry; then the ranking as with "next")
+    retry: str = "next"
+    touch_retry: TouchRetryConfig = field(default_factory=TouchRetryConfig)
 
     def __post_init__(self) -> None:
         check_choice("strategy", self.strategy, STRATEGIES)
@@ -85,6 +94,9 @@ class SelectionConfig:
         check_positive("retry_separation_m", self.retry_separation_m, allow_zero=True)
         check_choice("on_exhausted", self.on_exhausted, ON_EXHAUSTED)
         check_range("min_fallback_probability", self.min_fallback_probability, 0.0, 1.0)
+        check_choice("retry", self.retry, RETRY_MODES)
+        if not isinstance(self.touch_retry, TouchRetryConfig):
+            raise ConfigError("touch_retry", f"must be a TouchRetryConfig, got {type(self.touch_retry).__name__}")
 
 
 # ------------------------------------------------------------------------------------------------------------------------------
@@ -167,11 +179,12 @@ class RankedCandidate:
     planner_rank: int  # position in the planner's order
     task_score: float | None  # the task map at the contacts, in [0, 1]
     rank_score: float
+    retry_of: int | None = None  # a touch-corrected grasp: the index of the rejected attempt it corrects
 
     def to_dict(self) -> dict[str, Any]:
         c = self.candidate
         return {
-            "rank": self.rank, "planner_rank": self.planner_rank, "planner_score": round(c.score, 4),
+            "rank": self.rank, "planner_rank": self.planner_rank, "planner_score": round(c.score, 4), "retry_of": self.retry_of,
             "task_score": None if self.task_score is None else round(self.task_score, 4), "rank_score": round(self.rank_score, 4),
             "width_m": round(float(c.width_m), 4), "T_world_wrist": np.round(c.T_world_wrist, 6).tolist(),
             "grasp_center_world": None if c.grasp_center_world is None else np.round(c.grasp_center_world, 5).tolist(),
@@ -199,6 +212,7 @@ class AttemptResult:
     outcome: AttemptOutcome | None = None  # the executor's full record (not serialised)
     logged_attempt_id: int | None = None  # set by the caller once the attempt is in the dataset
     fallback: bool = False  # the best rejected grasp, closed again and lifted after every attempt was rejected
+    touch_correction: dict[str, Any] | None = None  # what the taxels of this rejected grasp asked the next one to change
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -208,7 +222,7 @@ class AttemptResult:
             "oracle_task_success": self.oracle_task_success, "n_contacts": self.n_contacts,
             "object_detected": self.object_detected, "skipped": self.skipped, "decision_ms": round(1e3 * self.decision_s, 3),
             "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()}, "logged_attempt_id": self.logged_attempt_id,
-            "fallback": self.fallback,
+            "fallback": self.fallback, "touch_correction": self.touch_correction,
         }
 
 
@@ -239,6 +253,7 @@ class SelectionResult:
     task_map: NDArray[np.float32] | None = None
     timings_s: dict[str, float] = field(default_factory=dict)
     holding: bool = False  # the gripper is left holding the lifted object
+    planner_rejections: dict[str, int] = field(default_factory=dict)  # why sampled grasps were thrown away (planner's counts)
 
     @property
     def committed(self) -> bool:
@@ -272,6 +287,7 @@ class SelectionResult:
             "chosen": None if self.chosen is None else self.chosen.index,
             "committed": self.committed, "holding": self.holding,
             "oracle_success": self.oracle_success, "task_success": self.task_success, "n_candidates": self.n_candidates,
+            "planner_rejections": dict(self.planner_rejections),
             "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
         }
 
@@ -360,12 +376,15 @@ class GraspSelector:
         *,
         seed: int = 0,
         should_abort: Callable[[], bool] = lambda: False,
-        on_observation: Callable[[DepthFrame, NDArray[np.float32] | None], None] | None = None,
+        on_observation: Callable[[DepthFrame, NDArray[np.float32] | None, dict[str, Any]], None] | None = None,
         on_attempt: Callable[[AttemptResult], None] | None = None,
         max_attempts: int | None = None,
     ) -> SelectionResult:
         """One request: observe, plan, rank, try candidates. Device and model errors propagate (the caller makes the
-        robot safe and reports them); an abort ends the request at the next safe point with outcome "aborted"."""
+        robot safe and reports them); an abort ends the request at the next safe point with outcome "aborted".
+
+        ``on_observation(frame, task_map, plan)`` is called once the candidates are planned, before the first attempt
+        (``plan``: :meth:`_plan_report`, what the planner offered and why it threw grasps away)."""
         if task is not None and task not in TASKS:
             raise ConfigError("task", f"must be one of {list(TASKS)}, got {task!r}")
         cfg = self.config
@@ -395,16 +414,20 @@ class GraspSelector:
                 task_map = self.task_maps.task_map(frame, task)
                 t = lap("task_map_s", t)
             result.task_map = task_map
-            if on_observation is not None:
-                on_observation(frame, task_map)
-            candidates = self.planner.plan(frame, n_candidates=cfg.n_candidates, seed=seed)
+            # task-conditioned sampling: the planner draws contacts from the task's compatible regions first
+            candidates = self.planner.plan(frame, n_candidates=cfg.n_candidates, seed=seed, task_map=task_map)
+            result.planner_rejections = {k: int(v) for k, v in dict(getattr(self.planner, "last_rejections", {}) or {}).items()}
             t = lap("plan_s", t)
             ranked = rank_candidates(candidates, frame, task_map, cfg)
             result.n_candidates = len(ranked)
             result.candidates = ranked
             lap("rank_s", t)
+            if on_observation is not None:
+                on_observation(frame, task_map, self._plan_report(result))
             if not ranked:
-                result.outcome, result.reason = "failure", "the planner found no grasp candidate"
+                why = ", ".join(f"{k} {v}" for k, v in sorted(result.planner_rejections.items(), key=lambda kv: -kv[1]) if v)
+                result.outcome = "failure"
+                result.reason = "the planner found no grasp candidate" + (f" (sampled grasps rejected by {why})" if why else "")
                 return result
             self._try_candidates(result, ranked, task, task_map, limit, should_abort, on_attempt)
         except SelectionAborted:
@@ -420,16 +443,18 @@ class GraspSelector:
         thr = self.threshold()
         rejected: list[AttemptResult] = []
         skipped = 0
-        for rc in ranked:
+        queue = list(ranked)
+        while queue:
+            rc = queue.pop(0)
             if len(rejected) >= limit:
                 break
             if should_abort():
                 raise SelectionAborted
             centre = rc.candidate.grasp_center_world
             assert centre is not None
-            if cfg.retry_separation_m > 0 and any(
+            if rc.retry_of is None and cfg.retry_separation_m > 0 and any(
                     float(np.linalg.norm(centre - _centre(r))) < cfg.retry_separation_m for r in rejected):
-                continue
+                continue  # the model has just said no to (nearly) this grasp; a touch-corrected one is meant to be near
             attempt = self._attempt(result, rc, task, task_map, thr, should_abort, on_attempt)
             if attempt is None:
                 skipped += 1
@@ -440,6 +465,9 @@ class GraspSelector:
             if attempt.lifted:
                 return
             rejected.append(attempt)
+            retry = self._touch_retry(attempt, rc)
+            if retry is not None and len(rejected) < limit:
+                queue.insert(0, retry)
         n = len(rejected)
         result.reason = f"no grasp cleared the threshold {thr:.2f} in {n} attempts" if n else "no candidate could be reached"
         scored = [a for a in rejected if a.success_probability is not None]
@@ -451,6 +479,25 @@ class GraspSelector:
                     return
         if not result.committed:
             result.outcome = "failure"
+
+    def _plan_report(self, result: SelectionResult) -> dict[str, Any]:
+        """What the planner offered for this request, for the attempt log's observation."""
+        return {"planner": str(self.planner), "n_candidates": result.n_candidates,
+                "rejections": dict(result.planner_rejections)}
+
+    def _touch_retry(self, attempt: AttemptResult, rc: RankedCandidate) -> RankedCandidate | None:
+        """With ``retry="touch"``: the rejected grasp corrected by its contacts (policy.touch_retry), or None (no contact,
+        a correction too small to matter, or this grasp already a correction)."""
+        cfg = self.config
+        if cfg.retry != "touch" or attempt.outcome is None or rc.retry_of is not None or cfg.touch_retry.max_retries < 1:
+            return None
+        fingers = tuple(t.finger for t in self.executor.hal.tactile.layout.taxels)
+        corr = touch_correction(attempt.outcome.observation, rc.candidate, fingers, cfg.touch_retry)
+        if corr is None or corr.norm_m < cfg.touch_retry.min_shift_m:
+            return None
+        attempt.touch_correction = corr.to_dict()
+        return RankedCandidate(rank=rc.rank, candidate=corrected_candidate(rc.candidate, corr), planner_rank=rc.planner_rank,
+                               task_score=rc.task_score, rank_score=rc.rank_score, retry_of=attempt.index)
 
     def _attempt(self, result: SelectionResult, rc: RankedCandidate, task: str | None, task_map: NDArray[np.float32] | None,
                  thr: float, should_abort: Callable[[], bool], on_attempt: Callable[[AttemptResult], None] | None, *,

@@ -233,3 +233,36 @@ def test_a_lift_that_stops_just_short_is_judged_and_one_that_stops_far_short_rai
     with pytest.raises(DeviceTimeoutError, match="did not move"):
         sel.run("carry", seed=SEEDS[1])
     rig.gripper.open(timeout_s=5.0)
+
+
+def test_touch_retry_tries_the_rejected_grasp_corrected_by_its_contacts_first(rig: Any, models: dict[str, Path]) -> None:
+    from policy.touch_retry import TouchRetryConfig
+
+    sel = _selector(rig, models["plain"], threshold=1.0, max_attempts=2, retry="touch",
+                    touch_retry=TouchRetryConfig(min_shift_m=0.0))
+    for seed in (*SEEDS, 111, 113):
+        rig.world.reset(seed)
+        result = sel.run("carry", seed=seed)
+        closed = [a for a in result.attempts if a.outcome is not None]
+        if closed and closed[0].n_contacts > 0:
+            break
+    else:
+        pytest.fail("no scene gave a rejected grasp with a taxel in contact")
+    first = closed[0]
+    assert first.touch_correction is not None and first.touch_correction["n_contacts"] == first.n_contacts
+    assert len(closed) == 2 and closed[1].candidate.retry_of == first.index  # the correction came next, before the ranking
+    shift = np.asarray(first.touch_correction["shift_world_m"])
+    moved = closed[1].candidate.candidate.T_world_wrist[:3, 3] - first.candidate.candidate.T_world_wrist[:3, 3]
+    np.testing.assert_allclose(moved, shift, atol=1e-5)  # the logged shift is rounded to 0.01 mm
+    assert closed[1].touch_correction is None  # a corrected grasp is not corrected again
+    json.dumps(result.to_dict())
+
+
+def test_the_plan_report_reaches_the_observation_callback_and_the_result(rig: Any) -> None:
+    sel = _selector(rig, None, strategy="vision")
+    reports: list[dict[str, Any]] = []
+    rig.world.reset(SEEDS[0])
+    result = sel.run("pour", seed=SEEDS[0], on_observation=lambda frame, task_map, plan: reports.append(plan))
+    assert len(reports) == 1 and reports[0]["n_candidates"] == result.n_candidates
+    assert reports[0]["rejections"] == result.planner_rejections and sum(result.planner_rejections.values()) > 0
+    assert result.to_dict()["planner_rejections"] == result.planner_rejections
