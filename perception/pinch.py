@@ -172,12 +172,13 @@ class PinchPlanner(AntipodalPlanner):
             return []
         cloud = self.cloud_model(frame, scene)
         cfg = self.config
-        tmd = None
-        if tm is not None and cfg.task_window_px > 0:
-            kk = 2 * cfg.task_window_px + 1
-            tmd = cv2.dilate(tm, np.ones((kk, kk), np.uint8))
-        elif tm is not None:
-            tmd = tm
+        # the map two ways: eroded where a contact is seen (the seed, B/C: well inside a compatible region, so a pinch just
+        # below a cap does not read as one on it) and dilated where it is usually hidden (A, behind the object: its pixel
+        # shows the surface in front of it, often a neighbour of the compatible region)
+        maps = None
+        if tm is not None:
+            kk = np.ones((2 * cfg.task_window_px + 1,) * 2, np.uint8)
+            maps = (cv2.erode(tm, np.ones((3, 3), np.uint8)), cv2.dilate(tm, kk) if cfg.task_window_px > 0 else tm)
         rng = np.random.default_rng(seed)
         pools: list[Arrays] = []
         kept: list[int] = []
@@ -186,18 +187,19 @@ class PinchPlanner(AntipodalPlanner):
         for _ in range(cfg.max_rounds):
             n = cfg.samples_per_candidate * n_candidates
             n_cloud = int(round(cfg.cloud_fraction * n))
-            parts = [b for b in (self._sample_cloud(scene, frame, cloud, rng, n_cloud, tmd),
+            # seeds from the map itself: a compatible band can be 3 pixels tall (a can's top seen from 70 degrees up)
+            parts = [b for b in (self._sample_cloud(scene, frame, cloud, rng, n_cloud, tm),
                                  self._sample(scene, rng, n - n_cloud) if n - n_cloud > 0 else None) if b is not None]
             if not parts:
                 continue
             batch = _concat(parts)
             m = len(batch["score"])
-            batch["task"] = self._task_values(frame, tmd, batch) if tmd is not None else np.zeros(m)
+            batch["task"] = self._task_values(frame, maps, batch) if maps is not None else np.zeros(m)
             batch["free"] = np.zeros(m)  # collision-free (once checked)
             batch["checked"] = np.zeros(m)
             pools.append(batch)
             pool = _concat(pools)
-            kept, kept_pool = self._select(scene, frame, pool, n_candidates, tmd is not None)
+            kept, kept_pool = self._select(scene, frame, pool, n_candidates, maps is not None)
             pools = [kept_pool]  # what survived the collision check (checked once) stays; the rest was tried
             n_total = len(kept)
             if n_total >= n_candidates:
@@ -265,13 +267,14 @@ class PinchPlanner(AntipodalPlanner):
         same = pool["axis"][idx] @ pool["axis"][k].T > math.cos(self.config.separation_rad)
         return np.asarray(~np.any(near & same, axis=1))
 
-    def _task_values(self, frame: DepthFrame, tmd: NDArray[np.float32], batch: Arrays) -> NDArray[np.float64]:
-        """Mean of the (dilated) map at the two contacts' pixels; 0 outside the image."""
+    def _task_values(self, frame: DepthFrame, maps: tuple[NDArray[np.float32], NDArray[np.float32]],
+                     batch: Arrays) -> NDArray[np.float64]:
+        """Mean of the map at the two contacts' pixels (eroded at B/C, dilated at A; see plan); 0 outside the image."""
         T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
         K = frame.intrinsics.K
-        h, w = tmd.shape
+        h, w = maps[0].shape
         vals = []
-        for key in ("p_bc", "p_a"):
+        for key, tmd in (("p_bc", maps[0]), ("p_a", maps[1])):
             pc = batch[key] @ T_cw[:3, :3].T + T_cw[:3, 3]
             z = np.maximum(pc[:, 2], 1e-6)
             u = np.floor(K[0, 0] * pc[:, 0] / z + K[0, 1] * pc[:, 1] / z + K[0, 2]).astype(np.int64)
