@@ -3,12 +3,14 @@
 Channels (C, H, W) float32, in this order:
 
 0. ``depth``: the depth image in the chosen view, holes inpainted (GQ-CNN style) and normalised (``depth_normalization``).
-1. tactile channels of the representation (:mod:`perception.representations`): none, 1 (constant, z, thickness) or 3 (normal).
+1. tactile channels of the representation (:mod:`perception.representations`): none, 1 (constant, z, thickness, pressure) or
+   3 (normal).
 2. ``task`` (when ``task_channel``): the task heat map in [0, 1], resampled like the depth.
 
 The inputs are what the robot and the simulator both have: the depth frame taken *before* the grasp (the gripper is not in
 it), the taxel positions and unit normals in the OpenCV camera frame (from :mod:`perception.kinematics` and the hand-eye
-pose), the per-taxel contact flags of the tactile frame, and for the crop view the wrist pose ``T_camera_wrist``.
+pose), the per-taxel contact flags of the tactile frame (and, for the pressure representation, its ``delta_kpa``), and for
+the crop view the wrist pose ``T_camera_wrist``.
 
 The tactile map is built on the camera image (contacts projected with K and distortion, then the maximum and Gaussian
 filters of :mod:`perception.tactile_map`, sized from metric tolerances at the contacts' median depth), then resampled by the
@@ -39,6 +41,7 @@ from perception.inpaint import fill_holes
 from perception.projection import check_depth_frame, check_points, project_points
 from perception.representations import (
     NEEDS_CAMERA_DEPTH,
+    NEEDS_PRESSURE,
     REPRESENTATIONS,
     contact_values,
     rotate_image_plane,
@@ -63,7 +66,7 @@ class EncoderConfig:
     """Everything that decides the network input. Frozen, validated, serialisable (``to_dict``/``from_dict``/JSON)."""
 
     version: int = ENCODER_CONFIG_VERSION  # schema version of this config; from_dict refuses versions it does not know
-    representation: str = "constant"  # tactile representation: none | constant | z | thickness | normal
+    representation: str = "constant"  # tactile representation: none | constant | z | thickness | normal | pressure
     view: str = "full"  # full: the whole frame resized; crop: grasp-centred, rotated to the closing axis, fixed metric size
     task_channel: bool = False  # append the task heat map as the last channel (task-aware success prediction)
     output_height_px: int = 120  # network input height (640x480 / 4 by default: integer factors take the fast exact path)
@@ -76,6 +79,7 @@ class EncoderConfig:
     gaussian_truncate: float = 3.0  # Gaussian kernel half-width in sigmas
     constant_peak: float = 1.0  # value of a contact in the constant representation
     tactile_scale_per_m: float = 1.0  # z / thickness / normal channels: value per metre
+    tactile_scale_per_kpa: float = 0.1  # pressure channel: value per kPa above baseline (1.0 = 10 kPa, a cell's headroom)
     depth_normalization: str = "range"  # none: metres | range: (z - min) / (max - min) clipped to [0, 1] | median: (z - median) / scale
     depth_min_m: float = 0.2  # range normalisation: depth mapped to 0
     depth_max_m: float = 1.5  # range normalisation: depth mapped to 1
@@ -105,6 +109,7 @@ class EncoderConfig:
         check_range("gaussian_truncate", self.gaussian_truncate, 1.0, 8.0)
         check_positive("constant_peak", self.constant_peak)
         check_positive("tactile_scale_per_m", self.tactile_scale_per_m)
+        check_positive("tactile_scale_per_kpa", self.tactile_scale_per_kpa)
         check_positive("depth_min_m", self.depth_min_m, allow_zero=True)
         check_positive("depth_max_m", self.depth_max_m)
         if self.depth_max_m <= self.depth_min_m:
@@ -202,10 +207,12 @@ class VisuotactileEncoder:
         *,
         task_map: NDArray[np.float32] | None = None,
         T_camera_wrist: NDArray[np.float64] | None = None,
+        pressure_kpa: ArrayLike | None = None,
     ) -> NDArray[np.float32]:
         """The (C, H, W) float32 network input. See :meth:`encode_with_info` for the arguments."""
         return self.encode_with_info(
-            depth, taxel_positions_cam, taxel_normals_cam, contact, task_map=task_map, T_camera_wrist=T_camera_wrist
+            depth, taxel_positions_cam, taxel_normals_cam, contact, task_map=task_map, T_camera_wrist=T_camera_wrist,
+            pressure_kpa=pressure_kpa,
         )[0]
 
     def encode_batch(
@@ -217,8 +224,10 @@ class VisuotactileEncoder:
         *,
         task_maps: Sequence[NDArray[np.float32]] | None = None,
         T_camera_wrist: ArrayLike | None = None,
+        pressure_kpa: ArrayLike | None = None,
     ) -> NDArray[np.float32]:
-        """(B, C, H, W) for B frames; positions/normals (B, N, 3), contact (B, N), T_camera_wrist (B, 4, 4) or None."""
+        """(B, C, H, W) for B frames; positions/normals (B, N, 3), contact (B, N), T_camera_wrist (B, 4, 4) or None,
+        pressure_kpa (B, N) or None."""
         b = len(depths)
         P = np.asarray(taxel_positions_cam)
         Nn = np.asarray(taxel_normals_cam)
@@ -230,11 +239,15 @@ class VisuotactileEncoder:
         T = None if T_camera_wrist is None else np.asarray(T_camera_wrist, dtype=np.float64)
         if T is not None and T.shape != (b, 4, 4):
             raise PerceptionInputError("T_camera_wrist", f"must have shape ({b}, 4, 4), got {T.shape}")
+        kpa = None if pressure_kpa is None else np.asarray(pressure_kpa, dtype=np.float64)
+        if kpa is not None and kpa.shape[:1] != (b,):
+            raise PerceptionInputError("pressure_kpa", f"must have a leading size {b} (one per frame), got {kpa.shape}")
         out = np.empty((b, *self.input_shape), dtype=np.float32)
         for i in range(b):
             out[i] = self.encode(
                 depths[i], P[i], Nn[i], c[i],
                 task_map=None if task_maps is None else task_maps[i], T_camera_wrist=None if T is None else T[i],
+                pressure_kpa=None if kpa is None else kpa[i],
             )
         return out
 
@@ -247,6 +260,7 @@ class VisuotactileEncoder:
         *,
         task_map: NDArray[np.float32] | None = None,
         T_camera_wrist: NDArray[np.float64] | None = None,
+        pressure_kpa: ArrayLike | None = None,
     ) -> tuple[NDArray[np.float32], EncodeInfo]:
         """Encode one grasp.
 
@@ -255,11 +269,14 @@ class VisuotactileEncoder:
         contact: (N,) bool, the tactile frame's contact flags (invalid cells are never in contact).
         task_map: (H, W) float32 in [0, 1] on the camera image; required when the config has a task channel.
         T_camera_wrist: the wrist pose in the camera frame; required for the crop view (its centre and axis).
+        pressure_kpa: (N,) each taxel's pressure above its baseline (the tactile frame's ``delta_kpa``); required for the
+        pressure representation, ignored by the others.
         """
         cfg = self.config
         d, valid, n_invalid = self._check_depth(depth)
         intr = depth.intrinsics
         P, Nn, con = self._check_taxels(taxel_positions_cam, taxel_normals_cam, contact)
+        kpa = self._check_pressure(pressure_kpa, con)
         tmap_in = self._check_task_map(task_map, d.shape) if cfg.task_channel else None
         view = self.view_for(depth, T_camera_wrist)
 
@@ -275,7 +292,7 @@ class VisuotactileEncoder:
         stats = {"used": 0, "behind": 0, "outside": 0, "no_depth": 0}
         kernel: BlobKernel | None = None
         if cfg.representation != "none":
-            tmap, kernel = self._tactile_map(d, valid, intr, P, Nn, con, view, stats)
+            tmap, kernel = self._tactile_map(d, valid, intr, P, Nn, con, view, stats, kpa)
             channels.append(resample(view, tmap.data, x0=tmap.x0, y0=tmap.y0))
 
         if tmap_in is not None:
@@ -299,15 +316,17 @@ class VisuotactileEncoder:
         contact: ArrayLike,
         *,
         T_camera_wrist: NDArray[np.float64] | None = None,
+        pressure_kpa: ArrayLike | None = None,
     ) -> NDArray[np.float32]:
         """The tactile channels (C_t, H, W) at the camera image's size, before the view (for pictures)."""
         d, valid, _ = self._check_depth(depth)
         P, Nn, con = self._check_taxels(taxel_positions_cam, taxel_normals_cam, contact)
+        kpa = self._check_pressure(pressure_kpa, con)
         view = self.view_for(depth, T_camera_wrist)
         if self.config.representation == "none":
             return np.zeros((0, *d.shape), dtype=np.float32)
         stats = {"used": 0, "behind": 0, "outside": 0, "no_depth": 0}
-        tmap, _ = self._tactile_map(d, valid, depth.intrinsics, P, Nn, con, view, stats)
+        tmap, _ = self._tactile_map(d, valid, depth.intrinsics, P, Nn, con, view, stats, kpa)
         return np.ascontiguousarray(tmap.full().transpose(2, 0, 1))
 
     def view_for(self, depth: DepthFrame, T_camera_wrist: NDArray[np.float64] | None) -> View:
@@ -335,6 +354,7 @@ class VisuotactileEncoder:
         con: NDArray[np.bool_],
         view: View,
         stats: dict[str, int],
+        kpa: NDArray[np.float64] | None = None,
     ) -> tuple[TactileMap, BlobKernel | None]:
         cfg = self.config
         n_ch = len(REPRESENTATIONS[cfg.representation])
@@ -353,6 +373,7 @@ class VisuotactileEncoder:
         pix = proj.pixel[sel]
         z_t = proj.depth_m[sel]
         normals = Nn[idx][sel]
+        pressure = None if kpa is None else kpa[idx][sel]
         focal = 0.5 * (intr.fx + intr.fy)
         kernel = kernel_for_depth(
             tolerance_m=cfg.blur_tolerance_m, sigma_m=cfg.blur_sigma_m, depth_m=float(np.median(z_t)), focal_px=focal,
@@ -366,6 +387,7 @@ class VisuotactileEncoder:
         vals = contact_values(
             cfg.representation, taxel_depth_m=z_t, camera_depth_m=z_c, normals_cam=normals,
             constant_peak=cfg.constant_peak, scale_per_m=cfg.tactile_scale_per_m,
+            pressure_kpa=pressure, scale_per_kpa=cfg.tactile_scale_per_kpa,
         )
         if cfg.representation == "normal" and view.kind == "crop":
             vals = rotate_image_plane(vals, view.angle_rad)
@@ -407,6 +429,19 @@ class VisuotactileEncoder:
             raise PerceptionInputError("taxel_normals_cam", "a contact taxel has a zero normal")
         Nn = Nn / np.maximum(norms, 1e-12)[:, None]
         return P, Nn, c
+
+    def _check_pressure(self, pressure_kpa: ArrayLike | None, con: NDArray[np.bool_]) -> NDArray[np.float64] | None:
+        if self.config.representation not in NEEDS_PRESSURE:
+            return None
+        if pressure_kpa is None:
+            raise PerceptionInputError("pressure_kpa", "is required: the pressure representation writes each contact's pressure",
+                                       hint="pass the tactile frame's delta_kpa")
+        p = np.asarray(pressure_kpa, dtype=np.float64)
+        if p.shape != con.shape:
+            raise PerceptionInputError("pressure_kpa", f"must have shape {con.shape} (one per taxel), got {p.shape}")
+        if not np.all(np.isfinite(p[con])):
+            raise PerceptionInputError("pressure_kpa", "a taxel in contact has no finite pressure (an invalid cell in contact?)")
+        return p
 
     @staticmethod
     def _check_task_map(task_map: NDArray[np.float32] | None, shape: tuple[int, ...]) -> NDArray[np.float32]:

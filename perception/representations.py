@@ -9,8 +9,13 @@
   visible surface.
 - ``normal``: the taxel's unit normal scaled by the thickness, ``d * n`` (3 channels: x, y, z of the OpenCV camera frame;
   in the crop view x and y are turned into the crop's axes, see :mod:`perception.crop`).
+- ``pressure`` (beyond the paper's four): how hard each contact presses, the taxel's pressure above its tared baseline
+  (``TactileFrame.delta_kpa``, kPa, what the barometer measures; force on the cell is about proportional to it, see
+  :class:`hal.sim.config.SimTactileConfig`). Location alone cannot tell a firm pinch from a grazing one; the magnitude can.
+  An overloaded cell reads the top of its range (a lower bound), so very firm contacts saturate rather than mislead.
 
-Metric values are multiplied by ``scale_per_m`` (a channel value of 1 = 1 m at the default 1.0).
+Metric values are multiplied by ``scale_per_m`` (a channel value of 1 = 1 m at the default 1.0), pressures by
+``scale_per_kpa`` (a channel value of 1 = 10 kPa at the default 0.1: about a TakkTile cell's headroom above ambient).
 """
 
 from __future__ import annotations
@@ -24,10 +29,13 @@ REPRESENTATIONS: dict[str, tuple[str, ...]] = {
     "z": ("tactile_z",),
     "thickness": ("tactile_thickness",),
     "normal": ("tactile_normal_x", "tactile_normal_y", "tactile_normal_z"),
+    "pressure": ("tactile_pressure",),
 }
 
 # representations whose value needs the camera depth at the contact pixel
 NEEDS_CAMERA_DEPTH = frozenset({"thickness", "normal"})
+# representations whose value needs each taxel's pressure (the tactile frame's delta_kpa), not only its contact flag
+NEEDS_PRESSURE = frozenset({"pressure"})
 
 
 def channel_names(representation: str) -> tuple[str, ...]:
@@ -42,13 +50,23 @@ def contact_values(
     normals_cam: NDArray[np.float64],
     constant_peak: float = 1.0,
     scale_per_m: float = 1.0,
+    pressure_kpa: NDArray[np.float64] | None = None,
+    scale_per_kpa: float = 0.1,
 ) -> NDArray[np.float64]:
-    """(M, C) values of M contacts. ``camera_depth_m`` is only read for thickness and normal; ``normals_cam`` (M, 3) unit."""
+    """(M, C) values of M contacts. ``camera_depth_m`` is only read for thickness and normal; ``normals_cam`` (M, 3) unit;
+    ``pressure_kpa`` (M,) only for pressure (required there: a contact's pressure above its baseline, kPa)."""
     m = len(taxel_depth_m)
     if representation == "none":
         return np.zeros((m, 0))
     if representation == "constant":
         return np.full((m, 1), float(constant_peak))
+    if representation == "pressure":
+        if pressure_kpa is None or len(pressure_kpa) != m:
+            raise ValueError(f"the pressure representation needs one pressure per contact ({m}), got "
+                             f"{None if pressure_kpa is None else len(pressure_kpa)}")
+        p = np.asarray(pressure_kpa, dtype=np.float64)
+        # a contact reads a positive delta by definition (contact_on_kpa); never let noise write a negative pressure
+        return (scale_per_kpa * np.clip(np.nan_to_num(p, nan=0.0), 0.0, None))[:, None]
     if representation == "z":
         return (scale_per_m * taxel_depth_m)[:, None]
     thickness = scale_per_m * (taxel_depth_m - camera_depth_m)

@@ -256,7 +256,8 @@ def encode_attempt(
         task_map = observation.heatmaps[name]
     frame = observation.frame
     pos, nrm, T_cw = taxels_in_camera(kinematics, attempt, frame.T_world_camera)
-    return encoder.encode(frame, pos, nrm, attempt.tactile.contact, task_map=task_map, T_camera_wrist=T_cw)
+    return encoder.encode(frame, pos, nrm, attempt.tactile.contact, task_map=task_map, T_camera_wrist=T_cw,
+                          pressure_kpa=attempt.tactile.delta_kpa)
 
 
 def load_training_data(

@@ -1,6 +1,6 @@
 """`vtgrasp experiment`: the paper's comparisons, as commands anyone can rerun (needs the training extra: torch).
 
-    vtgrasp experiment representations --data DIR --out REPORT.md [--representations none,constant,z,thickness,normal]
+    vtgrasp experiment representations --data DIR --out REPORT.md [--representations none,constant,z,thickness,normal,pressure]
                                        [--views full,crop] [--task-channel off,on] [--group-by family]
                                        [--test-groups ... | --test-data HELD_OUT_DIR] [--seeds 0,1,2]
     vtgrasp experiment dexnet --data DEXNET_DIR --out REPORT.md [--max-files N] [--max-datapoints N]

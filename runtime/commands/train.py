@@ -25,7 +25,8 @@ from typing import Any
 
 EXIT_OK = 0
 EXIT_USAGE = 2
-REPRESENTATIONS = ("none", "constant", "z", "thickness", "normal")
+# the paper's four (and depth only), then pressure: each contact's kPa above its baseline (perception.representations)
+REPRESENTATIONS = ("none", "constant", "z", "thickness", "normal", "pressure")
 
 
 def add_encoder_arguments(p: argparse.ArgumentParser, *, single: bool = True) -> None:

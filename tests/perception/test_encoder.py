@@ -43,7 +43,9 @@ def test_config_round_trips_through_json():
 
 def test_config_rejects_bad_values_unknown_fields_and_other_versions():
     with pytest.raises(ConfigError, match="representation"):
-        EncoderConfig(representation="pressure")
+        EncoderConfig(representation="vibration")
+    with pytest.raises(ConfigError, match="tactile_scale_per_kpa"):
+        EncoderConfig(representation="pressure", tactile_scale_per_kpa=0.0)
     with pytest.raises(ConfigError, match="depth_max_m"):
         EncoderConfig(depth_min_m=1.0, depth_max_m=0.5)
     with pytest.raises(ConfigError, match="did you mean 'blur_tolerance_m'"):
@@ -55,12 +57,12 @@ def test_config_rejects_bad_values_unknown_fields_and_other_versions():
 
 
 @pytest.mark.parametrize(
-    ("rep", "n"), [("none", 1), ("constant", 2), ("z", 2), ("thickness", 2), ("normal", 4)]
+    ("rep", "n"), [("none", 1), ("constant", 2), ("z", 2), ("thickness", 2), ("normal", 4), ("pressure", 2)]
 )
 def test_every_representation_has_its_channels(table_frame, rep, n):
     enc = VisuotactileEncoder(EncoderConfig(representation=rep))
     P, N, c = _taxels()
-    x = enc.encode(table_frame, P, N, c)
+    x = enc.encode(table_frame, P, N, c, pressure_kpa=np.where(c, 4.0, 0.0))  # pressures are ignored but by "pressure"
     assert x.dtype == np.float32 and x.shape == (n, 120, 160) == enc.input_shape
     assert x.flags["C_CONTIGUOUS"]
     np.testing.assert_allclose(x[0], (0.5 - 0.2) / 1.3, atol=1e-6)  # channel 0: depth, range-normalised
@@ -202,3 +204,26 @@ def test_nan_taxel_poses(table_frame):
         enc.encode(table_frame, P, N, c.astype(int))
     with pytest.raises(PerceptionInputError, match=r"\(N, 3\)"):
         enc.encode(table_frame, P[:, :2], N, c)
+
+
+def test_the_pressure_representation_needs_a_pressure_per_taxel(table_frame):
+    enc = VisuotactileEncoder(EncoderConfig(representation="pressure", blur_sigma_m=0.0))  # plateaus of the exact value
+    assert enc.channel_names == ("depth", "tactile_pressure")
+    P, N, c = _taxels()
+    kpa = np.where(c, 6.0, np.nan)  # cells not in contact may be invalid (NaN): only contacts are read
+    x = enc.encode(table_frame, P, N, c, pressure_kpa=kpa)
+    assert x[1].max() == pytest.approx(0.6, rel=1e-5)  # 6 kPa at the default 0.1 per kPa
+    with pytest.raises(PerceptionInputError, match="pressure_kpa") as exc:
+        enc.encode(table_frame, P, N, c)
+    assert "delta_kpa" in str(exc.value.hint)
+    with pytest.raises(PerceptionInputError, match=r"shape \(30,\)"):
+        enc.encode(table_frame, P, N, c, pressure_kpa=kpa[:10])
+    with pytest.raises(PerceptionInputError, match="no finite pressure"):
+        enc.encode(table_frame, P, N, c, pressure_kpa=np.full(N_TAXELS, np.nan))
+    xb = enc.encode_batch([table_frame, table_frame], np.stack([P, P]), np.stack([N, N]), np.stack([c, c]),
+                          pressure_kpa=np.stack([kpa, 2 * kpa]))
+    np.testing.assert_array_equal(xb[0], x)
+    assert xb[1, 1].max() == pytest.approx(1.2, rel=1e-5)
+    # the constant representation ignores pressures altogether
+    xc = VisuotactileEncoder(EncoderConfig(representation="constant", blur_sigma_m=0.0)).encode(table_frame, P, N, c)
+    assert xc[1].max() == pytest.approx(1.0)

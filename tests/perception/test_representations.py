@@ -27,6 +27,18 @@ def test_contact_values_by_hand():
         [[0.0, 0.0, 0.2], [-0.06, -0.08, 0.0]],
     )
     assert contact_values("none", taxel_depth_m=zt, camera_depth_m=zc, normals_cam=n).shape == (2, 0)
+    np.testing.assert_allclose(
+        contact_values("pressure", taxel_depth_m=zt, camera_depth_m=zc, normals_cam=n, pressure_kpa=np.array([5.0, 12.0])),
+        [[0.5], [1.2]],  # kPa above baseline x 0.1 per kPa
+    )
+    # a contact never writes a negative pressure (noise around the threshold); a NaN (invalid cell) writes nothing
+    np.testing.assert_allclose(
+        contact_values("pressure", taxel_depth_m=zt, camera_depth_m=zc, normals_cam=n, pressure_kpa=np.array([-0.2, np.nan]),
+                       scale_per_kpa=1.0),
+        [[0.0], [0.0]],
+    )
+    with pytest.raises(ValueError, match="one pressure per contact"):
+        contact_values("pressure", taxel_depth_m=zt, camera_depth_m=zc, normals_cam=n)
 
 
 def test_thickness_sign_behind_and_in_front_of_the_surface(table_frame):
@@ -60,6 +72,17 @@ def test_normal_direction_is_thickness_times_normal(table_frame):
     P2 = [[0.1 * 0.48 / 0.5, 0.05 * 0.48 / 0.5, 0.48]]
     x2, _, _ = _encode(table_frame, "normal", P2, [n])
     np.testing.assert_allclose(x2[1:, 75, 110], -0.02 * n, atol=1e-5)
+
+
+def test_pressure_is_each_contacts_kpa_where_it_lands(table_frame):
+    # two contacts on the table, pressed with 3 and 9 kPa: each blob is a plateau of its own pressure
+    P = np.array([[0.1 * 0.5 / 0.5, 0.05, 0.5], [-0.1, -0.05, 0.5]])
+    cfg = EncoderConfig(representation="pressure", blur_sigma_m=0.0, blur_tolerance_m=0.01)
+    x = VisuotactileEncoder(cfg).encode(table_frame, P, np.tile([0.0, 0.0, -1.0], (2, 1)), np.ones(2, bool),
+                                        pressure_kpa=np.array([3.0, 9.0]))
+    assert x[1, 75, 110] == pytest.approx(0.3, abs=1e-6)
+    assert x[1, 45, 50] == pytest.approx(0.9, abs=1e-6)
+    assert x[1, 10, 10] == 0.0
 
 
 def test_rotate_image_plane():
