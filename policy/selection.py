@@ -18,8 +18,8 @@ model; the model, when there is one, still scores it so the log has its predicti
 Planning and ranking: the planner is given the task heat map when there is one (task-conditioned sampling: contacts are
 drawn from the task's compatible regions first); the ranking is the planner's geometric score blended with the map
 (``task_weight``): the map's value at the two contact points, projected into the frame. When the planner offers nothing,
-the result's reason and ``planner_rejections`` say why (the planner's counts of grasps thrown away per test). Candidates within ``retry_separation_m`` of a rejected one are skipped
-(the model has just said no to that grasp).
+the result's reason and ``planner_rejections`` say why (the planner's counts of grasps thrown away per test). Candidates
+within ``retry_separation_m`` of a rejected one are skipped (the model has just said no to that grasp).
 
 Approach failures (the arm stops short of a goal and the executor refuses to close there, or a goal is outside the arm's
 workspace) skip the candidate: the fingers are opened, the wrist retreats, the next one is tried. Every other device error
@@ -46,10 +46,11 @@ from hal.geometry import invert
 from hal.sim.ground_truth import GroundTruthVerdict, SimGroundTruth  # noqa: F401  (SimGroundTruth: re-exported)
 from hal.tasks import TASKS
 from hal.types import DepthFrame
-from perception.encoder import EncoderConfig, VisuotactileEncoder
+from perception.encoder import VisuotactileEncoder
 from perception.planner import GraspCandidate, GraspPlanner
 from perception.projection import project_points
 from policy.executor import AttemptExecutor, AttemptOutcome, GraspObservation
+from policy.predictor import GraspPredictor, check_model_fits
 from policy.touch_retry import RETRY_MODES, TouchRetryConfig, corrected_candidate, touch_correction
 
 log = logging.getLogger(__name__)
@@ -103,21 +104,6 @@ class SelectionConfig:
 # What the loop needs besides the executor and the planner
 
 
-class Predictor(Protocol):
-    """What the loop uses of :class:`policy.predictor.GraspPredictor` (so a loop can be built without onnxruntime)."""
-
-    @property
-    def threshold(self) -> float: ...
-
-    @property
-    def has_task_head(self) -> bool: ...
-
-    @property
-    def encoder_config(self) -> dict[str, Any] | None: ...
-
-    def predict(self, x: NDArray[np.floating[Any]]) -> Any: ...
-
-
 class TaskMapSource(Protocol):
     """Per-pixel task compatibility of the frame just captured (the paper's visual semantics; sim: ground truth)."""
 
@@ -136,19 +122,11 @@ class GroundTruth(Protocol):
 class ModelScorer:
     """Encode a closed grasp and score it with the predictor. Checks once, here, that the model fits the encoder."""
 
-    def __init__(self, predictor: Predictor, encoder: VisuotactileEncoder | None = None) -> None:
-        from policy.predictor import ModelMismatchError, encoder_config_differences
-
-        if encoder is None:
-            cfg = predictor.encoder_config
-            if cfg is None:
-                raise ConfigError("model", "the model carries no encoder config; it cannot be used on the robot")
-            encoder = VisuotactileEncoder(EncoderConfig.from_dict(cfg))
-        diffs = encoder_config_differences(predictor.encoder_config, encoder.config)
-        if diffs:
-            raise ModelMismatchError("encoder_config", "; ".join(diffs), differences=diffs)
+    def __init__(self, predictor: GraspPredictor, encoder: VisuotactileEncoder | None = None) -> None:
+        # the one fit check (policy.predictor.check_model_fits); whether a task map can be fed is the selector's to check
+        config = check_model_fits(predictor, None if encoder is None else encoder.config, task_map_available=True)
         self.predictor = predictor
-        self.encoder = encoder
+        self.encoder = encoder if encoder is not None else VisuotactileEncoder(config)
 
     @property
     def needs_task_map(self) -> bool:
@@ -361,9 +339,8 @@ class GraspSelector:
         self.ground_truth = ground_truth
         if self.config.strategy == "touch" and scorer is None:
             raise ConfigError("selection.strategy", "the touch strategy needs a model", hint="give a model, or use strategy 'vision'")
-        if scorer is not None and scorer.needs_task_map and task_maps is None:
-            raise ConfigError("model", "the model has a task channel, but this robot has no task heat map source",
-                              hint="use a model without a task channel (encoder_config.task_channel false)")
+        if scorer is not None:
+            check_model_fits(scorer.predictor, scorer.encoder.config, task_map_available=task_maps is not None)
 
     def threshold(self) -> float:
         if self.config.threshold is not None:
