@@ -1,7 +1,9 @@
-"""Progress of a collection run: counts, a windowed rate and an ETA, and the one-line bar the CLI draws from them.
+"""Progress of a collection run: counts, a windowed rate and an ETA, and the bar the CLI draws from them.
 
-Pure: nothing here writes anywhere. The driver updates a :class:`Progress` as scenes finish and hands snapshots
-(:class:`ProgressState`) to a callback; ``vtgrasp collect`` renders them with :func:`format_bar` on stderr.
+The driver updates a :class:`Progress` as scenes finish and hands snapshots (:class:`ProgressState`) to a callback; the
+counting is pure. ``vtgrasp collect`` passes a :class:`CollectionBar`: a tqdm bar over the scenes (tqdm's own rate and
+ETA), with the grasp counts, the positive share and the windowed grasp rate beside it. The bar draws only on a terminal:
+off one (CI, a log file) it stays quiet and the command's summary line says what happened.
 """
 
 from __future__ import annotations
@@ -9,7 +11,9 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, TextIO
+
+from tqdm import tqdm
 
 RATE_WINDOW_S = 60.0  # the rate (and so the ETA) is measured over the scenes finished in the last minute
 
@@ -101,24 +105,44 @@ def format_duration(seconds: float | None) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m:02d}:{s:02d}"
 
 
-def format_bar(state: ProgressState, *, width: int = 24) -> str:
-    """``[#######.....] 120/400 scenes  486 grasps (61% +)  3.1 grasps/s  ETA 02:15  2 workers`` as one line."""
-    filled = int(round(state.fraction * width))
-    bar = "#" * filled + "." * (width - filled)
+def bar_postfix(state: ProgressState) -> str:
+    """What the bar shows beside tqdm's counts: ``486 grasps (61% +), 3.10 grasps/s, 2 ready, 2 in flight``."""
     pos = f"{100.0 * state.positives / state.grasps:.0f}% +" if state.grasps else "-- +"
     rate = "--" if state.grasps_per_s is None else f"{state.grasps_per_s:.2f}"
-    extra = []
+    parts = [f"{state.grasps} grasps ({pos})", f"{rate} grasps/s", f"{state.workers_ready} ready",
+             f"{state.scenes_in_flight} in flight"]
     if state.scenes_failed:
-        extra.append(f"{state.scenes_failed} failed")
+        parts.append(f"{state.scenes_failed} failed")
     if state.retried:
-        extra.append(f"{state.retried} retried")
+        parts.append(f"{state.retried} retried")
     if state.stopping:
-        extra.append("stopping (Ctrl-C again to abort)")
-    tail = ("  " + ", ".join(extra)) if extra else ""
-    done = state.scenes_done + state.scenes_failed
-    return (f"[{bar}] {done}/{state.scenes_total} scenes  {state.grasps} grasps ({pos})  {rate} grasps/s  "
-            f"ETA {format_duration(state.eta_s)}  elapsed {format_duration(state.elapsed_s)}  "
-            f"{state.workers_ready} ready, {state.scenes_in_flight} in flight{tail}")
+        parts.append("stopping (Ctrl-C again to abort)")
+    return ", ".join(parts)
 
 
-__all__ = ["Progress", "ProgressState", "RATE_WINDOW_S", "format_bar", "format_duration"]
+class CollectionBar:
+    """A callback for the driver's progress states: a tqdm bar over the run's scenes on ``stream``. ``enabled``: None
+    draws only when ``stream`` is a terminal (tqdm's rule), True / False force it."""
+
+    def __init__(self, stream: TextIO, *, enabled: bool | None = None) -> None:
+        self.stream = stream
+        self.enabled = stream.isatty() if enabled is None else enabled
+        self._bar: tqdm[Any] | None = None
+
+    def __call__(self, state: ProgressState) -> None:
+        if not self.enabled:
+            return
+        done = state.scenes_done + state.scenes_failed
+        if self._bar is None:  # scenes complete before this run started count as done, not as this run's rate
+            self._bar = tqdm(total=state.scenes_total, initial=done, unit="scene", desc="collect", file=self.stream,
+                             dynamic_ncols=True, smoothing=0.1)
+        self._bar.set_postfix_str(bar_postfix(state), refresh=False)
+        self._bar.update(done - self._bar.n)
+
+    def end(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+__all__ = ["CollectionBar", "Progress", "ProgressState", "RATE_WINDOW_S", "bar_postfix", "format_duration"]

@@ -3,7 +3,7 @@
     vtgrasp collect --out DIR --scenes N [--grasps-per-scene K] [--workers W] [--seed S] [--objects FAMILIES] [--resume]
                     [--ray ADDRESS|auto] [--regime nominal|realistic]
 
-A progress bar (scenes, grasps, positive share, rate, ETA) on stderr; at the end one human summary line on stderr and one JSON
+A tqdm bar on a terminal (scenes, grasps, rate, ETA; quiet off one); at the end one human summary line on stderr and one JSON
 object on stdout (:class:`runtime.collect.driver.CollectReport`). Ctrl-C stops cleanly: in-flight scenes finish (a second
 Ctrl-C stops at once), everything completed is merged, and ``--resume`` continues without duplicates. See docs/collect.md.
 
@@ -17,11 +17,9 @@ import argparse
 import json
 import os
 import sys
-import time
-from typing import TextIO
 
 from hal.sim.regime import REGIME_NAMES  # light: numpy only, no sapien
-from runtime.collect.progress import ProgressState, format_bar  # light: no simulator, no Ray
+from runtime.collect.progress import CollectionBar  # light: no simulator, no Ray (tqdm)
 
 EXIT_OK = 0
 EXIT_SCENES_FAILED = 1
@@ -61,33 +59,6 @@ def _csv(value: str | None) -> tuple[str, ...] | None:
     return tuple(v.strip() for v in value.split(",") if v.strip())
 
 
-class _Bar:
-    """Draws progress states on a stream: in place on a terminal, a line every ``every_s`` otherwise."""
-
-    def __init__(self, stream: TextIO, *, every_s: float = 10.0) -> None:
-        self.stream = stream
-        self.tty = stream.isatty()
-        self.every_s = every_s
-        self._last = 0.0
-        self._width = 0
-
-    def __call__(self, state: ProgressState) -> None:
-        now = time.monotonic()
-        line = format_bar(state)
-        if self.tty:
-            self.stream.write("\r" + line + " " * max(0, self._width - len(line)))
-            self._width = len(line)
-        elif now - self._last >= self.every_s or state.fraction >= 1.0:
-            self.stream.write(line + "\n")
-            self._last = now
-        self.stream.flush()
-
-    def end(self) -> None:
-        if self.tty and self._width:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
 def collect(args: argparse.Namespace) -> int:
     from runtime.collect import CollectConfig, PoolConfig, RayConfig
     from runtime.collect.driver import read_stored_config, run_collection, summary_line
@@ -106,7 +77,7 @@ def collect(args: argparse.Namespace) -> int:
     pool = PoolConfig(workers=workers, scene_timeout_s=args.scene_timeout, max_retries=args.max_retries,
                       keep_shards=args.keep_shards)
     ray = RayConfig(address=args.ray, scenes_per_task=args.scenes_per_task) if args.ray else None
-    bar = None if args.no_progress else _Bar(sys.stderr)
+    bar = None if args.no_progress else CollectionBar(sys.stderr)  # draws on a terminal only
     try:
         report = run_collection(args.out, config, pool=pool, ray=ray, resume=args.resume, on_progress=bar)
     finally:

@@ -182,7 +182,7 @@ def _representations(args: argparse.Namespace) -> int:
                     run_dir = runs / name if len(seeds) == 1 else runs / name / f"seed-{seed}"
                     tag = name if len(seeds) == 1 else f"{name} seed {seed}"
                     res = train_model(data, config=dataclasses.replace(cfg, seed=seed), out_dir=run_dir,
-                                      test_groups=present, progress=progress_printer(f"[{tag}] "))
+                                      test_groups=present, progress=progress_printer(f"[{tag}] ", total_epochs=cfg.max_epochs))
                     tr = res.metadata["training"]
                     test = tr["test_metrics"] or {}
                     per_seed.append({
@@ -368,7 +368,7 @@ def _dexnet(args: argparse.Namespace) -> int:
                                                max_datapoints=args.max_datapoints))
     print(f"{len(data)} datapoints ({int(data.labels.sum())} positive), {len(set(data.groups.tolist()))} groups by "
           f"{data.group_source}", file=sys.stderr, flush=True)
-    printers = {name: progress_printer(f"[{name}] ") for name in ("depth", "depth+touch")}
+    printers = {name: progress_printer(f"[{name}] ", total_epochs=cfg.max_epochs) for name in ("depth", "depth+touch")}
     res = compare_depth_vs_touch(data, train_config=cfg, out_dir=args.runs, progress=lambda name, p: printers[name](p))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

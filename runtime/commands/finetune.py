@@ -98,7 +98,9 @@ def _finetune(args: argparse.Namespace) -> int:
             sim = load_training_data(args.sim_data, base.encoder_config, group_by="object", max_attempts=args.max_sim)
             print(f"sim data: {len(sim)} attempts from {args.sim_data} (weight {args.sim_weight})", file=sys.stderr, flush=True)
         t_loaded = time.monotonic()
-        result = finetune(base, logs, config=config, sim=sim, out_dir=args.out, progress=progress_printer())
+        bar = progress_printer(total_epochs=args.epochs)
+        result = finetune(base, logs, config=config, sim=sim, out_dir=args.out, progress=bar)
+        bar.close()
     except FinetuneError as exc:
         if "differs from torch" in str(exc):
             print(f"error: {exc}", file=sys.stderr)

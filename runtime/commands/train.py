@@ -115,17 +115,11 @@ def train_config_from_args(args: argparse.Namespace) -> Any:
     )
 
 
-def progress_printer(prefix: str = "") -> Any:
-    def show(point: dict[str, Any]) -> None:
-        auc = point.get("val_roc_auc")
-        print(
-            f"{prefix}epoch {point['epoch']:6.2f} step {point['step']:6d}  train loss {point['train_loss']:.4f}  "
-            f"val loss {point['val_loss']:.4f}  val error {point['val_error_rate']:.4f}  "
-            f"val AUC {'n/a' if auc is None else f'{auc:.3f}'}{'  *' if point.get('best') else ''}",
-            file=sys.stderr, flush=True,
-        )
+def progress_printer(prefix: str = "", *, total_epochs: float | None = None) -> Any:
+    """The training loop's progress callback: a tqdm bar over ``total_epochs`` on a terminal, plain lines otherwise."""
+    from runtime.commands._progress import EpochBar
 
-    return show
+    return EpochBar(prefix, total_epochs=total_epochs)
 
 
 def cli_record(args: argparse.Namespace) -> dict[str, Any]:
@@ -172,7 +166,9 @@ def _train(args: argparse.Namespace) -> int:
     data.source = {**data.source, "command": "train", "cli": cli_record(args)}
     print(f"{len(data)} attempts ({int(data.y.sum())} successes) in {len(set(data.groups.tolist()))} groups; "
           f"skipped {sum(data.source['skipped'].values())}", file=sys.stderr, flush=True)
-    result = train_model(data, config=cfg, out_dir=args.out, test_groups=test_groups, progress=progress_printer())
+    bar = progress_printer(total_epochs=cfg.max_epochs)
+    result = train_model(data, config=cfg, out_dir=args.out, test_groups=test_groups, progress=bar)
+    bar.close()
     training = result.metadata["training"]
     out: dict[str, Any] = {
         "run": str(Path(args.out)),

@@ -62,3 +62,23 @@ def test_evaluate_writes_its_plot_only_where_asked(dataset: Path, tmp_path: Path
     assert main(["evaluate", "--model", str(model), "--data", str(dataset), "--plot", str(tmp_path / "p.svg")]) == 0
     assert json.loads(capsys.readouterr().out)["plot"] == str(tmp_path / "p.svg") and (tmp_path / "p.svg").is_file()
     assert list(cwd.iterdir()) == []
+
+
+def test_training_progress_is_a_bar_on_a_terminal_and_lines_in_a_log() -> None:
+    import io
+
+    from runtime.commands._progress import EpochBar
+
+    points = [{"epoch": e, "step": 10 * k, "train_loss": 0.6, "val_loss": 0.5, "val_error_rate": 0.3, "val_roc_auc": 0.8,
+               **({"best": k == 2} if float(e).is_integer() else {})} for k, e in enumerate((0.5, 1.0, 2.0), start=1)]
+    log, term = io.StringIO(), io.StringIO()
+    for stream, enabled in ((log, None), (term, True)):  # a StringIO is no terminal: lines, as CI logs want
+        bar = EpochBar("[run] ", total_epochs=4, stream=stream, enabled=enabled)
+        for p in points:
+            bar(p)
+        bar.close()
+    assert log.getvalue().splitlines()[0].startswith("[run] epoch   0.50 step     10") and "\r" not in log.getvalue()
+    assert len(log.getvalue().splitlines()) == 3 and log.getvalue().splitlines()[1].endswith("*")  # the best point
+    out = term.getvalue()
+    assert "epoch 2.00/4" in out and "epoch/s" in out and "50%" in out and "val error 0.3000" in out
+    assert out.count("[run] epoch") == 2  # one line kept per finished epoch, above the bar

@@ -11,7 +11,7 @@ from hal.errors import ConfigError
 from runtime.collect import CollectConfig, PoolConfig, RayConfig, ResumeError
 from runtime.collect.config import CONFIG_FILE
 from runtime.collect.driver import prepare_output, read_stored_config
-from runtime.collect.progress import Progress, format_bar, format_duration
+from runtime.collect.progress import CollectionBar, Progress, bar_postfix, format_duration
 from runtime.collect.scene import pick_order, scene_id, scene_seed, scene_tasks
 
 
@@ -90,12 +90,26 @@ def test_progress_rate_eta_and_bar() -> None:
     assert (s.scenes_done, s.scenes_failed, s.grasps, s.positives, s.negatives) == (6, 1, 12, 4, 8)
     assert s.grasps_per_s == pytest.approx(12 / 10.0)
     assert s.eta_s == pytest.approx(3 / (5 / 10.0))
-    line = format_bar(s)
-    assert "7/10 scenes" in line and "12 grasps (33% +)" in line and "1.20 grasps/s" in line and "ETA 00:06" in line
-    assert "1 failed" in line
+    line = bar_postfix(s)
+    assert "12 grasps (33% +)" in line and "1.20 grasps/s" in line and "1 failed" in line and "1 in flight" in line
     late = p.state(in_flight=0, workers_ready=2, now=110.0 + 61.0)  # nothing finished in the last minute
     assert late.grasps_per_s == 0.0 and late.eta_s is None  # stalled: no rate, no ETA
     assert format_duration(3725) == "1:02:05" and format_duration(None) == "--:--"
+
+
+def test_the_collection_bar_draws_on_a_terminal_only() -> None:
+    import io
+
+    p = Progress(scenes_total=10, scenes_done=2, now=100.0)
+    p.scene_finished(grasps=3, positives=1, now=102.0)
+    quiet, drawn = io.StringIO(), io.StringIO()  # a StringIO is no terminal: the default stays quiet (CI logs)
+    for stream, enabled in ((quiet, None), (drawn, True)):
+        bar = CollectionBar(stream, enabled=enabled)
+        bar(p.state(in_flight=1, workers_ready=2, now=103.0))
+        bar.end()
+    assert quiet.getvalue() == ""
+    out = drawn.getvalue()
+    assert "3/10" in out and "scene" in out and "3 grasps (33% +)" in out and "<" in out  # tqdm's count, elapsed<remaining
 
 
 def test_progress_rates_count_from_the_first_ready_worker() -> None:
