@@ -237,12 +237,14 @@ def create_live_router(service: Any) -> APIRouter:
         return [_public(v) for v in listed]
 
     def current_job(status: dict[str, Any]) -> dict[str, Any] | None:
+        from runtime.daemon.service import ServiceError  # here: the service module imports this one
+
         job = status.get("job")
         if not job:
             return None
         try:
             return dict(service.job_info(str(job["id"])))
-        except Exception:  # the job may have left the history between the two reads; the status's summary is enough
+        except ServiceError:  # the job left the history between the two reads, or the worker is going: the summary will do
             return dict(job)
 
     @router.get("/", include_in_schema=False)
