@@ -137,3 +137,68 @@ def matrix_to_quat_wxyz(R: ArrayLike) -> NDArray[np.float64]:
         q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
     out = np.array(q)
     return out if out[0] >= 0 else -out
+
+
+# --- rotations: angles, rotation vectors, interpolation (shared by the sim and UR arms and the UR emulator) --------------
+
+
+def rotation_angle(R0: ArrayLike, R1: ArrayLike) -> float:
+    """The angle (rad, in [0, pi]) of the rotation taking ``R0`` to ``R1``."""
+    a, b = np.asarray(R0, dtype=np.float64), np.asarray(R1, dtype=np.float64)
+    c = (float(np.trace(a.T @ b)) - 1.0) / 2.0
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+def rotvec_to_matrix(rv: ArrayLike) -> NDArray[np.float64]:
+    """Rodrigues: rotation vector (axis * angle, rad) to a 3x3 matrix."""
+    v = np.asarray(rv, dtype=np.float64).reshape(3)
+    theta = float(np.linalg.norm(v))
+    if theta < 1e-12:
+        return np.eye(3)
+    k = v / theta
+    Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.asarray(np.eye(3) + math.sin(theta) * Kx + (1 - math.cos(theta)) * (Kx @ Kx), dtype=np.float64)
+
+
+def matrix_to_rotvec(R: ArrayLike) -> NDArray[np.float64]:
+    """Inverse of :func:`rotvec_to_matrix`, angle in [0, pi], stable near 0 and pi."""
+    m = np.asarray(R, dtype=np.float64)
+    cos_t = max(-1.0, min(1.0, (np.trace(m) - 1.0) / 2.0))
+    theta = math.acos(cos_t)
+    if theta < 1e-9:
+        return np.zeros(3)
+    if math.pi - theta < 1e-6:
+        # near pi: the axis is the column of (R + I) with the largest norm
+        B = (m + np.eye(3)) / 2.0
+        i = int(np.argmax(np.diag(B)))
+        axis = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
+        return np.asarray(axis * theta, dtype=np.float64)
+    w = np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]]) / (2.0 * math.sin(theta))
+    return np.asarray(w * theta, dtype=np.float64)
+
+
+def slerp_rotation(R0: ArrayLike, R1: ArrayLike, s: float) -> NDArray[np.float64]:
+    """The rotation a share ``s`` in [0, 1] of the way from ``R0`` to ``R1`` (about the one axis between them)."""
+    a = np.asarray(R0, dtype=np.float64)
+    return np.asarray(a @ rotvec_to_matrix(matrix_to_rotvec(a.T @ np.asarray(R1, dtype=np.float64)) * s), dtype=np.float64)
+
+
+def slerp_quat_wxyz(q0: ArrayLike, q1: ArrayLike, t: float) -> NDArray[np.float64]:
+    """Spherical interpolation of unit quaternions (w, x, y, z), along the shorter arc; linear when they nearly agree."""
+    a, b = np.asarray(q0, dtype=np.float64), np.asarray(q1, dtype=np.float64)
+    d = float(np.dot(a, b))
+    if d < 0.0:
+        b, d = -b, -d
+    if d > 0.9995:
+        q = a + t * (b - a)
+        return np.asarray(q / np.linalg.norm(q))
+    th = math.acos(min(1.0, d))
+    return np.asarray((math.sin((1 - t) * th) * a + math.sin(t * th) * b) / math.sin(th))
+
+
+def rotation_axis_between(R0: ArrayLike, R1: ArrayLike) -> NDArray[np.float64]:
+    """The unit axis (in the frame both are expressed in) of the rotation ``R1 @ R0.T``; zeros when they agree."""
+    R = np.asarray(R1, dtype=np.float64) @ np.asarray(R0, dtype=np.float64).T
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    n = float(np.linalg.norm(v))
+    return np.zeros(3) if n < 1e-12 else v / n

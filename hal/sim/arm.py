@@ -11,14 +11,22 @@ simulated duration of the path and returns the measured wrist pose.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hal.errors import ConfigError, DeviceTimeoutError, WorkspaceError
-from hal.geometry import Pose, as_pose, make_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from hal.geometry import (
+    Pose,
+    as_pose,
+    make_pose,
+    matrix_to_quat_wxyz,
+    quat_wxyz_to_matrix,
+    rotation_angle,
+    rotation_axis_between,
+    slerp_quat_wxyz,
+)
 from hal.interfaces import Arm
 from hal.sim.config import SimArmConfig
 from hal.sim.device import SimDeviceLifecycle
@@ -41,22 +49,6 @@ class _Path:
     angle: float
     v: NDArray[np.float64]
     w: NDArray[np.float64]
-
-
-def _slerp(q0: NDArray[np.float64], q1: NDArray[np.float64], t: float) -> NDArray[np.float64]:
-    d = float(np.dot(q0, q1))
-    if d < 0.0:
-        q1, d = -q1, -d
-    if d > 0.9995:
-        q = q0 + t * (q1 - q0)
-        return np.asarray(q / np.linalg.norm(q))
-    th = math.acos(min(1.0, d))
-    return np.asarray((math.sin((1 - t) * th) * q0 + math.sin(t * th) * q1) / math.sin(th))
-
-
-def rotation_angle(R0: NDArray[np.float64], R1: NDArray[np.float64]) -> float:
-    c = (float(np.trace(R0.T @ R1)) - 1.0) / 2.0
-    return math.acos(max(-1.0, min(1.0, c)))
 
 
 class SimArm(SimDeviceLifecycle, Arm):
@@ -108,7 +100,7 @@ class SimArm(SimDeviceLifecycle, Arm):
         t = self.world.time_s + self.config.control_period_steps * self.world.config.timestep_s - path.t0  # end of this tick
         a = 1.0 if path.duration <= 0 else min(1.0, max(0.0, t / path.duration))
         p = path.p0 + a * (path.p1 - path.p0)
-        q = path.q1 if path.angle == 0.0 else _slerp(path.q0, path.q1, a)
+        q = path.q1 if path.angle == 0.0 else slerp_quat_wxyz(path.q0, path.q1, a)
         if a < 1.0:
             self._send(p, q, path.v, path.w)
         else:
@@ -147,7 +139,7 @@ class SimArm(SimDeviceLifecycle, Arm):
         duration = max(dist / speed_m_s, ang / c.angular_speed_rad_s)
         q0, q1 = matrix_to_quat_wxyz(start[:3, :3]), matrix_to_quat_wxyz(goal[:3, :3])
         v = (goal[:3, 3] - start[:3, 3]) / duration if duration > 0 else np.zeros(3)
-        w = _axis_between(q0, q1) * ang / duration if duration > 0 else np.zeros(3)
+        w = rotation_axis_between(start[:3, :3], goal[:3, :3]) * ang / duration if duration > 0 else np.zeros(3)
         self._path = _Path(t0=self.world.time_s, duration=duration, p0=start[:3, 3].copy(), p1=goal[:3, 3].copy(), q0=q0, q1=q1,
                            angle=ang if ang > 1e-9 else 0.0, v=v, w=w)
         end = self.world.time_s + timeout_s
@@ -201,12 +193,4 @@ class SimArm(SimDeviceLifecycle, Arm):
         return make_pose(quat_wxyz_to_matrix(self._target_pq[1]), self._target_pq[0])
 
 
-def _axis_between(q0: NDArray[np.float64], q1: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Unit rotation axis (world frame) taking orientation q0 to q1."""
-    R = quat_wxyz_to_matrix(q1) @ quat_wxyz_to_matrix(q0).T
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    n = float(np.linalg.norm(v))
-    return np.zeros(3) if n < 1e-12 else v / n
-
-
-__all__ = ["SimArm", "rotation_angle"]
+__all__ = ["SimArm"]

@@ -41,7 +41,7 @@ from hal.errors import (
     StaleDataError,
     WorkspaceError,
 )
-from hal.geometry import Pose, as_pose, invert
+from hal.geometry import Pose, as_pose, invert, matrix_to_rotvec
 from hal.interfaces import Arm
 from hal.registry import INSTALL_HINTS
 from hal.ur.config import URConfig
@@ -52,7 +52,6 @@ from hal.ur.rtde import (
     RuntimeState,
     SafetyMode,
     matrix_to_pose,
-    matrix_to_rotvec,
     pose_to_matrix,
     safety_fault,
 )

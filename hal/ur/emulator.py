@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from hal.geometry import Pose
+from hal.geometry import Pose, matrix_to_rotvec, slerp_rotation
 from hal.ur import rtde
 from hal.ur.rtde import (
     OUTPUT_TYPES,
@@ -51,9 +51,7 @@ from hal.ur.rtde import (
     RuntimeState,
     SafetyMode,
     matrix_to_pose,
-    matrix_to_rotvec,
     pose_to_matrix,
-    rotvec_to_matrix,
 )
 
 log = logging.getLogger(__name__)
@@ -67,10 +65,6 @@ _STOPL = re.compile(rf"^\s*stopl\(\s*({_NUM})\s*\)\s*$")
 ROT_LENGTH_M_PER_RAD = 0.1  # a pure rotation counts as this path length per radian for the speed profile
 INPUT_TYPES = {**{f"input_int_register_{i}": "INT32" for i in range(48)},
                **{f"input_double_register_{i}": "DOUBLE" for i in range(48)}}
-
-
-def _slerp_R(R0: np.ndarray, R1: np.ndarray, s: float) -> np.ndarray:
-    return np.asarray(R0 @ rotvec_to_matrix(matrix_to_rotvec(R0.T @ R1) * s))
 
 
 class URControllerEmulator:
@@ -186,7 +180,7 @@ class URControllerEmulator:
         self._progress = min(self._progress + max(self._speed, 1e-4) * dt, self._path_len)
         s = 1.0 if self._path_len <= 0 else self._progress / self._path_len
         T = np.eye(4)
-        T[:3, :3] = _slerp_R(self._start_T[:3, :3], self._goal[:3, :3], s)
+        T[:3, :3] = slerp_rotation(self._start_T[:3, :3], self._goal[:3, :3], s)
         T[:3, 3] = (1 - s) * self._start_T[:3, 3] + s * self._goal[:3, 3]
         self._T = T
         if self.obstacle_z_m is not None and T[2, 3] < self.obstacle_z_m:

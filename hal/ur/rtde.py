@@ -11,7 +11,6 @@ frame. :func:`pose_to_matrix` and :func:`matrix_to_pose` convert them to and fro
 
 from __future__ import annotations
 
-import math
 import struct
 from collections.abc import Sequence
 from enum import IntEnum
@@ -21,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hal.errors import FaultInfo, FaultSeverity
+from hal.geometry import matrix_to_rotvec, rotvec_to_matrix
 
 PORT_RTDE = 30004
 PORT_DASHBOARD = 29999
@@ -229,34 +229,6 @@ def decode_data(payload: bytes, types: Sequence[str]) -> tuple[int, list[Any]]:
 
 
 # ---------------------------------------------------------------------------------------------------------- poses
-
-
-def rotvec_to_matrix(rv: ArrayLike) -> NDArray[np.float64]:
-    """Rodrigues: rotation vector (axis * angle) to a 3x3 matrix."""
-    v = np.asarray(rv, dtype=np.float64).reshape(3)
-    theta = float(np.linalg.norm(v))
-    if theta < 1e-12:
-        return np.eye(3)
-    k = v / theta
-    Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(theta) * Kx + (1 - math.cos(theta)) * (Kx @ Kx)
-
-
-def matrix_to_rotvec(R: ArrayLike) -> NDArray[np.float64]:
-    """Inverse of :func:`rotvec_to_matrix`, angle in [0, pi], stable near 0 and pi."""
-    m = np.asarray(R, dtype=np.float64)
-    cos_t = max(-1.0, min(1.0, (np.trace(m) - 1.0) / 2.0))
-    theta = math.acos(cos_t)
-    if theta < 1e-9:
-        return np.zeros(3)
-    if math.pi - theta < 1e-6:
-        # near pi: the axis is the column of (R + I) with the largest norm
-        B = (m + np.eye(3)) / 2.0
-        i = int(np.argmax(np.diag(B)))
-        axis = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
-        return np.asarray(axis * theta, dtype=np.float64)
-    w = np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]]) / (2.0 * math.sin(theta))
-    return np.asarray(w * theta, dtype=np.float64)
 
 
 def pose_to_matrix(pose: Sequence[float]) -> NDArray[np.float64]:

@@ -41,9 +41,8 @@ from typing import Any
 import numpy as np
 
 from hal.errors import ConfigError, DeviceOperationError, DeviceTimeoutError, HalError, WorkspaceError
-from hal.geometry import Pose, rot_y
+from hal.geometry import Pose, rot_y, rotation_angle
 from hal.registry import create
-from hal.sim.arm import rotation_angle
 from hal.sim.config import SimWorldConfig
 from hal.sim.ground_truth import SimGroundTruth
 from hal.sim.oracle import Oracle

@@ -111,6 +111,46 @@ def test_default_layout() -> None:
         load_layout("/nonexistent/layout.json")
 
 
+def test_every_shipped_layout_loads_by_file_and_by_id_and_the_default_keeps_its_id() -> None:
+    from hal.layout import DEFAULT_LAYOUT, find_layout, layout_files, taxel_frames
+
+    files = {p.name for p in layout_files()}
+    assert {DEFAULT_LAYOUT, "takktile_3f_medial.json", "takktile_3f_wide.json"} <= files
+    assert load_layout().layout_id == "robotiq3f-takkstrip-2x3-v1"  # old datasets and models keep this id
+    ids = set()
+    for name in sorted(files):
+        layout = load_layout(name)  # a bare name loads the shipped file
+        ids.add(layout.layout_id)
+        assert find_layout(layout.layout_id).names() == layout.names()
+        assert len({t.i2c_select_address for t in layout.taxels}) == layout.n_taxels
+        links, T = taxel_frames(layout)  # every layout's URDF carries its frames, on the links the layout names
+        assert links == tuple(t.link for t in layout.taxels) and T.shape == (layout.n_taxels, 4, 4)
+        assert layout.urdf != "robotiq_3f.urdf" or name == DEFAULT_LAYOUT
+    assert len(ids) == len(files)
+    wide = load_layout("takktile_3f_wide.json")
+    distal_a = [t for t in wide.taxels if t.finger == "A" and t.phalanx == "distal"]
+    _, T = taxel_frames(wide)
+    across = sorted({round(float(T[t.index][2, 3]), 4) for t in distal_a})  # link z: across the 22 mm pad
+    assert across == [-0.008, 0.0, 0.008]
+    with pytest.raises(ConfigError, match="no shipped taxel layout") as exc:
+        find_layout("robotiq3f-nothing")
+    assert "robotiq3f-takkstrip-2x3-v1" in str(exc.value.hint)
+
+
+def test_layouts_refuse_strips_a_real_bus_cannot_address() -> None:
+    from hal.layout import TaxelLayout
+
+    strip = {"name": "s", "finger": "A", "phalanx": "distal", "link": "finger_a_link_3", "cells": 5}
+    for bus, why in ((12, "0x60"), (15, "reserved")):
+        with pytest.raises(ConfigError, match=why):
+            TaxelLayout.from_dict({"layout_id": "x", "cell_pitch_m": 0.008, "strips": [{**strip, "bus_index": bus}]})
+    with pytest.raises(ConfigError, match="across_m"):
+        TaxelLayout.from_dict({"layout_id": "x", "cell_pitch_m": 0.008, "strips": [{**strip, "bus_index": 0, "across_m": 0.2}]})
+    ok = TaxelLayout.from_dict({"layout_id": "x", "cell_pitch_m": 0.008,
+                                "strips": [{**strip, "bus_index": 13, "across_m": -0.008, "first_cell_m": 0.004}]})
+    assert ok.strips[0].across_m == -0.008 and ok.taxels[4].i2c_select_address == (13 << 3) + 4
+
+
 def test_hal_never_imports_the_floors_above() -> None:
     """hal/ is the bottom floor: no module in it imports perception, policy or runtime."""
     import pathlib
@@ -136,3 +176,28 @@ def test_a_backend_from_an_upper_floor_registers_without_the_hal_importing_it() 
         register_backend("camera", "bad", "no_colon")
     with pytest.raises(ConfigError, match="category"):
         register_backend("teleporter", "x", "a:b")
+
+
+def test_rotation_helpers_agree_with_each_other() -> None:
+    from hal.geometry import (
+        matrix_to_rotvec,
+        rotation_angle,
+        rotation_axis_between,
+        rotvec_to_matrix,
+        slerp_quat_wxyz,
+        slerp_rotation,
+    )
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        rv = rng.normal(size=3)
+        rv *= rng.uniform(0.0, np.pi - 1e-3) / np.linalg.norm(rv)
+        R = rotvec_to_matrix(rv)
+        np.testing.assert_allclose(matrix_to_rotvec(R), rv, atol=1e-9)
+        assert rotation_angle(np.eye(3), R) == pytest.approx(np.linalg.norm(rv), abs=1e-9)
+        np.testing.assert_allclose(rotation_axis_between(np.eye(3), R), rv / np.linalg.norm(rv), atol=1e-9)
+        half = slerp_rotation(np.eye(3), R, 0.5)
+        np.testing.assert_allclose(half @ half, R, atol=1e-9)  # halfway twice is the whole way
+        q = slerp_quat_wxyz(matrix_to_quat_wxyz(np.eye(3)), matrix_to_quat_wxyz(R), 0.5)
+        np.testing.assert_allclose(quat_wxyz_to_matrix(q), half, atol=1e-9)
+    assert not rotation_axis_between(np.eye(3), np.eye(3)).any()

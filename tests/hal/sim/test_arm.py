@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from hal.errors import ConfigError, DeviceTimeoutError, NotConnectedError, WorkspaceError
-from hal.geometry import make_pose, rot_z
+from hal.geometry import make_pose, rot_z, rotation_angle
 from hal.registry import create
-from hal.sim.arm import SimArm, rotation_angle
+from hal.sim.arm import SimArm
 from hal.sim.trial import SimRig
 from hal.sim.world import R_APPROACH_DOWN
 from tests.hal.conformance import check_arm, check_lifecycle
