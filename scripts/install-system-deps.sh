@@ -4,6 +4,8 @@
 #  - Mesa lavapipe >= 24.3 so SAPIEN can render on a CPU (Debian 13 main; Debian 12 from bookworm-backports)
 #  - socat (pty pairs for the serial emulators), can-utils and i2c-tools (bench-side debugging of real devices)
 #  - libusb-1.0-0 (pyrealsense2 needs it to import)
+#  - chromium + chromium-driver (the daemon's live page is tested in headless Chromium, driven by selenium; no browser
+#    download: the test uses these two executables)
 set -euo pipefail
 
 need=()
@@ -17,7 +19,7 @@ mesa_ok() {
 if ! command -v python3 >/dev/null 2>&1 || ! python3 -c 'import venv, ensurepip' >/dev/null 2>&1; then
   need+=(python3 python3-venv python3-pip)
 fi
-for p in socat can-utils i2c-tools libvulkan1 libusb-1.0-0; do have_pkg "$p" || need+=("$p"); done
+for p in socat can-utils i2c-tools libvulkan1 libusb-1.0-0 chromium chromium-driver; do have_pkg "$p" || need+=("$p"); done
 mesa_ok || need+=(mesa-vulkan-drivers)
 
 if [ ${#need[@]} -eq 0 ]; then
