@@ -68,6 +68,10 @@ class SimWorldConfig:
     split: str = "train"  # "train", "test" (held-out families and shapes only) or "all"
     mass_scale_kg: tuple[float, float] = (0.05, 0.5)  # sampled object masses are clipped into this range
     object_friction: tuple[float, float] = (0.5, 1.0)  # per-object friction, sampled in this range
+    # a lab's own object files (hal.sim.mesh_objects, docs/objects.md): scenes draw from this folder instead of the library
+    objects_dir: str | None = None
+    objects_split: str | None = None  # the files' split ("train", "test", "all"); None: `split` (a file is train or test whole)
+    mix_library: bool = False  # with objects_dir: each draw picks the folder or the procedural library with equal chance
     # --- settling and re-sampling (robustness) ---
     settle_s: float = 0.4  # simulated time objects get to come to rest after the drop
     rest_speed_m_s: float = 0.02  # an object moving faster than this after settling is not at rest: re-sampled
@@ -114,6 +118,14 @@ class SimWorldConfig:
             raise ConfigError("held_out_families", "every family is held out: the train split has nothing to draw")
         _check_interval("mass_scale_kg", self.mass_scale_kg)
         _check_interval("object_friction", self.object_friction)
+        if self.objects_dir is not None and (not isinstance(self.objects_dir, str) or not self.objects_dir):
+            raise ConfigError("objects_dir", f"must be a folder path or None, got {self.objects_dir!r}")
+        if self.objects_split is not None:
+            check_choice("objects_split", self.objects_split, SPLITS)
+        if not isinstance(self.mix_library, bool):
+            raise ConfigError("mix_library", f"must be a bool, got {self.mix_library!r}")
+        if self.mix_library and self.objects_dir is None:
+            raise ConfigError("mix_library", "mixes file objects into the library's: it needs objects_dir", hint="give objects_dir")
         check_choice("regime", self.regime, REGIME_NAMES)
         for name in ("settle_s", "rest_speed_m_s", "max_settle_drift_m", "max_penetration_m", "max_body_speed_m_s",
                      "max_body_distance_m"):
