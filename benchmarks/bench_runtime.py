@@ -95,13 +95,13 @@ class TrialRig:
     and the same ranking: they can only differ where the model's decision differs (or where the physics is chaotic)."""
 
     def __init__(self, n_objects: tuple[int, int], *, extrinsics_error_m: float = 0.0, extrinsics_error_rad: float = 0.0,
-                 planner: str = "pinch") -> None:
+                 planner: str = "pinch", regime: str = "nominal") -> None:
         from hal.sim.config import SimWorldConfig
         from hal.sim.oracle import Oracle
         from hal.sim.world import SimWorld
         from perception.planner import create_planner
 
-        self.world = SimWorld(SimWorldConfig(split="test", n_objects=n_objects))
+        self.world = SimWorld(SimWorldConfig(split="test", n_objects=n_objects, regime=regime))  # hal.sim.regime
         self.oracle = Oracle(self.world)
         self.planner = create_planner({"type": planner})
         self.extrinsics_error_m = extrinsics_error_m
@@ -196,14 +196,16 @@ def rates(rows: list[dict[str, Any]], key: str) -> float:
 # ------------------------------------------------------------------------------------------------------------------ status
 
 
-def status_latency(model: Path, grasps: int, rate_hz: float, log_dir: Path, *, worker_nice: int) -> dict[str, Any]:
+def status_latency(model: Path, grasps: int, rate_hz: float, log_dir: Path, *, worker_nice: int,
+                   regime: str = "nominal") -> dict[str, Any]:
     import httpx
 
     from runtime.daemon.config import sim_config
     from runtime.daemon.server import ServerThread
 
     cfg = sim_config({"model": {"path": str(model)}, "log": {"dir": str(log_dir), "durable": True},
-                      "api": {"bind": "127.0.0.1:0", "worker_nice": worker_nice}, "sim": {"seed": 70000}})
+                      "api": {"bind": "127.0.0.1:0", "worker_nice": worker_nice},
+                      "sim": {"seed": 70000, "world": {"split": "test", "regime": regime}}})
     # as `vtgrasp daemon` runs: the API in this process, the service (devices, sim, model, log) in a worker process
     lat: list[float] = []
     busy_lat: list[float] = []
@@ -268,6 +270,8 @@ def main() -> int:
     ap.add_argument("--extrinsics-error-mm", type=float, default=0.0,
                     help="hand-eye calibration error: the camera pose the robot believes is this far off (direction per scene)")
     ap.add_argument("--extrinsics-error-deg", type=float, default=0.0, help="... and turned by this angle")
+    ap.add_argument("--regime", default="nominal", choices=("nominal", "realistic"),
+                    help="simulation regime of the trials and the status daemon (hal.sim.regime, docs/regime.md)")
     ap.add_argument("--status-grasps", type=int, default=4)
     ap.add_argument("--status-rate-hz", type=float, default=100.0)
     ap.add_argument("--work-dir", default=None, help="where collected data and trained models go (default: a temp dir)")
@@ -294,7 +298,7 @@ def main() -> int:
 
     scorer = ModelScorer(GraspPredictor(model))
     trig = TrialRig((lo, hi), extrinsics_error_m=args.extrinsics_error_mm / 1e3,
-                    extrinsics_error_rad=np.deg2rad(args.extrinsics_error_deg), planner=args.planner)
+                    extrinsics_error_rad=np.deg2rad(args.extrinsics_error_deg), planner=args.planner, regime=args.regime)
     thresholds = [float(x) for x in args.thresholds.split(",")]
     if args.latency_only:
         args.trials, args.val_trials, thresholds = 10, 0, thresholds[:1]  # a few closes for the decision latency
@@ -320,7 +324,7 @@ def main() -> int:
     closes = statistics.mean(r[f"closes@{chosen}"] for r in ok) if ok else 0.0
     dec_ms = [1e3 * d for d in trials["decisions_s"][chosen]]
     print(f"\nclosed-loop sim, {n} held-out scenes ({len(trials['rows']) - n} invalid), {lo}-{hi} objects, D435 noise, "
-          f"hand-eye error {args.extrinsics_error_mm} mm / {args.extrinsics_error_deg} deg:")
+          f"hand-eye error {args.extrinsics_error_mm} mm / {args.extrinsics_error_deg} deg, regime {args.regime}:")
     print(f"  vision only (top candidate):   first committed lift held {vision:.3f}")
     print(f"  touch-verified (threshold {chosen}, <= {args.max_attempts} closes, then {args.on_exhausted}): "
           f"first committed lift held {touch:.3f}  "
@@ -349,7 +353,8 @@ def main() -> int:
 
     status = {}
     for nice in (0, 10):  # the sim daemon's default niceness of the worker process is 10; 0 for comparison
-        st = status_latency(model, args.status_grasps, args.status_rate_hz, work / f"status-log-{nice}", worker_nice=nice)
+        st = status_latency(model, args.status_grasps, args.status_rate_hz, work / f"status-log-{nice}", worker_nice=nice,
+                            regime=args.regime)
         all_ms = [1e3 * x for x in st["all_s"]]
         busy_ms = [1e3 * x for x in st["busy_s"]]
         status[nice] = {"p50": pct(all_ms, 50), "p99": pct(all_ms, 99), "busy_p99": pct(busy_ms, 99), "n": len(all_ms),
@@ -367,7 +372,7 @@ def main() -> int:
         "status_ms_p99_worker_nice0": round(status[0]["p99"], 3), "touch_closes_per_trial": round(closes, 3), "threshold": chosen,
         "trials_wall_s": round(trials_wall, 1), "model": str(model), "model_source": model_src,
         "objects": [lo, hi], "max_attempts": args.max_attempts, "on_exhausted": args.on_exhausted,
-        "extrinsics_error_mm": args.extrinsics_error_mm,
+        "extrinsics_error_mm": args.extrinsics_error_mm, "regime": args.regime,
         "extrinsics_error_deg": args.extrinsics_error_deg,
         "scenes_with_candidate": len(with_cand), "success_ceiling": round(ceiling, 4),
         "vision_success_rate_with_candidate": round(vision_c, 4), "touch_success_rate_with_candidate": round(touch_c, 4),

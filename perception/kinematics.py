@@ -64,7 +64,8 @@ class GripperKinematics:
 
     def __init__(self, urdf_path: str | Path | None = None, layout: TaxelLayout | None = None) -> None:
         self.layout = layout if layout is not None else load_layout()
-        path = Path(urdf_path) if urdf_path is not None else description_path(URDF_NAME)
+        # each taxel layout names the URDF that carries its frames (hal/layout.py); the default layout's is URDF_NAME
+        path = Path(urdf_path) if urdf_path is not None else description_path(self.layout.urdf)
         if not path.is_file():
             raise ConfigError("urdf", f"gripper URDF not found: {path}", hint="pass the path of robotiq_3f.urdf")
         import pinocchio as pin  # a core dependency; imported here so `import perception` stays light

@@ -13,7 +13,14 @@ Finger lettering: A is the middle finger (the manual's "thumb", opposite B and C
 C its finger_2 (z = -0.036). Both scissor joints turn about the palm's -y axis, so that the published pinch values
 (finger 1: -0.1919 rad, finger 2: +0.1919 rad) turn B and C toward each other.
 
-Run: python scripts/gen_gripper_urdf.py  (tests check that the committed URDF equals the generated one)
+Taxel frames come from a layout file (hal/layout.py): each strip's cells at ``cell_pitch_m`` along its phalanx, centred on
+the phalanx's length unless the strip gives ``first_cell_m``, on the pad's centreline unless it gives ``across_m`` (the
+offset across the pad width, link +z). Every layout file in hal/description gets the URDF its ``urdf`` field names
+(layouts differ only in their taxel frames; the links, joints and collision boxes are the same in every one). A cell that
+would not lie on its phalanx's pad is refused.
+
+Run: python scripts/gen_gripper_urdf.py [LAYOUT.json ...]  (default: every layout in hal/description; ``--check`` exits 1
+when a committed URDF differs from the generated one, as the tests check)
 """
 
 from __future__ import annotations
@@ -111,12 +118,13 @@ def joint(name: str, kind: str, parent: str, child: str, xyz: tuple[float, ...],
     return s + "  </joint>\n"
 
 
-def taxel_placement(link_index: int, s: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    """Pose of a taxel at arc length ``s`` along the phalanx, on the pad surface; z = pad normal (local +y side)."""
+def taxel_placement(link_index: int, s: float, across: float = 0.0) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Pose of a taxel at arc length ``s`` along the phalanx and ``across`` from the centreline across the pad width
+    (link +z), on the pad surface; z = pad normal (local +y side)."""
     _, angle, _ = PHALANX[link_index]
     d = np.array([math.cos(angle), math.sin(angle), 0.0])
     n = np.array([-math.sin(angle), math.cos(angle), 0.0])
-    p = s * d + (THICK / 2) * n
+    p = s * d + (THICK / 2) * n + np.array([0.0, 0.0, across])
     R = np.stack([d, np.cross(n, d), n], axis=1)  # x along the phalanx, z the normal, y = z x x
     return (float(p[0]), float(p[1]), float(p[2])), matrix_to_rpy(R)
 
@@ -151,24 +159,51 @@ def build(layout: dict) -> str:
     for strip in layout["strips"]:
         i = phalanx_index[strip["phalanx"]]
         length = PHALANX[i][0]
-        first = (length - pitch * (strip["cells"] - 1)) / 2
+        first = strip.get("first_cell_m")
+        if first is None:
+            first = (length - pitch * (strip["cells"] - 1)) / 2
+        across = float(strip.get("across_m", 0.0))
+        last = first + pitch * (strip["cells"] - 1)
+        if first < -1e-9 or last > length + 1e-9 or abs(across) > WIDTH / 2 + 1e-9:
+            raise ValueError(f"strip {strip['name']}: cells from {first * 1e3:.1f} to {last * 1e3:.1f} mm, {across * 1e3:.1f} mm "
+                             f"across, do not lie on the {length * 1e3:.1f} x {WIDTH * 1e3:.0f} mm {strip['phalanx']} pad")
         for c in range(strip["cells"]):
             name = f"taxel_{strip['name']}_{c}"
-            xyz, rpy = taxel_placement(i, first + c * pitch)
+            xyz, rpy = taxel_placement(i, first + c * pitch, across)
             out.append(frame_link(name))
             out.append(joint(f"{name}_joint", "fixed", strip["link"], name, xyz, rpy))
     out.append("</robot>\n")
     return "".join(out)
 
 
+def layout_paths(argv: list[str]) -> list[Path]:
+    """The layout files named on the command line, else every layout file in hal/description."""
+    named = [Path(a) for a in argv if not a.startswith("--")]
+    if named:
+        return named
+    return [p for p in sorted(DESCRIPTION.glob("*.json")) if "layout_id" in json.loads(p.read_text())]
+
+
 def main() -> int:
-    layout = json.loads((DESCRIPTION / "takktile_3f_default.json").read_text())
-    text = build(layout)
-    target = DESCRIPTION / layout["urdf"]
-    if "--check" in sys.argv:
-        return 0 if target.read_text() == text else 1
-    target.write_text(text)
-    print(f"wrote {target}")
+    check = "--check" in sys.argv
+    stale = []
+    urdfs: dict[str, str] = {}
+    for path in layout_paths(sys.argv[1:]):
+        layout = json.loads(path.read_text())
+        text = build(layout)
+        target = DESCRIPTION / layout.get("urdf", "robotiq_3f.urdf")
+        if urdfs.setdefault(target.name, path.name) != path.name:
+            print(f"{path.name} and {urdfs[target.name]} both name {target.name}: give each layout its own urdf", file=sys.stderr)
+            return 2
+        if check:
+            if not target.is_file() or target.read_text() != text:
+                stale.append(target.name)
+            continue
+        target.write_text(text)
+        print(f"wrote {target} ({path.name})")
+    if stale:
+        print(f"stale: {stale}: run python scripts/gen_gripper_urdf.py", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 
 from hal.errors import ConfigError, DeviceTimeoutError
 from hal.interfaces import TactileArray
-from hal.layout import TaxelLayout, load_layout
+from hal.layout import TaxelLayout, load_layout, taxel_frames
 from hal.sim.config import SimTactileConfig
 from hal.sim.device import SimDeviceLifecycle
 from hal.sim.world import SimWorld
@@ -62,8 +62,13 @@ class SimTactileArray(SimDeviceLifecycle, TactileArray):
         self.config = config if config is not None else SimTactileConfig()
         self.world = world
         self._layout: TaxelLayout = load_layout(self.config.layout) if self.config.layout else world.layout
+        # a layout other than the world's (the hand's URDF) places its taxels from its own URDF's frames: the links are the
+        # same in every generated URDF, so any shipped layout can be read on any hand (layout studies, hal/layout.py)
+        self._own_frames: tuple[tuple[str, ...], NDArray[np.float64]] | None = None
         if self._layout.layout_id != world.layout.layout_id:
-            log.warning("%s: layout %s differs from the world's %s", self, self._layout.layout_id, world.layout.layout_id)
+            self._own_frames = taxel_frames(self._layout)
+            log.info("%s: layout %s on a hand built with %s: taxel frames from %s", self, self._layout.layout_id,
+                     world.layout.layout_id, self._layout.urdf)
         n = self._layout.n_taxels
         names = self._layout.names()
         unknown = [c for c in self.config.dead_cells if c not in names]
@@ -107,10 +112,14 @@ class SimTactileArray(SimDeviceLifecycle, TactileArray):
         by_link: dict[str, list[int]] = {}
         for t in self._layout.taxels:
             by_link.setdefault(t.link, []).append(t.index)
+        T_link_taxel = hand.T_link_taxel if self._own_frames is None else self._own_frames[1]
+        missing = [link for link in by_link if link not in hand.links]
+        if missing:
+            raise ConfigError("layout", f"layout {self._layout.layout_id} puts taxels on {missing}, which the hand has not")
         for link, idx in by_link.items():
-            T_pad = hand.T_link_taxel[idx[0]]
+            T_pad = T_link_taxel[idx[0]]
             inv = np.linalg.inv(T_pad)
-            local = np.stack([inv @ hand.T_link_taxel[i] for i in idx])
+            local = np.stack([inv @ T_link_taxel[i] for i in idx])
             pads.append(_Pad(link=link, taxels=np.array(idx), T_link_pad=T_pad, x_m=local[:, 0, 3], y_m=local[:, 1, 3]))
         self._pads = pads
         seed = 0 if self.world.seed is None else self.world.seed

@@ -331,7 +331,7 @@ class SimWorld:
 
     def _build_hand(self, scene: Any) -> HandRig:
         sapien = self.sapien
-        path = description_path(GRIPPER_URDF)
+        path = description_path(self.layout.urdf)  # each taxel layout names the URDF that carries its frames
         if self._hand_builder is None:  # parse once per world; the builder builds into each new scene
             loader = scene.create_urdf_loader()
             loader.fix_root_link = False

@@ -115,7 +115,7 @@ def test_every_shipped_layout_loads_by_file_and_by_id_and_the_default_keeps_its_
     from hal.layout import DEFAULT_LAYOUT, find_layout, layout_files, taxel_frames
 
     files = {p.name for p in layout_files()}
-    assert {DEFAULT_LAYOUT, "takktile_3f_medial.json", "takktile_3f_wide.json"} <= files
+    assert {DEFAULT_LAYOUT, "takktile_3f_medial.json", "takktile_3f_wide.json", "takktile_3f_distal3.json"} <= files
     assert load_layout().layout_id == "robotiq3f-takkstrip-2x3-v1"  # old datasets and models keep this id
     ids = set()
     for name in sorted(files):

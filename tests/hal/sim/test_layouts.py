@@ -1,0 +1,59 @@
+"""Taxel layouts in SAPIEN: every shipped layout builds a hand, and any layout can be read on a hand built from another."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from hal.layout import layout_files, load_layout, taxel_frames
+from hal.registry import create
+from hal.sim.config import SimWorldConfig
+from hal.sim.oracle import Oracle
+from hal.sim.trial import SimRig, run_scripted_trial
+from hal.sim.world import SimWorld
+
+pytestmark = pytest.mark.sim
+
+
+@pytest.mark.parametrize("name", [p.name for p in layout_files()])
+def test_every_layout_builds_a_hand_whose_taxel_frames_are_its_urdfs(name: str) -> None:
+    layout = load_layout(name)
+    world = SimWorld(SimWorldConfig(render=False), layout=layout)
+    try:
+        world.reset(0)
+        assert world.hand is not None
+        links, T = taxel_frames(layout)
+        assert world.hand.taxel_link == links
+        np.testing.assert_allclose(world.hand.T_link_taxel, T, atol=2e-6)  # the URDF keeps 6 significant digits
+    finally:
+        world.close()
+
+
+def test_a_layout_read_on_another_layouts_hand_reads_what_its_own_hand_reads() -> None:
+    # taxel frames are massless and stripped from the articulation: the physics is the same, so the wide layout's array on
+    # the default hand must see exactly what it sees on a hand built from its own URDF
+    seed = 3
+    on_default = SimRig(SimWorldConfig(render=False), camera=False, tactile={"layout": "takktile_3f_wide.json"}).connect()
+    try:
+        assert on_default.world.layout.layout_id != on_default.tactile.layout.layout_id
+        a = run_scripted_trial(on_default, seed, render=False)
+    finally:
+        on_default.close()
+        on_default.world.close()
+    own = SimWorld(SimWorldConfig(render=False), layout=load_layout("takktile_3f_wide.json"))
+    own.reset(0)
+    devices = {c: create(c, {"type": "sim"}, world=own) for c in ("gripper", "arm", "tactile")}
+    for d in devices.values():
+        d.connect()
+    try:
+        rig = SimpleNamespace(world=own, camera=None, oracle=Oracle(own), **devices)  # what run_scripted_trial reads
+        b = run_scripted_trial(rig, seed, render=False)  # type: ignore[arg-type]
+    finally:
+        for d in devices.values():
+            d.close()
+        own.close()
+    assert a.valid and b.valid and a.success == b.success
+    assert a.taxels_in_contact > 0
+    assert a.taxels == b.taxels  # the same cells, by name
