@@ -28,6 +28,25 @@ def check_positive(name: str, value: float, *, allow_zero: bool = False) -> None
         raise ConfigError(name, f"must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
 
 
+def check_int(name: str, value: object, *, low: int | None = None, high: int | None = None) -> None:
+    """``value`` is an int (a bool is not) within ``[low, high]`` (either bound optional); else ConfigError naming ``name``."""
+    ok = isinstance(value, int) and not isinstance(value, bool)
+    if ok and low is not None and value < low:  # type: ignore[operator]
+        ok = False
+    if ok and high is not None and value > high:  # type: ignore[operator]
+        ok = False
+    if not ok:
+        if low is not None and high is not None:
+            what = f"an integer in {low}..{high}"
+        elif low is not None:
+            what = f"an integer >= {low}"
+        elif high is not None:
+            what = f"an integer <= {high}"
+        else:
+            what = "an integer"
+        raise ConfigError(name, f"must be {what}, got {value!r}")
+
+
 def check_range(name: str, value: float, lo: float, hi: float) -> None:
     if not isinstance(value, (int, float)) or isinstance(value, bool) or math.isnan(value):
         raise ConfigError(name, f"must be a number, got {value!r}")

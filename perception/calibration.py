@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.config import check_choice, check_positive
+from hal.config import check_choice, check_int, check_positive
 from hal.errors import ConfigError
 from hal.geometry import Pose, as_pose, invert, make_pose
 from hal.interfaces import Arm, DepthCamera
@@ -80,8 +80,7 @@ class CharucoBoardSpec:
     def __post_init__(self) -> None:
         for name in ("squares_x", "squares_y"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 2:
-                raise ConfigError(name, f"must be an integer >= 2, got {v!r}")
+            check_int(name, v, low=2)
         check_positive("square_length_m", self.square_length_m)
         check_positive("marker_length_m", self.marker_length_m)
         if self.marker_length_m >= self.square_length_m:

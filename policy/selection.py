@@ -40,7 +40,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.config import check_choice, check_positive, check_range
+from hal.config import check_choice, check_int, check_positive, check_range
 from hal.errors import ConfigError, DeviceTimeoutError, HalError
 from hal.geometry import invert
 from hal.sim.ground_truth import GroundTruthVerdict, SimGroundTruth  # noqa: F401  (SimGroundTruth: re-exported)
@@ -86,8 +86,7 @@ class SelectionConfig:
         check_choice("strategy", self.strategy, STRATEGIES)
         for name, low in (("n_candidates", 1), ("max_attempts", 1), ("task_map_window_px", 0), ("max_skipped_candidates", 0)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise ConfigError(name, f"must be an integer >= {low}, got {v!r}")
+            check_int(name, v, low=low)
         if self.threshold is not None:
             check_range("threshold", self.threshold, 0.0, 1.0)
         check_range("task_threshold", self.task_threshold, 0.0, 1.0)

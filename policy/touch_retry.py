@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.config import check_positive
+from hal.config import check_int, check_positive
 from hal.errors import ConfigError
 from hal.geometry import invert
 from perception.planner import GraspCandidate
@@ -54,8 +54,7 @@ class TouchRetryConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) <= 2.0:
                 raise ConfigError(name, f"must be a number in [0, 2], got {v!r}")
-        if isinstance(self.max_retries, bool) or not isinstance(self.max_retries, int) or self.max_retries < 0:
-            raise ConfigError("max_retries", f"must be an integer >= 0, got {self.max_retries!r}")
+        check_int("max_retries", self.max_retries, low=0)
         if self.min_shift_m > self.max_shift_m:
             raise ConfigError("min_shift_m", f"must not exceed max_shift_m ({self.max_shift_m}), got {self.min_shift_m}")
 

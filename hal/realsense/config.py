@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hal.config import check_positive, check_range
+from hal.config import check_int, check_positive, check_range
 from hal.errors import ConfigError
 from hal.geometry import Pose, as_pose
 
@@ -66,8 +66,7 @@ class RealSenseConfig:
     def __post_init__(self) -> None:
         for name in ("width_px", "height_px", "fps"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                raise ConfigError(name, f"must be a positive integer, got {value!r}")
+            check_int(name, value, low=1)
         check_range("min_depth_m", self.min_depth_m, 0.0, 20.0)
         check_range("max_depth_m", self.max_depth_m, 0.0, 65.0)
         if self.max_depth_m <= self.min_depth_m:

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Union
 
+from hal.config import check_int
 from hal.errors import ConfigError, DeviceOperationError
 from hal.robotiq import registers as R
 from hal.robotiq.faults import fault_info
@@ -42,8 +43,7 @@ def _validate(obj: object, nibbles: frozenset[str] = frozenset()) -> None:
                 raise ConfigError(f.name, f"must be a bool, got {v!r}")
             continue
         hi = 15 if f.name in nibbles else _TWO_BIT_FIELDS.get(f.name, 255)
-        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= hi:
-            raise ConfigError(f.name, f"must be an integer in 0..{hi}, got {v!r}")
+        check_int(f.name, v, low=0, high=hi)
 
 
 def _bit(byte: int, n: int) -> bool:

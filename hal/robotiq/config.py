@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hal.config import check_choice, check_positive, check_range
+from hal.config import check_choice, check_int, check_positive, check_range
 from hal.errors import ConfigError
 from hal.robotiq.registers import DEFAULT_BAUDRATE, DEFAULT_SLAVE_ID, MODELS
 from hal.types import GripperMode
@@ -14,8 +14,7 @@ STATUS_READS = ("holding", "input")
 
 
 def _check_count(name: str, value: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 255:
-        raise ConfigError(name, f"must be an integer count in 0..255, got {value!r}")
+    check_int(name, value, low=0, high=255)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -72,13 +71,10 @@ class RobotiqConfig:
         if not isinstance(self.port, str) or not self.port:
             raise ConfigError("port", "must name a serial device, e.g. /dev/ttyUSB0", hint="ls /dev/serial/by-id/")
         check_choice("model", self.model, MODELS)
-        if isinstance(self.slave_id, bool) or not isinstance(self.slave_id, int) or not 1 <= self.slave_id <= 247:
-            raise ConfigError("slave_id", f"must be a Modbus unit id in 1..247, got {self.slave_id!r}")
-        if isinstance(self.baudrate, bool) or not isinstance(self.baudrate, int) or self.baudrate <= 0:
-            raise ConfigError("baudrate", f"must be a positive integer, got {self.baudrate!r}")
+        check_int("slave_id", self.slave_id, low=1, high=247)
+        check_int("baudrate", self.baudrate, low=1)
         check_range("timeout_s", self.timeout_s, 0.001, 10.0)
-        if isinstance(self.retries, bool) or not isinstance(self.retries, int) or not 0 <= self.retries <= 10:
-            raise ConfigError("retries", f"must be an integer in 0..10, got {self.retries!r}")
+        check_int("retries", self.retries, low=0, high=10)
         check_range("poll_hz", self.poll_hz, 0.0, 500.0)
         for lo, hi in (("position_min", "position_max"), ("speed_min", "speed_max"), ("force_min", "force_max")):
             _check_count(lo, getattr(self, lo))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from hal.config import check_positive, check_range
+from hal.config import check_int, check_positive, check_range
 from hal.errors import ConfigError
 from hal.takktile.processing import ProcessingConfig
 
@@ -89,8 +89,7 @@ class TakkTileConfig:
         check_positive("slcan_settle_s", self.slcan_settle_s, allow_zero=True)
         for name in ("min_alive_cells", "max_consecutive_errors", "can_bitrate", "can_base_id"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ConfigError(name, f"must be a non-negative integer, got {v!r}")
+            check_int(name, v, low=0)
         if self.can_base_id % 16 or self.can_base_id > 0x7F0:
             raise ConfigError("can_base_id", f"must be a multiple of 16 in 0..0x7F0, got {self.can_base_id:#x}")
         if self.max_consecutive_errors < 1:

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hal.config import check_choice, check_positive
+from hal.config import check_choice, check_int, check_positive
 from hal.errors import ConfigError
 from hal.layout import TaxelLayout
 from hal.takktile import mpl115a2
@@ -89,10 +89,8 @@ class ProcessingConfig:
     implementation: str = "vectorised"
 
     def __post_init__(self) -> None:
-        if isinstance(self.tare_frames, bool) or not isinstance(self.tare_frames, int) or self.tare_frames < 1:
-            raise ConfigError("tare_frames", f"must be an integer >= 1, got {self.tare_frames!r}")
-        if isinstance(self.stuck_frames, bool) or not isinstance(self.stuck_frames, int) or self.stuck_frames < 0:
-            raise ConfigError("stuck_frames", f"must be an integer >= 0, got {self.stuck_frames!r}")
+        check_int("tare_frames", self.tare_frames, low=1)
+        check_int("stuck_frames", self.stuck_frames, low=0)
         check_positive("contact_on_kpa", self.contact_on_kpa)
         check_positive("contact_off_kpa", self.contact_off_kpa, allow_zero=True)
         if self.contact_off_kpa > self.contact_on_kpa:

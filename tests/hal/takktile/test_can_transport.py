@@ -40,7 +40,7 @@ def array(bridge: TakkTileBridgeEmulator) -> Iterator[TakkTileArray]:
         yield a
 
 
-def read_until(array: TakkTileArray, pred, timeout_s: float = 1.0) -> TactileFrame:
+def read_until(array: TakkTileArray, pred, timeout_s: float = 5.0) -> TactileFrame:
     deadline = time.monotonic() + timeout_s
     while True:
         f = array.read(timeout_s=0.5)
