@@ -291,7 +291,20 @@ def _load_pieces(path: Path, T: NDArray[np.float64], scale: NDArray[np.float64],
         out.append(_Piece(label, v, np.asarray(g.faces, dtype=np.int64), color))
     if not out:
         raise MeshObjectError(path, "holds no triangles", hint="export the object's surface as a triangle mesh")
+    if path.suffix.lower() == ".obj" and len(out) > 1:
+        out = _file_order(path, out)
     return out
+
+
+def _file_order(path: Path, pieces: list[_Piece]) -> list[_Piece]:
+    """OBJ sub-meshes in the order their ``o`` / ``g`` names first appear in the file (trimesh lists them otherwise), so
+    that per-face labels count faces in the file's order."""
+    first: dict[str, int] = {}
+    with path.open(encoding="utf-8", errors="replace") as f:
+        for k, line in enumerate(f):
+            if line.startswith(("o ", "g ")):
+                first.setdefault(line[2:].strip(), k)
+    return sorted(pieces, key=lambda p: first.get(p.name.rsplit("/", 1)[-1], len(first) + 1 << 40))
 
 
 def _concat(pieces: Sequence[_Piece]) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
@@ -315,14 +328,20 @@ def _check_geometry(path: Path, vertices: NDArray[np.float64], faces: NDArray[np
     if extent > cfg.max_extent_m:
         raise MeshObjectError(path, f"is huge: {extent:.3g} m across after scaling (limit {cfg.max_extent_m} m)",
                               hint=f"is it in millimetres? give it \"scale\": 0.001 in {OBJECTS_FILE} (or the URDF's mesh scale)")
+    hull_volume = _points_hull_volume(np.asarray(mesh.vertices))
+    if hull_volume < cfg.min_volume_m3:  # flat (all in a plane) or empty: no solid, whether closed or not
+        raise MeshObjectError(path, f"has zero volume ({hull_volume:.3g} m^3 inside its convex hull; flat or empty)",
+                              hint="give the object a closed surface with thickness")
     if need_closed and not mesh.is_watertight:
         edges = len(tm.grouping.group_rows(mesh.edges_sorted, require_count=1))
-        raise MeshObjectError(path, f"is open ({edges} edges border a hole): its volume, mass and convex decomposition are "
-                              "undefined", hint="close the holes (trimesh's fill_holes, Blender's 3D-Print toolbox) or give the "
-                              "URDF collision meshes and a mass")
-    volume = abs(float(mesh.volume)) if mesh.is_watertight else float(mesh.convex_hull.volume) if len(mesh.vertices) >= 4 else 0.0
+        why = (f"{edges} edges border a hole" if edges else "its faces do not close consistently: edges shared by more than "
+               "two faces, or neighbours wound opposite ways")
+        raise MeshObjectError(path, f"is open ({why}): its volume, mass and convex decomposition are undefined",
+                              hint="close the holes (trimesh's fill_holes, Blender's 3D-Print toolbox) or give the URDF collision "
+                              "meshes and a mass")
+    volume = abs(float(mesh.volume)) if mesh.is_watertight else hull_volume
     if volume < cfg.min_volume_m3:
-        raise MeshObjectError(path, f"has zero volume ({volume:.3g} m^3; flat or empty)",
+        raise MeshObjectError(path, f"has zero volume ({volume:.3g} m^3 enclosed; flat or empty)",
                               hint="give the object a closed surface with thickness")
     if mesh.is_watertight and mesh.volume < 0:
         mesh.invert()  # inside-out faces (a common export mistake): the volume and mass need outward normals
@@ -377,6 +396,18 @@ def _coacd(path: Path, piece: Any, cfg: MeshLoadConfig) -> list[NDArray[np.float
     if not hulls:
         raise MeshObjectError(path, "CoACD returned no convex piece", hint="check that the mesh is a closed solid")
     return hulls
+
+
+def _points_hull_volume(points: NDArray[np.float64]) -> float:
+    """Volume of the convex hull of the points; 0 when they lie in a plane (or there are fewer than 4)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    if len(points) < 4:
+        return 0.0
+    try:
+        return float(ConvexHull(points).volume)
+    except QhullError:  # coplanar or collinear: no hull with volume
+        return 0.0
 
 
 def _hull_volume(hulls: Sequence[NDArray[np.float64]]) -> float:

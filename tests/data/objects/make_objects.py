@@ -57,7 +57,8 @@ def labels(row: dict[str, bool]) -> dict[str, bool]:
 
 def mug() -> None:
     R, H, t = 0.04, 0.095, 0.005
-    profile = np.array([[0.0, 0.0], [R, 0.0], [R, H], [R - t, H], [R - t, t], [0.0, t]])
+    rim = 0.015  # the walls get a vertex ring this far below the top: the rim's faces are faces of their own
+    profile = np.array([[0.0, 0.0], [R, 0.0], [R, H - rim], [R, H], [R - t, H], [R - t, H - rim], [R - t, t], [0.0, t]])
     cup = trimesh.creation.revolve(profile, sections=28)
     assert cup.is_watertight and cup.volume > 0, "the cup must be a closed solid"
     hw, reach, zl, zh = 0.006, 0.03, 0.025, 0.075
@@ -65,10 +66,11 @@ def mug() -> None:
     handle.append(box([2 * hw, 2 * hw, zh - zl + 2 * hw], [R + reach, 0, (zl + zh) / 2]))
     path = HERE / "mug.obj"
     write_obj(path, [("cup", cup), *[("handle", h) for h in handle]])
-    v, f, owner = _concat(_load_pieces(path, np.eye(4), np.ones(3)))
+    pieces = _load_pieces(path, np.eye(4), np.ones(3))
+    v, f, owner = _concat(pieces)
     c = v[f].mean(axis=1)
-    is_handle = owner > 0
-    is_rim = ~is_handle & (c[:, 2] > H - 0.015)
+    is_handle = np.array([pieces[k].name == "handle" for k in owner])
+    is_rim = ~is_handle & (c[:, 2] > H - rim)
     faces = {"carry": [1] * len(f), "pour": [int(not r) for r in is_rim], "handover": [int(not h) for h in is_handle],
              "open": [0] * len(f)}
     (HERE / "mug.labels.json").write_text(json.dumps({"faces": faces}, separators=(",", ":")) + "\n")
