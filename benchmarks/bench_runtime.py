@@ -21,6 +21,10 @@ Task success (sim oracle: held *and* gripped only on task-compatible parts, ``Se
 scene i asks task ``TASKS[i % 4]``; a scene makes its task possible when one of its objects has a part compatible with it
 (:meth:`hal.sim.objects.ObjectSpec.supports`): the task rates are over those scenes, overall and per task.
 
+``--objects-dir DIR`` (docs/objects.md): the trials and the status daemon draw their objects from a lab's URDF / mesh files
+(every file of the folder: the model was not trained on any), and the JSON line adds objects_dir, objects_loaded and
+objects_rejected (file and reason: degenerate meshes, objects too large or too small for the pinch).
+
 Prints a comparison, then ends with one JSON line: touch_success_rate, vision_success_rate, trials, decision_ms_p50,
 decision_ms_p99, status_ms_p50, status_ms_p99, task_success_rate_vision, task_success_rate_touch, task_possible_scenes and
 their per-task dicts (…_by_task) (and more).
@@ -95,13 +99,15 @@ class TrialRig:
     and the same ranking: they can only differ where the model's decision differs (or where the physics is chaotic)."""
 
     def __init__(self, n_objects: tuple[int, int], *, extrinsics_error_m: float = 0.0, extrinsics_error_rad: float = 0.0,
-                 planner: str = "pinch", regime: str = "nominal") -> None:
+                 planner: str = "pinch", regime: str = "nominal", objects_dir: str | None = None) -> None:
         from hal.sim.config import SimWorldConfig
         from hal.sim.oracle import Oracle
         from hal.sim.world import SimWorld
         from perception.planner import create_planner
 
-        self.world = SimWorld(SimWorldConfig(split="test", n_objects=n_objects, regime=regime))  # hal.sim.regime
+        # objects_dir (docs/objects.md): every file of the folder, none of which the model was trained on
+        self.world = SimWorld(SimWorldConfig(split="test", n_objects=n_objects, regime=regime,  # hal.sim.regime
+                                             objects_dir=objects_dir, objects_split=None if objects_dir is None else "all"))
         self.oracle = Oracle(self.world)
         self.planner = create_planner({"type": planner})
         self.extrinsics_error_m = extrinsics_error_m
@@ -197,7 +203,7 @@ def rates(rows: list[dict[str, Any]], key: str) -> float:
 
 
 def status_latency(model: Path, grasps: int, rate_hz: float, log_dir: Path, *, worker_nice: int,
-                   regime: str = "nominal") -> dict[str, Any]:
+                   regime: str = "nominal", objects_dir: str | None = None) -> dict[str, Any]:
     import httpx
 
     from runtime.daemon.config import sim_config
@@ -205,7 +211,9 @@ def status_latency(model: Path, grasps: int, rate_hz: float, log_dir: Path, *, w
 
     cfg = sim_config({"model": {"path": str(model)}, "log": {"dir": str(log_dir), "durable": True},
                       "api": {"bind": "127.0.0.1:0", "worker_nice": worker_nice},
-                      "sim": {"seed": 70000, "world": {"split": "test", "regime": regime}}})
+                      "sim": {"seed": 70000, "world": {"split": "test", "regime": regime,
+                                                       **({} if objects_dir is None else {"objects_dir": objects_dir,
+                                                                                          "objects_split": "all"})}}})
     # as `vtgrasp daemon` runs: the API in this process, the service (devices, sim, model, log) in a worker process
     lat: list[float] = []
     busy_lat: list[float] = []
@@ -272,6 +280,8 @@ def main() -> int:
     ap.add_argument("--extrinsics-error-deg", type=float, default=0.0, help="... and turned by this angle")
     ap.add_argument("--regime", default="nominal", choices=("nominal", "realistic"),
                     help="simulation regime of the trials and the status daemon (hal.sim.regime, docs/regime.md)")
+    ap.add_argument("--objects-dir", default=None, metavar="DIR",
+                    help="trial scenes from this folder of URDF / OBJ / STL / GLB files, every file of it (docs/objects.md)")
     ap.add_argument("--status-grasps", type=int, default=4)
     ap.add_argument("--status-rate-hz", type=float, default=100.0)
     ap.add_argument("--work-dir", default=None, help="where collected data and trained models go (default: a temp dir)")
@@ -297,8 +307,16 @@ def main() -> int:
     from policy.selection import ModelScorer
 
     scorer = ModelScorer(GraspPredictor(model))
+    objects_dir = None if args.objects_dir is None else str(Path(args.objects_dir).resolve())  # the daemon's worker reads it too
     trig = TrialRig((lo, hi), extrinsics_error_m=args.extrinsics_error_mm / 1e3,
-                    extrinsics_error_rad=np.deg2rad(args.extrinsics_error_deg), planner=args.planner, regime=args.regime)
+                    extrinsics_error_rad=np.deg2rad(args.extrinsics_error_deg), planner=args.planner, regime=args.regime,
+                    objects_dir=objects_dir)
+    from hal.sim.mesh_objects import objects_report
+
+    objects = objects_report(trig.world.library)  # {} on the library; with --objects-dir what loaded and what was rejected
+    if objects:
+        print(f"objects from {objects['objects_dir']}: {objects['objects_loaded']}; rejected: "
+              + ("; ".join(f"{r['file']} ({r['reason']})" for r in objects["objects_rejected"]) or "none"), flush=True)
     thresholds = [float(x) for x in args.thresholds.split(",")]
     if args.latency_only:
         args.trials, args.val_trials, thresholds = 10, 0, thresholds[:1]  # a few closes for the decision latency
@@ -354,7 +372,7 @@ def main() -> int:
     status = {}
     for nice in (0, 10):  # the sim daemon's default niceness of the worker process is 10; 0 for comparison
         st = status_latency(model, args.status_grasps, args.status_rate_hz, work / f"status-log-{nice}", worker_nice=nice,
-                            regime=args.regime)
+                            regime=args.regime, objects_dir=objects_dir)
         all_ms = [1e3 * x for x in st["all_s"]]
         busy_ms = [1e3 * x for x in st["busy_s"]]
         status[nice] = {"p50": pct(all_ms, 50), "p99": pct(all_ms, 99), "busy_p99": pct(busy_ms, 99), "n": len(all_ms),
@@ -385,6 +403,9 @@ def main() -> int:
         "task_success_rate_touch_by_task": {t: round(task_rate(rs, f"touch_task@{chosen}"), 4) for t, rs in by_task.items()},
         "task_possible_scenes_by_task": {t: len(rs) for t, rs in by_task.items()},
     }
+    if objects:
+        doc.update({"objects_dir": objects["objects_dir"], "objects_loaded": objects["objects_loaded"],
+                    "objects_rejected": objects["objects_rejected"]})
     print(json.dumps(doc))
     return 0
 

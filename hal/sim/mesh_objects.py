@@ -808,6 +808,22 @@ def object_files(objects_dir: str | Path) -> list[Path]:
     return sorted([*urdfs, *meshes])
 
 
+_MEMO: dict[tuple[Any, ...], MeshObjectSpec] = {}  # folder loads of this process (a benchmark builds several worlds)
+
+
+def _load_memo(path: Path, options: Mapping[str, Any], cfg: MeshLoadConfig, held_out: bool) -> MeshObjectSpec:
+    """load_mesh_object, remembered per process while the file and its labels file are unchanged (size and mtime)."""
+    def stamp(p: Path) -> tuple[int, int] | None:
+        return (p.stat().st_mtime_ns, p.stat().st_size) if p.is_file() else None
+
+    key = (str(path.resolve()), stamp(path), stamp(labels_path(path)), json.dumps(dict(options), sort_keys=True), cfg, held_out)
+    if key not in _MEMO:
+        if len(_MEMO) > 256:
+            _MEMO.clear()
+        _MEMO[key] = load_mesh_object(path, options=options, config=cfg, held_out=held_out)
+    return _MEMO[key]
+
+
 class FileObjectLibrary:
     """The objects of a folder: loads every file once, keeps the rejected ones with their reasons, draws from a split.
 
@@ -844,7 +860,7 @@ class FileObjectLibrary:
         for f in files:
             held = f.name in test_names if test_names is not None else zlib.crc32(f.name.encode()) % held_out_every == 0
             try:
-                spec = load_mesh_object(f, options={**defaults, **per_file.get(f.name, {})}, config=self.config, held_out=held)
+                spec = _load_memo(f, {**defaults, **per_file.get(f.name, {})}, self.config, held)
             except MeshObjectError as exc:
                 self.rejected.append(Rejection(f.name, exc.problem + (f" (fix: {exc.hint})" if exc.hint else "")))
                 log.warning("%s", exc)

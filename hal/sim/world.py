@@ -34,6 +34,7 @@ from hal.errors import DeviceInitError, DeviceOperationError
 from hal.geometry import Pose, make_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix, rot_z
 from hal.layout import TaxelLayout, description_path, load_layout
 from hal.sim.config import SimArmConfig, SimWorldConfig
+from hal.sim.mesh_objects import MeshObjectSpec, attach_mesh_shapes, object_source
 from hal.sim.objects import ObjectLibrary, ObjectSpec
 from hal.sim.regime import ObjectDraw, SceneDraw, draw_object, draw_scene, get_regime
 from hal.sim.sapien_setup import import_sapien
@@ -156,6 +157,9 @@ class SimWorld:
             families=c.families, held_out_families=c.held_out_families, held_out_shape_every=c.held_out_shape_every,
             split=c.split, mass_range_kg=self._mass_range_kg, friction_range=friction_range,
         )
+        if library is None and c.objects_dir is not None:  # a lab's object files (hal.sim.mesh_objects), alone or mixed
+            self.library = object_source(c.objects_dir, split=c.objects_split or c.split, held_out_every=c.held_out_shape_every,
+                                         library=self.library, mix=c.mix_library)
         self.regime_draw: SceneDraw | None = None  # this scene's hand and camera draws; None under an identity regime
         self._draw_seed: int | None = None  # the seed of the scene being built (per-object draws are keyed on it)
         self.layout = layout if layout is not None else load_layout()
@@ -279,6 +283,8 @@ class SimWorld:
         density = mass_kg / max(spec.volume_m3, 1e-9)
         render = sapien.render.RenderBodyComponent() if self.config.render else None
         shapes_parts: list[tuple[Any, int]] = []
+        if isinstance(spec, MeshObjectSpec):  # a file object: convex hulls and one triangle mesh per part (it has no primitives)
+            shapes_parts = attach_mesh_shapes(sapien, spec, body, render, mat, lambda k: _material(sapien, spec, k), mass_kg=mass_kg)
         for part_index, prim in spec.primitives:
             local = matrix_to_pose(sapien, prim.pose)
             if prim.kind == "box":

@@ -16,8 +16,9 @@ from typing import Any
 
 from hal.config import check_choice, check_positive, check_range, config_from_dict
 from hal.errors import ConfigError
-from hal.sim.config import FAMILIES, TASKS
+from hal.sim.config import FAMILIES, SimWorldConfig
 from hal.sim.regime import REGIME_NAMES
+from hal.tasks import TASKS
 
 CONFIG_FILE = "collect.json"  # beside dataset.sqlite: the CollectConfig every scene of this dataset was collected with
 # fields of CollectConfig that may differ between a run and the run that resumes it (they do not change any scene's records)
@@ -55,6 +56,10 @@ class CollectConfig:
     # hal.sim.regime: "nominal" (the simulator as before) or "realistic" (randomized mass, centre of mass, friction, hand-eye,
     # depth, finger force and speed; docs/regime.md); collect.json of datasets from before regimes existed read as nominal
     regime: str = "nominal"
+    # a lab's own object files (hal.sim.mesh_objects, docs/objects.md): scenes draw from them, `split` choosing train or test
+    # files (a file is never in both); the absolute path is stored in collect.json, so a resume draws from the same folder
+    objects_dir: str | None = None
+    mix_library: bool = False  # with objects_dir: each draw picks the folder or the procedural library (families) at even odds
 
     def __post_init__(self) -> None:
         _int("scenes", self.scenes, 0)
@@ -87,6 +92,17 @@ class CollectConfig:
         if not isinstance(self.planner, str) or not self.planner:
             raise ConfigError("planner", "must name a planner type")
         check_choice("regime", self.regime, REGIME_NAMES)
+        if self.objects_dir is not None and (not isinstance(self.objects_dir, str) or not self.objects_dir):
+            raise ConfigError("objects_dir", f"must be a folder path or None, got {self.objects_dir!r}")
+        if not isinstance(self.mix_library, bool):
+            raise ConfigError("mix_library", f"must be a bool, got {self.mix_library!r}")
+        if self.mix_library and self.objects_dir is None:
+            raise ConfigError("mix_library", "mixes file objects into the library's: it needs objects_dir")
+
+    def world_config(self) -> SimWorldConfig:
+        """The simulated world these scenes are drawn in (its object source and regime)."""
+        return SimWorldConfig(families=self.families, split=self.split, regime=self.regime, objects_dir=self.objects_dir,
+                              mix_library=self.mix_library)
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in dataclasses.fields(self)}

@@ -1,7 +1,10 @@
 """`vtgrasp collect`: grasp collection in simulation (runtime.collect), local worker processes or a Ray cluster.
 
     vtgrasp collect --out DIR --scenes N [--grasps-per-scene K] [--workers W] [--seed S] [--objects FAMILIES] [--resume]
-                    [--ray ADDRESS|auto] [--regime nominal|realistic]
+                    [--ray ADDRESS|auto] [--regime nominal|realistic] [--objects-dir DIR]
+
+``--objects-dir DIR`` draws the scenes' objects from a lab's URDF / mesh files (docs/objects.md; ``--split`` picks train or
+test files); given together with ``--objects FAMILIES`` it mixes them with those library families.
 
 A tqdm bar on a terminal (scenes, grasps, rate, ETA; quiet off one); at the end one human summary line on stderr and one JSON
 object on stdout (:class:`runtime.collect.driver.CollectReport`). Ctrl-C stops cleanly: in-flight scenes finish (a second
@@ -17,9 +20,13 @@ import argparse
 import json
 import os
 import sys
+from typing import TYPE_CHECKING
 
 from hal.sim.regime import REGIME_NAMES  # light: numpy only, no sapien
 from runtime.collect.progress import CollectionBar  # light: no simulator, no Ray (tqdm)
+
+if TYPE_CHECKING:
+    from hal.sim.config import SimWorldConfig
 
 EXIT_OK = 0
 EXIT_SCENES_FAILED = 1
@@ -36,6 +43,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="local worker processes (default: one per CPU core); 0 runs in this process")
     p.add_argument("--seed", type=int, default=None, metavar="S", help="run seed; scene seeds and ids follow from it (default 0)")
     p.add_argument("--objects", default=None, metavar="FAMILIES", help="comma-separated object families (default: all)")
+    p.add_argument("--objects-dir", default=None, metavar="DIR",
+                   help="draw objects from this folder of URDF / OBJ / STL / GLB files (docs/objects.md); with --objects: "
+                        "mixed with those families")
     p.add_argument("--tasks", default=None, metavar="TASKS", help="comma-separated tasks scenes draw from (default: all four)")
     p.add_argument("--split", default=None, choices=["train", "test", "all"], help="object library split (default train)")
     p.add_argument("--regime", default=None, choices=list(REGIME_NAMES),
@@ -59,6 +69,19 @@ def _csv(value: str | None) -> tuple[str, ...] | None:
     return tuple(v.strip() for v in value.split(",") if v.strip())
 
 
+def _check_objects(world: SimWorldConfig) -> None:
+    """Load the objects folder once here: a folder without a usable object fails before any worker starts, the rejected files
+    are listed, and the convex decompositions are computed once into the cache the workers then read."""
+    from hal.sim.mesh_objects import FileObjectLibrary
+
+    assert world.objects_dir is not None
+    rep = FileObjectLibrary(world.objects_dir, split=world.objects_split or world.split,
+                            held_out_every=world.held_out_shape_every).report()
+    print(f"objects from {rep['objects_dir']} ({rep['split']} split): {', '.join(rep['objects_loaded'])}", file=sys.stderr)
+    for r in rep["objects_rejected"]:
+        print(f"  rejected {r['file']}: {r['reason']}", file=sys.stderr)
+
+
 def collect(args: argparse.Namespace) -> int:
     from runtime.collect import CollectConfig, PoolConfig, RayConfig
     from runtime.collect.driver import read_stored_config, run_collection, summary_line
@@ -70,9 +93,13 @@ def collect(args: argparse.Namespace) -> int:
             kw.update(stored.to_dict())
     given = {"grasps_per_scene": args.grasps_per_scene, "seed": args.seed, "split": args.split,
              "families": _csv(args.objects), "tasks": _csv(args.tasks), "regime": args.regime}
+    if args.objects_dir is not None:  # absolute: collect.json must name the same folder wherever a resume runs from
+        given.update(objects_dir=os.path.abspath(args.objects_dir), mix_library=args.objects is not None)
     kw.update({k: v for k, v in given.items() if v is not None})
     kw["scenes"] = args.scenes
     config = CollectConfig.from_dict(kw)
+    if config.objects_dir is not None:
+        _check_objects(config.world_config())
     workers = args.workers if args.workers is not None else max(1, os.cpu_count() or 1)
     pool = PoolConfig(workers=workers, scene_timeout_s=args.scene_timeout, max_retries=args.max_retries,
                       keep_shards=args.keep_shards)

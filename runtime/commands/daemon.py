@@ -5,6 +5,7 @@
   exists (``--model`` gives another one).
 - ``--sim --regime realistic``: the simulated scenes under a randomizing regime (hal.sim.regime, docs/regime.md; default
   nominal). With ``--config`` the regime is the file's ``sim.world.regime``.
+- ``--sim --objects-dir DIR``: the simulated scenes draw their objects from a lab's files (docs/objects.md).
 - ``--bind HOST:PORT`` (default 127.0.0.1:8080), ``--model PATH``, ``--log-dir DIR`` override the config.
 - The token (required off loopback), first found of: ``--token T`` (visible to every user of the computer in ``ps``: for
   tests), ``--token-file FILE`` (not accessible to every user: chmod 600), ``$VTGRASP_TOKEN``, the config's
@@ -38,6 +39,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=None, help="ONNX model to use instead of the config's")
     p.add_argument("--log-dir", default=None, help="dataset directory for the attempt log instead of the config's")
     p.add_argument("--seed", type=int, default=None, help="--sim: seed of the first scene")
+    p.add_argument("--objects-dir", default=None, metavar="DIR",
+                   help="--sim: scenes from this folder of URDF / OBJ / STL / GLB files, every file of it (docs/objects.md)")
     p.add_argument("--regime", default=None, choices=REGIME_NAMES,
                    help="--sim: simulation regime (docs/regime.md; default nominal)")
     p.add_argument("--single-process", action="store_true",
@@ -74,6 +77,12 @@ def build_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
         from runtime.daemon.config import SimConfig
 
         overrides.setdefault("sim", {})["world"] = {**SimConfig().world, "regime": args.regime}
+    if args.objects_dir is not None:
+        if not args.sim:
+            raise ConfigError("--objects-dir", "goes with --sim", hint="in a config file, give sim.world.objects_dir (absolute)")
+        # every file of the folder: the shipped model was trained on the procedural library, so none of them is a training object
+        sim = overrides.setdefault("sim", {})
+        sim["world"] = {**sim.get("world", {"split": "test"}), "objects_dir": os.path.abspath(args.objects_dir), "objects_split": "all"}
     return sim_config(overrides) if args.sim else load_config(args.config, overrides=overrides)
 
 

@@ -6,6 +6,8 @@
   (approach, close, read the taxels, lift 50 cm) and prints one JSON object with at least ``success``, ``task_success``
   (null without a task), ``taxels_in_contact``, ``valid`` and ``wall_s``. Exit code 0 whatever the grasp's outcome;
   an invalid (diverged) trial exits 1.
+- Both take ``--objects-dir DIR`` (scenes from a lab's URDF / mesh files, docs/objects.md; the JSON then lists
+  ``objects_loaded`` and ``objects_rejected`` with reasons).
 - Both take ``--regime nominal|realistic`` (:mod:`hal.sim.regime`, docs/regime.md): what the camera cannot see randomized.
 """
 
@@ -36,6 +38,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--split", default="train", choices=SPLITS, help="object split the scene draws from")
     r.add_argument("--noise", default="d435", choices=["none", "d435"], help="depth noise model")
     r.add_argument("--regime", default="nominal", choices=REGIME_NAMES, help="simulation regime (docs/regime.md)")
+    r.add_argument("--objects-dir", default=None, metavar="DIR",
+                   help="draw the scene's objects from this folder of URDF / OBJ / STL / GLB files (docs/objects.md)")
     r.set_defaults(func=render)
     g = ssub.add_parser("grasp", help="one scripted pinch grasp trial on the largest object; prints JSON")
     g.add_argument("--seed", type=int, required=True)
@@ -45,13 +49,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--force", type=int, default=60, help="grasp force count 0..255")
     g.add_argument("--no-render", action="store_true", help="skip the depth frame (the first render of a process costs ~4 s)")
     g.add_argument("--regime", default="nominal", choices=REGIME_NAMES, help="simulation regime (docs/regime.md)")
+    g.add_argument("--objects-dir", default=None, metavar="DIR", help="draw the scene's objects from this folder (docs/objects.md)")
     g.set_defaults(func=grasp)
 
 
-def _world_config(split: str, render: bool, regime: str) -> SimWorldConfig:
+def _world_config(split: str, render: bool, regime: str, objects_dir: str | None = None) -> SimWorldConfig:
     from hal.sim.config import SimWorldConfig
 
-    return SimWorldConfig(split=split, render=render, regime=regime)
+    # with a lab's files --split picks among them too (each file is wholly train or test; "all": any of them)
+    return SimWorldConfig(split=split, render=render, regime=regime, objects_dir=objects_dir)
 
 
 def render(args: argparse.Namespace) -> int:
@@ -60,12 +66,13 @@ def render(args: argparse.Namespace) -> int:
 
     from hal.sim.camera import SimDepthCamera
     from hal.sim.config import SimCameraConfig
+    from hal.sim.mesh_objects import objects_report
     from hal.sim.world import SimWorld
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    world = SimWorld(_world_config(args.split, True, args.regime))
+    world = SimWorld(_world_config(args.split, True, args.regime, args.objects_dir))
     info = world.reset(args.seed)
     cam = SimDepthCamera(SimCameraConfig(noise=args.noise), world=world)
     cam.connect()
@@ -98,6 +105,7 @@ def render(args: argparse.Namespace) -> int:
         "seed": args.seed, "regime": args.regime, "out": str(out), "files": {k: str(v) for k, v in files.items()},
         "scene": info.to_dict(), "intrinsics": frame.intrinsics.to_dict(), "T_world_camera": frame.T_world_camera.tolist(),
         "valid_fraction": round(float(frame.valid.mean()), 4), "render_s": round(render_s, 4),
+        **objects_report(world.library),  # with --objects-dir: objects_loaded, objects_rejected (with reasons)
         "wall_s": round(time.perf_counter() - t0, 4),
     }
     print(json.dumps(doc))
@@ -105,6 +113,7 @@ def render(args: argparse.Namespace) -> int:
 
 
 def grasp(args: argparse.Namespace) -> int:
+    from hal.sim.mesh_objects import objects_report
     from hal.sim.trial import SimRig, run_scripted_trial
 
     try:
@@ -118,7 +127,7 @@ def grasp(args: argparse.Namespace) -> int:
         raise ConfigError("--force", f"must be a count in 0..255, got {args.force}")
     render_frame = not args.no_render
     t0 = time.perf_counter()
-    rig = SimRig(_world_config(args.split, render_frame, args.regime), camera=render_frame).connect()
+    rig = SimRig(_world_config(args.split, render_frame, args.regime, args.objects_dir), camera=render_frame).connect()
     setup_s = time.perf_counter() - t0
     try:
         result = run_scripted_trial(rig, args.seed, task=args.task, offset_m=offset, render=render_frame, grasp_force=args.force)
@@ -127,5 +136,6 @@ def grasp(args: argparse.Namespace) -> int:
     doc = result.to_dict()
     doc["setup_s"] = round(setup_s, 4)
     doc["regime"] = args.regime
+    doc.update(objects_report(rig.world.library))
     print(json.dumps(doc))
     return 0 if result.valid else 1
