@@ -254,6 +254,30 @@ class ModelConfig:
         check_int("max_file_bytes", self.max_file_bytes, 1)
 
 
+# the shipped task-map model (policy.taskmap), package data beside the default model (a link to models/ in a checkout)
+DEFAULT_TASKMAP_PATH = Path(__file__).resolve().parent / "models" / "vtgrasp-taskmap.onnx"
+TASK_MAP_SOURCES = ("none", "ground_truth", "model")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TaskMapConfig:
+    # where the task heat maps come from that rank candidates and feed a task-channel model: "model" (the task-map
+    # network on the camera's depth frame, as on the robot), "ground_truth" (the sim camera's part labels: for scoring
+    # and ablations, sim camera only), "none" (task-blind ranking; task-channel models are then refused)
+    source: str = "model"
+    # the task-map model (vtgrasp taskmap export) used when source is "model"; opened and checked at start
+    model_path: str = str(DEFAULT_TASKMAP_PATH)
+    # onnxruntime threads for one frame; 1 leaves the other cores to the device threads
+    intra_op_threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.source not in TASK_MAP_SOURCES:
+            raise ConfigError("source", f"must be one of {list(TASK_MAP_SOURCES)}, got {self.source!r}")
+        if not isinstance(self.model_path, str) or not self.model_path:
+            raise ConfigError("model_path", "is required")
+        check_int("intra_op_threads", self.intra_op_threads, 1)
+
+
 @dataclass(frozen=True, kw_only=True)
 class HealthConfig:
     # idle devices are probed this often (gripper status, a tactile frame); the worker that owns the devices does it
@@ -346,6 +370,7 @@ class DaemonConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     planner: Mapping[str, Any] = field(default_factory=lambda: {"type": "pinch"})
     selection: SelectionConfig = field(default_factory=SelectionConfig)
+    task_map: TaskMapConfig = field(default_factory=TaskMapConfig)
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
     health: HealthConfig = field(default_factory=HealthConfig)
     log: LogConfig = field(default_factory=LogConfig)
@@ -375,6 +400,9 @@ class DaemonConfig:
             raise ConfigError("planner.type", "is required", hint="e.g. pinch (or antipodal)")
         if self.uses_sim:
             self.sim.world_config()
+        if self.task_map.source == "ground_truth" and self.device_type("camera") != "sim":
+            raise ConfigError("task_map.source", "ground-truth task maps exist only with a simulated camera",
+                              hint='use "model" (the task-map network) or "none" on the robot')
         host = self.api.host
         if not is_loopback(host) and self.api.token is None and self.api.token_file is None:
             raise ConfigError("api.token", f"binding to {host} (off loopback) requires a token",
@@ -408,6 +436,11 @@ class DaemonConfig:
         type_name = str(fields.pop("type"))
         return config_from_dict(resolve(category, type_name).config_class, fields, path=category)
 
+    @property
+    def task_maps_available(self) -> bool:
+        """A task heat map comes with every frame (task_map.source), so task-channel models can run."""
+        return self.task_map.source == "model" or (self.task_map.source == "ground_truth" and self.device_type("camera") == "sim")
+
     def device_type(self, category: str) -> str:
         return str(self.devices[category]["type"])
 
@@ -435,6 +468,7 @@ def _resolve_paths(data: dict[str, Any], base: Path) -> dict[str, Any]:
             out[section] = {**sec, key: str(base / sec[key])}
 
     fix("model", "path")
+    fix("task_map", "model_path")
     fix("log", "dir")
     fix("api", "token_file")
     fix("api", "model_dir")
@@ -509,6 +543,7 @@ __all__ = [
     "LogConfig",
     "ModelConfig",
     "SimConfig",
+    "TaskMapConfig",
     "config_from_mapping",
     "is_loopback",
     "load_config",

@@ -1,0 +1,55 @@
+"""`vtgrasp taskmap train | export | evaluate` end to end on a few real sim scenes (SAPIEN renders, torch trains)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hal.tasks import TASKS
+from policy.taskmap import read_taskmap_metadata
+from runtime.cli import main as cli_main
+
+pytestmark = pytest.mark.sim
+
+
+def _json(capsys: pytest.CaptureFixture[str]) -> dict:
+    out = capsys.readouterr().out.strip().splitlines()
+    return json.loads(out[-1])
+
+
+def test_train_export_evaluate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run, model = tmp_path / "run", tmp_path / "tm.onnx"
+    assert cli_main(["taskmap", "train", "--out", str(run), "--scenes", "3", "--val-scenes", "1", "--epochs", "1",
+                     "--threads", "1"]) == 0
+    trained = _json(capsys)
+    assert trained["scenes"] == 3 and trained["epochs_run"] == 1 and len(trained["data_sha256"]) == 64
+    assert sorted(p.name for p in (run / "data").iterdir()) == ["train-100000-3.npz", "val-200000-1.npz"]
+
+    assert cli_main(["taskmap", "export", "--checkpoint", str(run), "--out", str(model), "--eval-scenes", "1"]) == 0
+    exported = _json(capsys)
+    meta = read_taskmap_metadata(model)
+    assert exported["graph_sha256"] == meta["graph_sha256"] and meta["training"]["data_sha256"] == trained["data_sha256"]
+    assert meta["metrics"]["test"]["scenes"] == 1 and meta["training"]["scenes"] == 3
+
+    pics = tmp_path / "pics"
+    assert cli_main(["taskmap", "evaluate", "--model", str(model), "--scenes", "2", "--seed", "300000", "--split", "test",
+                     "--json", "--pictures", str(pics), "--n-pictures", "1"]) == 0
+    ev = _json(capsys)
+    assert ev["scenes"] == 2 and set(ev["tasks"]) == set(TASKS) and ev["threads"] == 1
+    for t in TASKS:
+        assert ev["tasks"][t]["auc"] is None or 0.0 <= ev["tasks"][t]["auc"] <= 1.0
+        assert 0.0 <= ev[f"{t}_iou"] <= 1.0
+    assert ev["ms_median"] > 0 and "mean_auc" in ev
+    assert [Path(p).name for p in ev["pictures"]] == ["scene-300000.png"] and (pics / "scene-300000.png").stat().st_size > 1000
+
+
+def test_bad_model_is_a_usage_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"\x08\x07garbage")
+    assert cli_main(["taskmap", "evaluate", "--model", str(bad), "--scenes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.onnx" in err and "fix:" in err
+    assert cli_main(["taskmap", "evaluate", "--model", str(bad), "--families", "teapot"]) == 2
+    assert "unknown ['teapot']" in capsys.readouterr().err
