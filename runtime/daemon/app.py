@@ -31,33 +31,45 @@ import math
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any, Literal, Protocol
+from typing import Annotated, Any, Literal, Protocol
 
 from fastapi import Depends, FastAPI, HTTPException, Path, Query, Request, Response
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
+from runtime.daemon.errors import ServiceError
 from runtime.daemon.guard import RequestGuard
 from runtime.daemon.live import create_live_router
-from runtime.daemon.service import ServiceError
 
 TaskName = Literal["carry", "pour", "handover", "open"]
 API_VERSION = "1"
 
 
+def _json_integer(value: Any) -> Any:
+    """A JSON integer only: ``"3"`` and ``true`` are refused (lax parsing would read them as 3 and 1 silently); ``3.0``
+    is an integer in JSON Schema and stays accepted, ``3.5`` is refused by the int type."""
+    if isinstance(value, bool | str | bytes):
+        raise ValueError(f"must be a JSON integer, got {type(value).__name__} {value!r}")
+    return value
+
+
+JSON_INTEGER = BeforeValidator(_json_integer)  # after the constraints in Annotated[...], or the schema loses them
+
+
 class GraspRequest(BaseModel):
-    # strict: "3", 3.0 and true are no integers (lax parsing would turn them into 3, 3 and 1 silently)
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = ConfigDict(extra="forbid")
     task: TaskName = Field(description="what the object is grasped for; decides the task map and the task-success check")
-    seed: int | None = Field(default=None, ge=0, le=2**31 - 1, description="sim only: the scene's seed (default: the next one)")
-    max_attempts: int | None = Field(default=None, ge=1, le=20, description="closed grasps to try (default: the config's)")
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1), JSON_INTEGER] | None = Field(
+        default=None, description="sim only: the scene's seed (default: the next one)")
+    max_attempts: Annotated[int, Field(ge=1, le=20), JSON_INTEGER] | None = Field(
+        default=None, description="closed grasps to try (default: the config's)")
 
 
 class ModelSwapRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = ConfigDict(extra="forbid", strict=True)  # a path is a string: 5 is refused, not read as "5"
     path: str = Field(min_length=1, max_length=4096, description="an exported vtgrasp ONNX model file on the robot computer")
 
 
@@ -216,7 +228,9 @@ def create_app(service: ServiceAPI, *, token: str | None = None, manage_service:
         if creds is None or creds.scheme.lower() != "bearer" or not hmac.compare_digest(creds.credentials.encode(), token.encode()):
             raise HTTPException(status_code=401, detail="missing or wrong bearer token", headers={"WWW-Authenticate": "Bearer"})
 
+    # responses: what the guard and the relay may answer on any route, the included ones (the live page) too
     app = FastAPI(title="vtgrasp daemon", version=API_VERSION, lifespan=lifespan, dependencies=[Depends(authorize)],
+                  responses=_errors(401),
                   description="Task-aware tactile-visual grasping on the robot: request grasps, watch devices, swap models.")
     app.state.service = service
     api = service.config.api
@@ -224,7 +238,7 @@ def create_app(service: ServiceAPI, *, token: str | None = None, manage_service:
     app.add_middleware(RequestGuard, token=token, bind_host=api.host, allowed_hosts=api.allowed_hosts,
                        allowed_origins=api.allowed_origins, max_body_bytes=api.max_body_bytes)
 
-    @app.exception_handler(ServiceError)
+    @app.exception_handler(ServiceError)  # every refusal of the service, mapped once by its http_status
     async def service_error(request: Request, exc: ServiceError) -> JSONResponse:
         return JSONResponse(status_code=exc.http_status, content={"detail": exc.message})
 
@@ -245,12 +259,7 @@ def create_app(service: ServiceAPI, *, token: str | None = None, manage_service:
     @app.post("/grasps", response_model=JobView, status_code=202, responses=_errors(401, 409, 422, 503),
               summary="start a grasp for a task")
     async def start_grasp(req: GraspRequest) -> dict[str, Any]:
-        try:
-            return await asyncio.to_thread(service.submit, "grasp", task=req.task, seed=req.seed, max_attempts=req.max_attempts)
-        except ServiceError as exc:
-            if type(exc) is ServiceError:
-                raise HTTPException(status_code=422, detail=exc.message) from exc
-            raise
+        return await asyncio.to_thread(service.submit, "grasp", task=req.task, seed=req.seed, max_attempts=req.max_attempts)
 
     @app.get("/grasps", response_model=list[JobView], responses=common, summary="recent jobs, newest first")
     async def list_jobs(limit: int = Query(default=20, ge=1, le=200)) -> list[dict[str, Any]]:

@@ -35,38 +35,16 @@ from typing import Any
 
 from hal.errors import ConfigError, VtgraspError
 from runtime.daemon.config import DaemonConfig
-from runtime.daemon.service import (
-    Busy,
-    DaemonService,
-    Forbidden,
-    ModelNotFound,
-    ModelRejected,
-    NotReady,
-    ServiceError,
-    UnknownJob,
-)
+from runtime.daemon.errors import ERRORS, NotReady, RemoteError, ServiceError, WorkerTimeout
+from runtime.daemon.service import DaemonService
 
 log = logging.getLogger(__name__)
 
 SNAPSHOT_PERIOD_S = 0.05
 START_TIMEOUT_S = 120.0  # opening and warming up the model (the devices connect after, in the worker's own thread)
 SLOW_CALLS = ("swap_model",)  # run off the command loop (a model load and its warm-up may take long)
-ERRORS: dict[str, type[ServiceError]] = {c.__name__: c for c in (ServiceError, Busy, NotReady, UnknownJob, ModelRejected,
-                                                                  ModelNotFound, Forbidden)}
 CALLS = ("submit", "job_info", "job_list", "abort_job", "model_info", "swap_model", "rollback_model", "metrics_text",
          "begin_shutdown", "shutdown", "attempt_views")
-
-
-class RemoteError(ServiceError):
-    """The worker failed a request in an unexpected way (a bug)."""
-
-    http_status = 500
-
-
-class WorkerTimeout(RemoteError):
-    """The worker did not answer a call in time (its late answer, if any, is dropped)."""
-
-    http_status = 504
 
 
 # --------------------------------------------------------------------------------------------------------------------- worker
@@ -186,7 +164,7 @@ class RemoteService:
     """The service in a worker process, with the interface :func:`runtime.daemon.app.create_app` uses."""
 
     def __init__(self, config: DaemonConfig, *, log_level: int = logging.INFO) -> None:
-        from runtime.daemon.service import check_model_file
+        from runtime.daemon.model import check_model_file
 
         check_model_file(config.model.path)  # the common mistake, reported before a process is spawned
         self.config = config
@@ -239,7 +217,7 @@ class RemoteService:
         while True:
             try:
                 snap = self._upd.recv()
-            except (EOFError, OSError):
+            except (EOFError, OSError, TypeError):
                 return
             with self._snap_cond:
                 self._snap = snap
@@ -250,7 +228,7 @@ class RemoteService:
         while True:
             try:
                 reply = self._cmd.recv()
-            except (EOFError, OSError):
+            except (EOFError, OSError, TypeError):  # TypeError: closed by shutdown() while a worker still answered
                 break
             with self._calls_lock:
                 pending = self._pending.pop(reply[1], None)

@@ -22,11 +22,13 @@ Safety rules the worker keeps:
 Health: the worker probes the idle devices every ``health.probe_period_s`` (gripper status with its fault code, a tactile
 frame and its sequence gaps, the arm's pose, a camera frame every ``camera_probe_period_s``) and reports every operation's
 success or error to the :class:`~runtime.daemon.health.HealthMonitor`; a watchdog thread marks silent devices stale.
+
+Beside this module: :mod:`runtime.daemon.errors` (the refusals and their HTTP status), :mod:`runtime.daemon.jobs` (a job
+as the API sees it) and :mod:`runtime.daemon.model` (the model slot: load, validate, swap, roll back, fall back, cancel).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import queue
@@ -35,206 +37,41 @@ import time
 import uuid
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from hal.digest import file_sha256
-from hal.errors import ConfigError, DeviceFaultError, DeviceInitError, FaultSeverity, HalError, NotConnectedError, VtgraspError
+from hal.errors import DeviceFaultError, DeviceInitError, FaultSeverity, HalError, NotConnectedError, VtgraspError
 from hal.interfaces import Arm, DepthCamera, Gripper, TactileArray
 from hal.sim.world import SimulationDivergedError
-from perception.encoder import VisuotactileEncoder
 from perception.planner import create_planner
 from policy.dataset.errors import DatasetError
 from policy.executor import AttemptExecutor
-from policy.predictor import (
-    MAX_MODEL_FILE_BYTES,
-    GraspPredictor,
-    InferenceCancelled,
-    InputShapeError,
-    PredictorError,
-    check_model_fits,
-)
-from policy.selection import AttemptResult, GraspSelector, ModelScorer, SelectionResult, SimGroundTruth, TaskMapSource
+from policy.predictor import PredictorError
+from policy.selection import AttemptResult, GraspSelector, SelectionResult, SimGroundTruth, TaskMapSource
 from policy.taskmap import OnnxTaskMapSource
 from runtime.daemon.attempt_log import AttemptLog
 from runtime.daemon.config import CATEGORIES, DaemonConfig
 from runtime.daemon.devices import DaemonHal
+from runtime.daemon.errors import (
+    Busy,
+    Forbidden,
+    InvalidRequest,
+    ModelNotFound,
+    ModelRejected,
+    NotReady,
+    ServiceError,
+    UnknownJob,
+    for_log,
+)
 from runtime.daemon.health import HealthMonitor, Level, Watchdog
+from runtime.daemon.jobs import JOB_HISTORY, JOB_KINDS, Job
 from runtime.daemon.live import ViewKeeper
 from runtime.daemon.metrics import DaemonMetrics
+from runtime.daemon.model import LoadedModel, ModelLoading, ModelSlot, check_model_file, load_model
 
 log = logging.getLogger(__name__)
 
 LOG_DEVICE = "log"
 MODEL_PART = "model"  # names a failed model in a job's reason (it is no device: no health entry, no reconnect)
-JOB_HISTORY = 200
-JOB_KINDS = ("grasp", "release", "recover")
-
-
-# --------------------------------------------------------------------------------------------------------------------- errors
-
-
-class ServiceError(Exception):
-    """A request the service refuses; ``http_status`` is what the API answers."""
-
-    http_status = 400
-
-    def __init__(self, message: str) -> None:
-        self.message = message
-        super().__init__(message)
-
-
-class Busy(ServiceError):
-    http_status = 409
-
-
-class NotReady(ServiceError):
-    http_status = 503
-
-
-class UnknownJob(ServiceError):
-    http_status = 404
-
-
-class ModelRejected(ServiceError):
-    http_status = 422
-
-
-class ModelNotFound(ModelRejected):
-    http_status = 404
-
-
-class Forbidden(ModelRejected):
-    http_status = 403
-
-
-# --------------------------------------------------------------------------------------------------------------------- model
-
-
-@dataclass
-class LoadedModel:
-    """An opened, validated model with the encoder its metadata asks for."""
-
-    path: Path
-    sha256: str
-    predictor: GraspPredictor
-    scorer: ModelScorer
-    loaded_wall_s: float
-
-    @property
-    def version(self) -> str:
-        return f"{self.path.name}@{self.sha256[:12]}"
-
-    def info(self) -> dict[str, Any]:
-        meta = self.predictor.metadata
-        training = meta.get("training") or {}
-        return {
-            "path": str(self.path), "sha256": self.sha256, "version": self.version, "loaded_wall_s": self.loaded_wall_s,
-            "format_version": meta.get("format_version"), "created_utc": meta.get("created_utc"),
-            "threshold": float(self.predictor.threshold), "has_task_head": bool(self.predictor.has_task_head),
-            "input_shape": list(self.predictor.input_shape), "channel_names": list(self.predictor.channel_names),
-            "encoder_config": self.scorer.encoder.config.to_dict(),
-            "training": {k: training[k] for k in ("n_train", "n_val", "n_test", "best_epoch", "test_metrics", "source")
-                         if k in training},
-            "lineage": [{k: v for k, v in e.items() if isinstance(v, (str, int, float, bool))} for e in meta.get("lineage", [])],
-        }
-
-
-def check_model_file(path: str | Path) -> Path:
-    """The model path, or ConfigError (field ``model.path``) when no file is there."""
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError("model.path", f"no model file at {p}",
-                          hint="export one with policy/export.py (the shipped default needs collected sim data), or pass --model")
-    return p
-
-
-class ModelLoading:
-    """One model load in progress, cancellable from another thread (a shutdown must not wait for a slow warm-up)."""
-
-    def __init__(self, path: str = "") -> None:
-        self.path = path  # shown in the status while the load runs (model_loading)
-        self._lock = threading.Lock()
-        self._cancelled = False
-        self._predictor: GraspPredictor | None = None
-
-    @property
-    def cancelled(self) -> bool:
-        return self._cancelled
-
-    def opened(self, predictor: GraspPredictor) -> None:
-        with self._lock:
-            self._predictor = predictor
-            if self._cancelled:
-                predictor.cancel()
-
-    def cancel(self) -> None:
-        with self._lock:
-            self._cancelled = True
-            if self._predictor is not None:
-                self._predictor.cancel()  # stops a warm-up inference in flight (InferenceCancelled)
-
-
-def load_model(path: str | Path, *, intra_op_threads: int = 1, warmup_runs: int = 2, task_maps_available: bool,
-               max_file_bytes: int = MAX_MODEL_FILE_BYTES, loading: ModelLoading | None = None) -> LoadedModel:
-    """Open and validate a model for this robot: a complete, checksummed vtgrasp ONNX file of at most ``max_file_bytes``
-    whose metadata is valid and which fits this robot (:func:`~policy.predictor.check_model_fits`: its encoder config,
-    input shape, task channel). Raises :class:`~hal.errors.ConfigError` (field ``model.path``) or a
-    :class:`~policy.predictor.PredictorError` (:class:`~policy.predictor.InferenceCancelled` when ``loading`` is cancelled)."""
-    p = check_model_file(path)
-    pred = GraspPredictor(p, intra_op_threads=intra_op_threads, warmup_runs=0, max_file_bytes=max_file_bytes)
-    if loading is not None:
-        loading.opened(pred)
-    encoder = VisuotactileEncoder(check_model_fits(pred, task_map_available=task_maps_available))
-    scorer = ModelScorer(pred, encoder)
-    for _ in range(int(warmup_runs)):
-        pred.predict(np.zeros((1, *pred.input_shape), dtype=np.float32))
-    return LoadedModel(path=p.resolve(), sha256=file_sha256(p), predictor=pred, scorer=scorer, loaded_wall_s=time.time())
-
-
-def for_log(value: object) -> str:
-    """``value`` as one printable ASCII line: what a caller sent (a path with a newline) cannot forge a log line."""
-    return json.dumps(str(value), ensure_ascii=True)[1:-1]
-
-
-# --------------------------------------------------------------------------------------------------------------------- jobs
-
-
-@dataclass
-class Job:
-    id: str
-    kind: str
-    task: str | None = None
-    seed: int | None = None
-    max_attempts: int | None = None
-    state: str = "queued"  # queued -> running -> done
-    outcome: str | None = None  # grasp: success | failure | aborted | error; release/recover: success | error | aborted
-    reason: str | None = None
-    attempts: list[dict[str, Any]] = field(default_factory=list)
-    logged_attempt_ids: list[int] = field(default_factory=list)
-    observation_id: int | None = None
-    result: dict[str, Any] | None = None
-    scene: dict[str, Any] | None = None
-    created_wall_s: float = field(default_factory=time.time)
-    started_wall_s: float | None = None
-    finished_wall_s: float | None = None
-    abort: threading.Event = field(default_factory=threading.Event)
-    done: threading.Event = field(default_factory=threading.Event)
-
-    def to_dict(self) -> dict[str, Any]:
-        r = self.result or {}
-        return {
-            "id": self.id, "kind": self.kind, "state": self.state, "task": self.task, "seed": self.seed,
-            "outcome": self.outcome, "reason": self.reason, "attempts": list(self.attempts),
-            "logged_attempt_ids": list(self.logged_attempt_ids), "observation_id": self.observation_id,
-            "committed": r.get("committed"), "holding": r.get("holding"), "oracle_success": r.get("oracle_success"),
-            "task_success": r.get("task_success"), "n_candidates": r.get("n_candidates"), "timings_s": r.get("timings_s", {}),
-            "abort_requested": self.abort.is_set(), "created_wall_s": self.created_wall_s,
-            "started_wall_s": self.started_wall_s, "finished_wall_s": self.finished_wall_s,
-        }
 
 
 # --------------------------------------------------------------------------------------------------------------------- service
@@ -250,12 +87,7 @@ class DaemonService:
         # the task-map model is opened (and a corrupt or mismatched one refused) before anything else is
         tm = config.task_map
         self.task_map_model = OnnxTaskMapSource(tm.model_path, intra_op_threads=tm.intra_op_threads) if tm.source == "model" else None
-        m = config.model
-        self.model = load_model(m.path, intra_op_threads=m.intra_op_threads, warmup_runs=m.warmup_runs,
-                                task_maps_available=self.task_maps_available, max_file_bytes=m.max_file_bytes)
-        # the model in use before the last swap: `rollback_model` returns to it, and a swapped-in model whose inference
-        # fails mid-grasp is replaced by it at once (a fine-tuned model that validates can still fail at run time)
-        self.previous_model: LoadedModel | None = None
+        self.models = ModelSlot(config, task_maps_available=self.task_maps_available, stopping=lambda: self.stopping)
         self.planner = create_planner(dict(config.planner))
         self.hal = hal if hal is not None else DaemonHal(config)
         h = config.health
@@ -266,8 +98,6 @@ class DaemonService:
         self.health.suspended.add(LOG_DEVICE)
         self.watchdog = Watchdog(self.health, period_s=h.watchdog_period_s, tick=self._refresh_metrics)
         self._lock = threading.RLock()
-        self._swap_lock = threading.Lock()  # PUT /model: one load at a time
-        self._loading: set[ModelLoading] = set()  # loads in progress, cancelled by begin_shutdown
         self._queue: queue.Queue[Job | None] = queue.Queue()
         self._jobs: OrderedDict[str, Job] = OrderedDict()
         self._current: Job | None = None
@@ -317,9 +147,7 @@ class DaemonService:
             self._phase = "stopping"
             if self._current is not None:
                 self._current.abort.set()
-            loads = list(self._loading)
-        for loading in loads:  # a slow warm-up stops at once instead of holding the shutdown (and the worker's exit)
-            loading.cancel()
+        self.models.cancel_loads()  # a slow warm-up stops at once instead of holding the shutdown (and the worker's exit)
         self._stop.set()
         self._queue.put(None)
         self.metrics.set_state("stopping")
@@ -381,13 +209,12 @@ class DaemonService:
                                                           "state": self._current.state, "task": self._current.task}
             holding = self._holding
             n_jobs = len(self._jobs)
-            loading = next((m.path for m in self._loading), None)
         return {
             "state": state, "reason": reason, "health": level.label, "health_reasons": reasons, "job": current,
             "holding": holding, "mode": self.mode, "model": self.model.version,
             "strategy": self.config.selection.strategy, "jobs": n_jobs, "session": self.session,
             "uptime_s": round(time.time() - self.started_wall_s, 3), "start_error": self._start_error, "age_s": 0.0,
-            "pid": os.getpid(), "model_loading": loading,
+            "pid": os.getpid(), "model_loading": self.models.loading_path,
         }
 
     # ----------------------------------------------------------------------------------------------------------- requests
@@ -420,9 +247,9 @@ class DaemonService:
         from policy.selection import TASKS
 
         if task not in TASKS:
-            raise ServiceError(f"task must be one of {list(TASKS)}, got {task!r}")
+            raise InvalidRequest(f"task must be one of {list(TASKS)}, got {task!r}")
         if seed is not None and not self.config.uses_sim:
-            raise ServiceError("seed selects a simulated scene; the robot grasps what is in front of it")
+            raise InvalidRequest("seed selects a simulated scene; the robot grasps what is in front of it")
         return self._submit("grasp", task=task, seed=seed, max_attempts=max_attempts)
 
     def submit_release(self) -> Job:
@@ -465,7 +292,7 @@ class DaemonService:
             return self.submit_release().to_dict()
         if kind == "recover":
             return self.submit_recover().to_dict()
-        raise ServiceError(f"unknown job kind {kind!r}; one of {list(JOB_KINDS)}")
+        raise InvalidRequest(f"unknown job kind {kind!r}; one of {list(JOB_KINDS)}")
 
     def job_info(self, job_id: str) -> dict[str, Any]:
         return self.job(job_id).to_dict()
@@ -488,80 +315,27 @@ class DaemonService:
     def metrics_content_type(self) -> str:
         return self.metrics.content_type
 
+    @property
+    def model(self) -> LoadedModel:
+        """The model in use (see :class:`~runtime.daemon.model.ModelSlot`)."""
+        return self.models.current
+
+    @property
+    def previous_model(self) -> LoadedModel | None:
+        """The model before the last swap (the fallback)."""
+        return self.models.previous
+
     def model_info(self) -> dict[str, Any]:
-        with self._lock:
-            current, previous = self.model, self.previous_model
-        info = current.info()
-        info["fallback"] = None if previous is None else {"path": str(previous.path), "version": previous.version}
-        return info
+        return self.models.info()
 
     def rollback_model(self) -> dict[str, Any]:
         """Go back to the model in use before the last swap (the current one becomes the fallback)."""
-        with self._lock:
-            if self.previous_model is None:
-                raise ModelNotFound(f"no previous model to fall back to; the current model ({self.model.version}) stays")
-            self.model, self.previous_model = self.previous_model, self.model
-            new, old = self.model, self.previous_model
-        log.warning("model rolled back: %s -> %s", old.version, new.version)
-        return self.model_info()
-
-    def _model_failed(self, model: LoadedModel, exc: BaseException) -> None:
-        """The model's inference failed mid-grasp: fall back to the previous model, if there is one."""
-        if not isinstance(exc, PredictorError) or isinstance(exc, InputShapeError | InferenceCancelled):
-            return  # inputs are the encoder's business; a cancelled inference (shutdown) is no fault of the model
-        with self._lock:
-            if self.model is not model or self.previous_model is None:
-                return
-            self.model, self.previous_model = self.previous_model, model
-        log.error("model %s failed (%s): fell back to %s", for_log(model.version), for_log(exc), for_log(self.model.version))
+        return self.models.rollback()
 
     def swap_model(self, path: str) -> dict[str, Any]:
         """Load and validate ``path``; on success it replaces the model for the next grasp, otherwise the current one
-        stays and :class:`ModelRejected` says why."""
-        if self.stopping:
-            raise NotReady("the daemon is shutting down; the current model stays")
-        p = Path(path)
-        allowed = self.config.api.model_dir
-        try:
-            if allowed is not None:
-                root = Path(allowed).resolve()
-                try:
-                    p.resolve().relative_to(root)
-                except ValueError:
-                    raise Forbidden(f"models may only be loaded from {root}") from None
-            exists = p.is_file()
-        except (OSError, ValueError) as exc:  # e.g. a NUL byte in the path, a path too long
-            raise ModelNotFound(f"no model file at {path!r}: {exc}") from exc
-        if not exists:
-            raise ModelNotFound(f"no model file at {path!r}; the current model ({self.model.version}) stays")
-        m = self.config.model
-        loading = ModelLoading(str(p))
-        with self._swap_lock:  # one load at a time; status, abort and the jobs never wait for it (no _lock held)
-            with self._lock:
-                if self.stopping:
-                    raise NotReady("the daemon is shutting down; the current model stays")
-                self._loading.add(loading)
-            log.info("model %s: loading and warming up", for_log(p))
-            try:
-                new = load_model(p, intra_op_threads=m.intra_op_threads, warmup_runs=m.warmup_runs,
-                                 task_maps_available=self.task_maps_available, max_file_bytes=m.max_file_bytes,
-                                 loading=loading)
-            except InferenceCancelled as exc:
-                raise NotReady(f"the daemon is shutting down: the load of {p.name!r} was cancelled, the current model "
-                               f"({self.model.version}) stays") from exc
-            except (VtgraspError, OSError, ValueError) as exc:
-                log.warning("model %s refused: %s", for_log(p), for_log(exc))
-                raise ModelRejected(f"model refused, the current one ({self.model.version}) stays: {exc}") from exc
-            finally:
-                with self._lock:
-                    self._loading.discard(loading)
-            with self._lock:
-                if self.stopping:
-                    raise NotReady("the daemon is shutting down; the current model stays")
-                old, self.model = self.model, new
-                self.previous_model = old
-        log.info("model swapped: %s -> %s (fallback)", for_log(new.version), for_log(old.version))
-        return self.model_info()
+        stays and :class:`ModelRejected` says why (the load never holds up the status, abort or the jobs)."""
+        return self.models.swap(path)
 
     # ----------------------------------------------------------------------------------------------------------- worker
 
@@ -864,7 +638,7 @@ class DaemonService:
             result = selector.run(job.task, seed=seed or 0, should_abort=lambda: job.abort.is_set() or self._stop.is_set(),
                                   on_observation=on_observation, on_attempt=on_attempt, max_attempts=job.max_attempts)
         except (VtgraspError, OSError) as exc:  # a device, the model (PredictorError) or the log (DatasetError, OSError)
-            self._model_failed(model, exc)
+            self.models.failed(model, exc)
             self._device_error(job, exc)
             return
         finally:
@@ -993,5 +767,8 @@ def run_until(predicate: Callable[[], bool], *, timeout_s: float, poll_s: float 
     return predicate()
 
 
-__all__ = ["Busy", "DaemonService", "Forbidden", "Job", "LoadedModel", "ModelLoading", "ModelNotFound", "ModelRejected",
-           "NotReady", "ServiceError", "UnknownJob", "for_log", "load_model"]
+__all__ = [  # the errors, the job and the model slot live in their own modules; imported from here as before
+    "JOB_HISTORY", "JOB_KINDS", "Busy", "DaemonService", "Forbidden", "InvalidRequest", "Job", "LoadedModel", "ModelLoading",
+    "ModelNotFound", "ModelRejected", "ModelSlot", "NotReady", "ServiceError", "UnknownJob", "check_model_file", "for_log",
+    "load_model", "run_until",
+]

@@ -145,10 +145,12 @@ def test_command_line_overrides_merge_before_validation(tmp_path: Path) -> None:
     from runtime.commands.daemon import build_config
 
     p = write(tmp_path, _with("api.bind", "0.0.0.0:9000"))  # invalid alone (no token) ...
-    args = argparse.Namespace(sim=False, config=str(p), bind=None, token="cli-token-123", model="m.onnx", log_dir=None, seed=None)
+    args = argparse.Namespace(sim=False, config=str(p), bind=None, token="cli-token-123", model="m.onnx", log_dir=None, seed=None,
+                                    regime=None, objects_dir=None)
     cfg = build_config(args)  # ... valid with the token from the command line
     assert cfg.api.token == "cli-token-123" and Path(cfg.model.path).is_absolute() and cfg.model.path.endswith("m.onnx")
-    sim = build_config(argparse.Namespace(sim=True, config=None, bind="127.0.0.1:0", token=None, model=None, log_dir=None, seed=7))
+    sim = build_config(argparse.Namespace(sim=True, config=None, bind="127.0.0.1:0", token=None, model=None, log_dir=None, seed=7,
+                                         regime=None, objects_dir=None))
     assert sim.all_sim and sim.sim.seed == 7 and sim.model.path == str(DEFAULT_MODEL_PATH) and sim.api.port == 0
 
 

@@ -185,13 +185,14 @@ def test_non_standard_json_is_a_422_not_a_500(open_daemon: ServerThread, method:
 
 
 @pytest.mark.parametrize("body", [{"task": "pour", "max_attempts": "3"}, {"task": "pour", "max_attempts": True},
-                                  {"task": "pour", "seed": False}, {"task": "pour", "seed": 3.0},
+                                  {"task": "pour", "seed": False}, {"task": "pour", "seed": "7"},
                                   {"task": "pour", "max_attempts": 2.5}, {"task": 1}])
 def test_request_fields_have_strict_types(open_daemon: ServerThread, body: dict[str, Any]) -> None:
     with _client(open_daemon) as c:
         r = c.post("/grasps", json=body)
         assert r.status_code == 422, (body, r.status_code)
-        assert c.post("/grasps", json={"task": "pour", "seed": 3, "max_attempts": 2}).status_code == 503  # valid: reaches it
+        for valid in ({"task": "pour", "seed": 3, "max_attempts": 2}, {"task": "pour", "seed": 3.0}):  # 3.0: a JSON integer
+            assert c.post("/grasps", json=valid).status_code == 503  # valid: it reaches the (not started) service
         assert c.put("/model", json={"path": 5}).status_code == 422
 
 

@@ -26,8 +26,8 @@ from tests.runtime.daemon.helpers import eventually, slow_model
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
 
-CALL_TIMEOUT_S = 3.0
-SLOW_LOAD_S = 15.0  # the warm-up's length on this machine when idle (longer when it is busy: that only helps)
+CALL_TIMEOUT_S = 2.0
+SLOW_LOAD_S = 8.0  # the warm-up's length, measured on this machine at the start (longer when it gets busier)
 
 
 def _trips_for(src: Path, tmp: Path, seconds: float) -> int:
@@ -45,7 +45,7 @@ def remote(daemon_models: dict[str, Path], tmp_path_factory: pytest.TempPathFact
     trips = _trips_for(daemon_models["plain"], d, SLOW_LOAD_S)
     slow = slow_model(daemon_models["plain"], d / "slow.onnx", trips=trips)
     cfg = sim_config(sim_overrides(daemon_models["plain"], d / "log", model={"warmup_runs": 1},
-                                   api={"worker_call_timeout_s": CALL_TIMEOUT_S}))
+                                   api={"worker_call_timeout_s": CALL_TIMEOUT_S, "worker_nice": 0}))  # as measured
     server = ServerThread(cfg, split=True).start()
     client = httpx.Client(base_url=server.url, timeout=30.0)
     state = {"server": server, "client": client, "slow": slow, "trips": trips, "dir": d, "models": daemon_models}
@@ -97,7 +97,7 @@ def test_a_slow_swap_ends_504_while_other_calls_are_answered_with_their_own_repl
     assert r.status_code == 504 and "did not answer swap_model" in r.json()["detail"]
     _answers_are_its_own(c, "plain.onnx@")  # after the timeout, the load still running
     # the load ends: its reply comes back late and is dropped; the swap itself took effect, as the 504 said it may
-    eventually(lambda: _loading(c) is None, timeout_s=300, poll_s=0.2)
+    eventually(lambda: _loading(c) is None, timeout_s=200, poll_s=0.2)
     eventually(lambda: c.get("/model").json()["version"].startswith("slow.onnx@"), timeout_s=30)
     for _ in range(3):
         _answers_are_its_own(c, "slow.onnx@")

@@ -65,7 +65,8 @@ def test_a_missing_or_unreadable_token_file_is_a_config_error(tmp_path: Path) ->
 
 
 def _args(**kw: object) -> argparse.Namespace:
-    base = dict(sim=True, config=None, bind="127.0.0.1:0", token=None, token_file=None, model=None, log_dir=None, seed=None)
+    base = dict(sim=True, config=None, bind="127.0.0.1:0", token=None, token_file=None, model=None, log_dir=None, seed=None,
+                regime=None, objects_dir=None)
     return argparse.Namespace(**{**base, **kw})
 
 
