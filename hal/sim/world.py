@@ -34,7 +34,7 @@ from hal.errors import DeviceInitError, DeviceOperationError
 from hal.geometry import Pose, make_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix, rot_z
 from hal.layout import TaxelLayout, description_path, load_layout
 from hal.sim.config import SimArmConfig, SimWorldConfig
-from hal.sim.mesh_objects import MeshObjectSpec, attach_mesh_shapes, object_source
+from hal.sim.mesh_objects import FileObjectLibrary, MeshObjectSpec, MixedLibrary, attach_mesh_shapes, object_source
 from hal.sim.objects import ObjectLibrary, ObjectSpec
 from hal.sim.regime import ObjectDraw, SceneDraw, draw_object, draw_scene, get_regime
 from hal.sim.sapien_setup import import_sapien
@@ -153,7 +153,7 @@ class SimWorld:
         self.regime = get_regime(c.regime)
         self._mass_range_kg = c.mass_scale_kg if self.regime.mass_range_kg is None else self.regime.mass_range_kg
         friction_range = c.object_friction if self.regime.object_friction is None else self.regime.object_friction
-        self.library = library if library is not None else ObjectLibrary(
+        self.library: ObjectLibrary | FileObjectLibrary | MixedLibrary = library if library is not None else ObjectLibrary(
             families=c.families, held_out_families=c.held_out_families, held_out_shape_every=c.held_out_shape_every,
             split=c.split, mass_range_kg=self._mass_range_kg, friction_range=friction_range,
         )
