@@ -23,9 +23,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hal.config import check_positive
-from hal.errors import ConfigError, DeviceInitError, DeviceTimeoutError, NotConnectedError
+from hal.errors import ConfigError, DeviceInitError, DeviceTimeoutError
 from hal.geometry import Pose
 from hal.interfaces import DepthCamera
+from hal.lifecycle import DeviceLifecycle
 from hal.types import CameraIntrinsics, DepthFrame
 from policy.dataset import CorruptRecordError, DatasetError, DatasetReader
 
@@ -54,7 +55,7 @@ class ReplayCameraConfig:
         check_positive("lock_timeout_s", self.lock_timeout_s)
 
 
-class ReplayCamera(DepthCamera):
+class ReplayCamera(DeviceLifecycle, DepthCamera):
     """Frames from a recorded dataset."""
 
     config_class = ReplayCameraConfig
@@ -77,9 +78,7 @@ class ReplayCamera(DepthCamera):
     def is_connected(self) -> bool:
         return self._reader is not None
 
-    def connect(self) -> None:
-        if self._reader is not None:
-            return
+    def _open(self) -> None:
         try:
             # migrate=False: a camera must never rewrite a dataset; an old one is upgraded with `vtgrasp dataset`
             reader = DatasetReader(self.config.dataset_path, migrate=False, lock_timeout_s=self.config.lock_timeout_s)
@@ -98,14 +97,14 @@ class ReplayCamera(DepthCamera):
             self._reader = None
             raise
 
-    def close(self) -> None:
+    def _release(self) -> None:
         reader, self._reader = self._reader, None
         if reader is not None:
             reader.close()
 
     def _require(self) -> DatasetReader:
-        if self._reader is None:
-            raise NotConnectedError("replay camera is not connected (call connect() or use 'with')", device=str(self))
+        self._require_connected()
+        assert self._reader is not None
         return self._reader
 
     @property

@@ -39,6 +39,7 @@ from hal.errors import (
 )
 from hal.geometry import Pose
 from hal.interfaces import DepthCamera
+from hal.lifecycle import DeviceLifecycle
 from hal.realsense.config import RealSenseConfig
 from hal.registry import INSTALL_HINTS
 from hal.types import CameraIntrinsics, DepthFrame
@@ -121,7 +122,7 @@ class CameraStats:
     started_at_s: float = field(default_factory=time.monotonic)
 
 
-class RealSenseCamera(DepthCamera):
+class RealSenseCamera(DeviceLifecycle, DepthCamera):
     """A D400-series camera, live (``serial``) or played back (``playback_path``)."""
 
     config_class = RealSenseConfig
@@ -156,9 +157,7 @@ class RealSenseCamera(DepthCamera):
     def is_connected(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def connect(self) -> None:
-        if self.is_connected:
-            return
+    def _open(self) -> None:
         self._rs = import_pyrealsense2()
         self._stop.clear()
         self.stats = CameraStats()
@@ -170,19 +169,15 @@ class RealSenseCamera(DepthCamera):
             self._thread = threading.Thread(target=self._run, name=f"{self}-grabber", daemon=True)
             self._thread.start()
             self._wait_for_frame(after_seq=-1, not_before_s=0.0, timeout_s=self.config.connect_timeout_s)
-        except BaseException as exc:
-            self.close()
-            if isinstance(exc, DeviceTimeoutError):
-                raise DeviceInitError(
-                    f"no frame within connect_timeout_s={self.config.connect_timeout_s}: {self.stats.last_error or exc}",
-                    device=str(self),
-                    hint="check the USB 3 cable and port (rs-enumerate-devices), or raise connect_timeout_s",
-                ) from exc
-            raise
+        except DeviceTimeoutError as exc:
+            raise DeviceInitError(
+                f"no frame within connect_timeout_s={self.config.connect_timeout_s}: {self.stats.last_error or exc}",
+                device=str(self), hint="check the USB 3 cable and port (rs-enumerate-devices), or raise connect_timeout_s",
+            ) from exc
         log.info("%s connected: %dx%d, depth unit %.6f m", self, self.intrinsics.width, self.intrinsics.height,
                  self._depth_scale)
 
-    def close(self) -> None:
+    def _release(self) -> None:
         self._stop.set()
         thread, self._thread = self._thread, None
         if thread is not None and thread is not threading.current_thread():
@@ -233,10 +228,6 @@ class RealSenseCamera(DepthCamera):
         return frame
 
     # ------------------------------------------------------------------ internals
-
-    def _require_connected(self) -> None:
-        if not self.is_connected:
-            raise NotConnectedError("camera is not connected (call connect() or use 'with')", device=str(self))
 
     def _wait_for_frame(self, *, after_seq: int, not_before_s: float, timeout_s: float) -> DepthFrame:
         deadline = time.monotonic() + timeout_s

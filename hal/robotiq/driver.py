@@ -42,9 +42,9 @@ from hal.errors import (
     FaultInfo,
     FaultSeverity,
     HalError,
-    NotConnectedError,
 )
 from hal.interfaces import Gripper
+from hal.lifecycle import DeviceLifecycle
 from hal.robotiq.codec import command_to_raw, command_words, decode_status
 from hal.robotiq.config import RobotiqConfig
 from hal.robotiq.faults import fault_info
@@ -84,7 +84,7 @@ def _summary(st: GripperStatus) -> str:
             f"motion={st.motion.name.lower()} {pos}{fault}")
 
 
-class RobotiqGripper(Gripper):
+class RobotiqGripper(DeviceLifecycle, Gripper):
     """A Robotiq gripper on a serial port (``gripper.type: robotiq``)."""
 
     config_class = RobotiqConfig
@@ -118,14 +118,11 @@ class RobotiqGripper(Gripper):
 
     # --- lifecycle ----------------------------------------------------------------------------------------------------
 
-    def connect(self) -> None:
-        if self._connected:
-            return
+    def _open(self) -> None:
         self._transport.open()
         try:
             st = self._read_status()
         except HalError as exc:
-            self._transport.close()
             raise DeviceInitError(
                 f"opened {self.config.port} but no {self.config.model.upper()} gripper answered as slave "
                 f"{self.config.slave_id}: {_bare(exc)}", device=str(self),
@@ -137,7 +134,7 @@ class RobotiqGripper(Gripper):
             self._poller.start()
         logger.info("%s: connected: %s", self, _summary(st))
 
-    def close(self) -> None:
+    def _release(self) -> None:
         poller, self._poller = self._poller, None
         if poller is not None:
             poller.stop(timeout_s=self.config.transaction_limit_s + 1.0)
@@ -147,10 +144,6 @@ class RobotiqGripper(Gripper):
     @property
     def is_connected(self) -> bool:
         return self._connected
-
-    def _require_connected(self) -> None:
-        if not self._connected:
-            raise NotConnectedError("not connected", device=str(self), hint="call connect() or use `with gripper:`")
 
     # --- extras beyond the interface ----------------------------------------------------------------------------------
 

@@ -110,7 +110,7 @@ class SimArm(SimDeviceLifecycle, Arm):
     # --- Arm interface ---------------------------------------------------------------------------------------------------
 
     def wrist_pose(self) -> Pose:
-        self._require()
+        self._require_connected()
         hand = self.world.hand
         assert hand is not None
         return hand.wrist_pose()
@@ -123,7 +123,7 @@ class SimArm(SimDeviceLifecycle, Arm):
                                  device=str(self), hint="choose a reachable goal or widen workspace_min_m/workspace_max_m")
 
     def move_to(self, T_world_wrist: Pose, *, speed_m_s: float = 0.25, timeout_s: float = 10.0) -> Pose:
-        self._require()
+        self._require_connected()
         goal = as_pose(T_world_wrist, name="T_world_wrist")
         self._check_goal(goal)
         c = self.config
@@ -165,7 +165,7 @@ class SimArm(SimDeviceLifecycle, Arm):
         return self.wrist_pose()
 
     def stop(self) -> None:
-        self._require()
+        self._require_connected()
         self._path = None
         self._set_target(self.wrist_pose(), np.zeros(3), np.zeros(3))
 
@@ -173,7 +173,7 @@ class SimArm(SimDeviceLifecycle, Arm):
 
     def teleport(self, T_world_wrist: Pose) -> Pose:
         """Put the wrist at a pose instantly (free-space moves between trials). Only for a hand that holds nothing."""
-        self._require()
+        self._require_connected()
         goal = as_pose(T_world_wrist, name="T_world_wrist")
         self._check_goal(goal)
         hand = self.world.hand

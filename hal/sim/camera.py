@@ -33,9 +33,10 @@ from numpy.typing import NDArray
 from hal.errors import ConfigError, DeviceInitError, NotConnectedError
 from hal.geometry import Pose, invert, look_at, make_pose
 from hal.interfaces import DepthCamera
-from hal.sim.config import TASKS, SimCameraConfig
+from hal.sim.config import SimCameraConfig
 from hal.sim.device import SimDeviceLifecycle
 from hal.sim.world import SimWorld, matrix_to_pose, pose_to_matrix
+from hal.tasks import TASKS
 from hal.types import CameraIntrinsics, DepthFrame
 
 log = logging.getLogger(__name__)
@@ -147,7 +148,7 @@ class SimDepthCamera(SimDeviceLifecycle, DepthCamera):
 
     def capture(self, *, timeout_s: float = 1.0) -> DepthFrame:
         """Render the scene as it is now (rendering takes no simulated time; ``timeout_s`` is not used)."""
-        self._require()
+        self._require_connected()
         c = self.config
         scene = self.world.scene
         cam = self._camera
@@ -184,7 +185,7 @@ class SimDepthCamera(SimDeviceLifecycle, DepthCamera):
     # --- ground truth ------------------------------------------------------------------------------------------------------
 
     def _require_picture(self) -> dict[str, Any]:
-        self._require()
+        self._require_connected()
         if self._last is None:
             raise ConfigError("task_map", "no frame captured since the last reset", hint="call capture() first")
         return self._last

@@ -9,14 +9,15 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from hal.errors import NotConnectedError
+from hal.lifecycle import DeviceLifecycle
 
 if TYPE_CHECKING:
     from hal.sim.world import SimWorld
 
 
-class SimDeviceLifecycle:
-    """Mixin placed before the HAL interface in the bases (``class SimArm(SimDeviceLifecycle, Arm)``)."""
+class SimDeviceLifecycle(DeviceLifecycle):
+    """Mixin placed before the HAL interface in the bases (``class SimArm(SimDeviceLifecycle, Arm)``); the rules of
+    :class:`hal.lifecycle.DeviceLifecycle` (idempotent, nothing left open on failure) hold as for the real drivers."""
 
     world: SimWorld
     _connected: bool = False
@@ -40,9 +41,7 @@ class SimDeviceLifecycle:
     def _on_disconnect(self) -> None:
         """Runs after the hooks are detached."""
 
-    def connect(self) -> None:
-        if self._connected:
-            return
+    def _open(self) -> None:
         self._check_can_connect()
         self.world.require_scene()
         period = self._control_period_steps()
@@ -50,13 +49,9 @@ class SimDeviceLifecycle:
             self.world.add_hook(self._control, every_steps=period)
         self.world.add_reset_hook(self._on_reset)
         self._connected = True
-        try:
-            self._on_connect()
-        except BaseException:
-            self.close()
-            raise
+        self._on_connect()
 
-    def close(self) -> None:
+    def _release(self) -> None:
         if not self._connected:
             return
         if self._control_period_steps() is not None:
@@ -68,7 +63,3 @@ class SimDeviceLifecycle:
     @property
     def is_connected(self) -> bool:
         return self._connected
-
-    def _require(self) -> None:
-        if not self._connected:
-            raise NotConnectedError("not connected", device=str(self), hint="call connect() or use `with`")

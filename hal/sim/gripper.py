@@ -350,7 +350,7 @@ class SimGripper(SimDeviceLifecycle, Gripper):
         return self._mode
 
     def activate(self, *, force: bool = False, timeout_s: float = 10.0) -> GripperStatus:
-        self._require()
+        self._require_connected()
         if self._activated and self._activation == ActivationState.READY and not self._fault.is_fault and not force:
             return self.status()
         self._fault = NO_FAULT
@@ -366,7 +366,7 @@ class SimGripper(SimDeviceLifecycle, Gripper):
         return self.status()
 
     def reset(self, *, timeout_s: float = 2.0) -> GripperStatus:
-        self._require()
+        self._require_connected()
         self._activated = False
         self._go = False
         self._auto_release = False
@@ -376,7 +376,7 @@ class SimGripper(SimDeviceLifecycle, Gripper):
         return self.status()
 
     def set_mode(self, mode: GripperMode, *, timeout_s: float = 5.0) -> GripperStatus:
-        self._require()
+        self._require_connected()
         mode = GripperMode(mode)
         if mode == self._mode and self._activation == ActivationState.READY:
             return self.status()
@@ -409,7 +409,7 @@ class SimGripper(SimDeviceLifecycle, Gripper):
             self._busy_until_s = max(self._busy_until_s, self.world.time_s + self.config.mode_change_time_s)
 
     def command(self, cmd: GripperCommand) -> GripperCommand:
-        self._require()
+        self._require_connected()
         if not cmd.activate:
             self.reset()
             return cmd
@@ -455,7 +455,7 @@ class SimGripper(SimDeviceLifecycle, Gripper):
 
     def status(self, *, max_age_s: float | None = None) -> GripperStatus:
         """The state now (sim status is always current, so ``max_age_s`` never raises)."""
-        self._require()
+        self._require_connected()
         c = self.config
         fingers: dict[str, FingerStatus] = {}
         dets = []
@@ -502,7 +502,7 @@ class SimGripper(SimDeviceLifecycle, Gripper):
         return MotionState.MOVING
 
     def wait_for_motion(self, *, timeout_s: float) -> GripperStatus:
-        self._require()
+        self._require_connected()
 
         def done() -> bool:
             if self._activation != ActivationState.READY or self._busy():
@@ -529,12 +529,12 @@ class SimGripper(SimDeviceLifecycle, Gripper):
             raise DeviceTimeoutError(f"{what} did not complete within {timeout_s} s (simulated)", device=str(self))
 
     def stop(self) -> None:
-        self._require()
+        self._require_connected()
         self._go = False
 
     def auto_release(self, *, timeout_s: float = 5.0) -> GripperStatus:
         """Open all fingers at full speed, then report the major fault 0x0F (reset and activation required), as the 3F does."""
-        self._require()
+        self._require_connected()
         self._auto_release = True
         self._go = True
         for f in self._fingers.values():

@@ -209,7 +209,7 @@ class SimTactileArray(SimDeviceLifecycle, TactileArray):
     def sample_forces(self, forces_n: NDArray[np.float64]) -> TactileFrame:
         """A frame as if ``forces_n`` (N, one per taxel in layout order) pressed the patches now, instead of the physics'
         contacts: the rest of the chain (noise, drift, counts, array logic) is the same. For tests and sensor studies."""
-        self._require()
+        self._require_connected()
         f = np.asarray(forces_n, dtype=np.float64)
         if f.shape != (self._layout.n_taxels,) or not np.all(np.isfinite(f)) or np.any(f < 0):
             raise ConfigError("forces_n", f"expected {self._layout.n_taxels} finite forces >= 0, got shape {f.shape}")
@@ -219,7 +219,7 @@ class SimTactileArray(SimDeviceLifecycle, TactileArray):
 
     def read(self, *, timeout_s: float = 0.1) -> TactileFrame:
         """The next sample (stepping the world to the next sample time if it is not there yet)."""
-        self._require()
+        self._require_connected()
         period = 1.0 / self.config.sample_rate_hz
         if self._last_sample_t is not None:
             due = self._last_sample_t + period
@@ -231,7 +231,7 @@ class SimTactileArray(SimDeviceLifecycle, TactileArray):
         return self._sample()
 
     def tare(self, *, n_frames: int = 100, timeout_s: float = 5.0) -> None:
-        self._require()
+        self._require_connected()
         if n_frames < 1:
             raise ConfigError("n_frames", "must be >= 1")
         need = n_frames / self.config.sample_rate_hz
@@ -243,7 +243,7 @@ class SimTactileArray(SimDeviceLifecycle, TactileArray):
 
     def latest(self, *, max_age_s: float = 0.05) -> TactileFrame:
         """A sample of the current state (the sim's sensor is always live, so it is never stale)."""
-        self._require()
+        self._require_connected()
         return self._sample()
 
 

@@ -35,6 +35,7 @@ from hal.errors import (
 )
 from hal.interfaces import TactileArray
 from hal.layout import TaxelLayout, load_layout
+from hal.lifecycle import DeviceLifecycle
 from hal.takktile.calibration import Calibration, load_calibration
 from hal.takktile.can_transport import CanTransport
 from hal.takktile.config import TakkTileConfig
@@ -46,7 +47,7 @@ from hal.types import TactileFrame
 log = logging.getLogger(__name__)
 
 
-class TakkTileArray(TactileArray):
+class TakkTileArray(DeviceLifecycle, TactileArray):
     """TakkTile taxels over Linux I2C or a CAN bridge."""
 
     config_class = TakkTileConfig
@@ -102,24 +103,16 @@ class TakkTileArray(TactileArray):
             coefficient_timeout_s=cfg.coefficient_timeout_s, slcan_settle_s=cfg.slcan_settle_s, bus=self._can_bus,
         )
 
-    def connect(self) -> None:
-        if self.is_connected:
-            return
-        transport = self._make_transport()
-        try:
-            coefficients = transport.open()
-            alive = sum(c is not None for c in coefficients)
-            if alive < self.config.min_alive_cells:
-                raise DeviceInitError(
-                    f"only {alive} of {self._layout.n_taxels} cells answer (min_alive_cells={self.config.min_alive_cells})",
-                    device=str(self), hint="check the strips' connectors, the bus string and the layout file",
-                )
-            self._processor = TaxelProcessor(self._layout, coefficients, self.config.processing,
-                                             calibration=self._calibration)
-        except BaseException:
-            transport.close()
-            raise
-        self._transport = transport
+    def _open(self) -> None:
+        transport = self._transport = self._make_transport()  # set first: a failure below is released by _release
+        coefficients = transport.open()
+        alive = sum(c is not None for c in coefficients)
+        if alive < self.config.min_alive_cells:
+            raise DeviceInitError(
+                f"only {alive} of {self._layout.n_taxels} cells answer (min_alive_cells={self.config.min_alive_cells})",
+                device=str(self), hint="check the strips' connectors, the bus string and the layout file",
+            )
+        self._processor = TaxelProcessor(self._layout, coefficients, self.config.processing, calibration=self._calibration)
         self._stop.clear()
         self._latest = None
         self._fatal = None
@@ -129,7 +122,7 @@ class TakkTileArray(TactileArray):
         self._thread.start()
         log.info("%s: connected, %d of %d cells", self, alive, self._layout.n_taxels)
 
-    def close(self) -> None:
+    def _release(self) -> None:
         self._stop.set()
         thread, self._thread = self._thread, None
         if thread is not None:
@@ -189,10 +182,9 @@ class TakkTileArray(TactileArray):
 
     # --- the interface ----------------------------------------------------------------------------------------------
     def _require_connected(self) -> None:
-        if self._fatal is not None:
+        if self._fatal is not None:  # the reader thread died: say why, before "not connected"
             raise DeviceOperationError(f"the reader stopped: {self._fatal!r}", device=str(self)) from self._fatal
-        if not self.is_connected:
-            raise NotConnectedError("not connected", device=str(self), hint="call connect() or use `with`")
+        super()._require_connected()
 
     def read(self, *, timeout_s: float = 0.1) -> TactileFrame:
         self._require_connected()

@@ -37,12 +37,12 @@ from hal.errors import (
     DeviceInitError,
     DeviceOperationError,
     DeviceTimeoutError,
-    NotConnectedError,
     StaleDataError,
     WorkspaceError,
 )
 from hal.geometry import Pose, as_pose, invert, matrix_to_rotvec
 from hal.interfaces import Arm
+from hal.lifecycle import DeviceLifecycle
 from hal.registry import INSTALL_HINTS
 from hal.ur.config import URConfig
 from hal.ur.rtde import (
@@ -104,7 +104,7 @@ class URState:
         }
 
 
-class URArm(Arm):
+class URArm(DeviceLifecycle, Arm):
     """A UR arm; the gripper's root frame ("wrist") is the flange plus the configured tool offset."""
 
     config_class = URConfig
@@ -129,42 +129,35 @@ class URArm(Arm):
     def is_connected(self) -> bool:
         return self._receive is not None and self._control is not None
 
-    def connect(self) -> None:
-        if self.is_connected:
-            return
+    def _open(self) -> None:
         receive_mod = import_ur_module("rtde_receive")
         control_mod = import_ur_module("rtde_control") if self.config.control == "rtde" else None
+        # ur_rtde's own connect has no timeout we can set: check that the controller answers first
+        self._probe(PORT_RTDE)
         try:
-            # ur_rtde's own connect has no timeout we can set: check that the controller answers first
-            self._probe(PORT_RTDE)
+            self._receive = receive_mod.RTDEReceiveInterface(self.config.host, self.config.rtde_frequency_hz, RECEIVE_VARIABLES)
+        except RuntimeError as exc:
+            raise DeviceInitError(f"RTDE receive interface failed: {exc}", device=str(self),
+                                  hint="is another client using every RTDE recipe slot?") from exc
+        if control_mod is not None:
             try:
-                self._receive = receive_mod.RTDEReceiveInterface(
-                    self.config.host, self.config.rtde_frequency_hz, RECEIVE_VARIABLES)
+                self._control = control_mod.RTDEControlInterface(self.config.host)
             except RuntimeError as exc:
-                raise DeviceInitError(f"RTDE receive interface failed: {exc}", device=str(self),
-                                      hint="is another client using every RTDE recipe slot?") from exc
-            if control_mod is not None:
-                try:
-                    self._control = control_mod.RTDEControlInterface(self.config.host)
-                except RuntimeError as exc:
-                    raise DeviceInitError(
-                        f"RTDE control interface failed: {exc}", device=str(self),
-                        hint="e-Series: put the controller in remote control; stop programs running on the pendant",
-                    ) from exc
-            else:
-                self._control = URScriptControl(self.config.host, timeout_s=self.config.connect_timeout_s)
-            self._last_ts = math.nan
-            self._wait_first_state()
-        except BaseException:
-            self.close()
-            raise
+                raise DeviceInitError(
+                    f"RTDE control interface failed: {exc}", device=str(self),
+                    hint="e-Series: put the controller in remote control; stop programs running on the pendant",
+                ) from exc
+        else:
+            self._control = URScriptControl(self.config.host, timeout_s=self.config.connect_timeout_s)
+        self._last_ts = math.nan
+        self._wait_first_state()
         st = self.state()
         log.info("%s connected: safety %s, robot %s", self, st.to_dict()["safety_mode"], st.to_dict()["robot_mode"])
         fault = safety_fault(st.safety_mode)
         if fault is not None:
             log.warning("%s: connected in a safety stop: %s (%s)", self, fault.meaning, fault.action)
 
-    def close(self) -> None:
+    def _release(self) -> None:
         control, self._control = self._control, None
         receive, self._receive = self._receive, None
         if control is not None:
@@ -196,13 +189,9 @@ class URArm(Arm):
 
     # ------------------------------------------------------------------ state
 
-    def _require(self) -> None:
-        if not self.is_connected:
-            raise NotConnectedError("arm is not connected (call connect() or use 'with')", device=str(self))
-
     def state(self) -> URState:
         """Read the controller: pose, safety and robot mode. Reconnects the RTDE link once if it dropped."""
-        self._require()
+        self._require_connected()
         if not self._receive.isConnected():
             self._reconnect_receive()
         try:
@@ -271,7 +260,7 @@ class URArm(Arm):
         return goal
 
     def move_to(self, T_world_wrist: Pose, *, speed_m_s: float = 0.25, timeout_s: float = 10.0) -> Pose:
-        self._require()
+        self._require_connected()
         goal = self.limit_goal(T_world_wrist)
         speed = float(speed_m_s)
         if not speed > 0:
@@ -307,7 +296,7 @@ class URArm(Arm):
         return dp <= self.config.position_tolerance_m and dr <= self.config.orientation_tolerance_rad
 
     def stop(self) -> None:
-        self._require()
+        self._require_connected()
         try:
             self._control.stopL(self.config.stop_deceleration_m_s2)
         except RuntimeError as exc:
@@ -318,7 +307,7 @@ class URArm(Arm):
     def unlock_protective_stop(self, *, timeout_s: float = 5.0) -> URState:
         """Clear a protective stop through the dashboard server (after the cause was removed), and wait until the
         safety mode is normal again. UR refuses this within 5 s of the stop."""
-        self._require()
+        self._require_connected()
         dashboard = import_ur_module("dashboard_client")
         self._probe(PORT_DASHBOARD)
         client = dashboard.DashboardClient(self.config.host)
