@@ -2,7 +2,9 @@
 
 The robot-side daemon's service in sim mode, with the shipped default model (models/vtgrasp-default.onnx), grasps objects for a task in
 a few seeded scenes: plan -> close in pinch mode -> read the taxels -> encode -> predict -> commit or try the next candidate. It prints a
-summary (attempts, success, task success, latencies) and writes pictures of the visuotactile inputs of every attempt.
+summary (attempts, success, task success, latencies), writes pictures of the visuotactile inputs of every attempt and one
+self-contained HTML report of every scene (runs/demo/report.html: the pictures with the gripper at the grasp tried, the
+result table, the latencies). The last line of the output is the report's path.
 """
 
 from __future__ import annotations
@@ -13,11 +15,12 @@ import json
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the sim daemon with the default model grasping in a few seeded scenes")
-    p.add_argument("--scenes", type=int, default=4, help="seeded scenes, tasks carry, pour, handover, open in turn (default 4)")
+    p.add_argument("--scenes", type=int, default=8,
+                   help="seeded scenes, tasks carry, pour, handover, open in turn (default 8: every task twice)")
     p.add_argument("--seed", type=int, default=0, help="first scene seed (default 0)")
     p.add_argument("--model", default=None, help="ONNX model (default: models/vtgrasp-default.onnx)")
     p.add_argument("--out", default="runs/demo", help="where the grasp log and the pictures go (default runs/demo)")
-    p.add_argument("--no-pictures", action="store_true")
+    p.add_argument("--no-pictures", action="store_true", help="no PNG files (the report is still written)")
     p.set_defaults(func=demo)
 
 
@@ -31,5 +34,6 @@ def demo(args: argparse.Namespace) -> int:
               f"oracle success {row['success']} task success {row['task_success']} "
               f"decision ms {[round(d, 1) for d in row['decision_ms']]}")
     print(f"pictures: {len(summary['pictures'])} under {args.out}/pictures; grasp log (dataset format): {summary['log_dir']}")
-    print(json.dumps({k: v for k, v in summary.items() if k not in ("grasps", "pictures")}))
+    print(json.dumps({k: v for k, v in summary.items() if k not in ("grasps", "pictures", "report")}))
+    print(f"report: {summary['report']}")
     return 0

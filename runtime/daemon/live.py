@@ -143,7 +143,8 @@ def attempt_views(job: dict[str, Any], result: SelectionResult, *, encoder: Any,
         "finished_wall_s": time.time() if finished_wall_s is None else finished_wall_s,
     }
     views = []
-    for a in result.attempts or [None]:
+    tried: list[AttemptResult | None] = list(result.attempts) or [None]  # no candidate tried: the frame alone
+    for a in tried:
         d = a.to_dict() if a is not None else {}
         views.append({
             **request, "attempt_index": d.get("index"), "chosen": a is not None and a is result.chosen,
