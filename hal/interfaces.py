@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 from types import TracebackType
+from typing import TypeVar
 
 import numpy as np
 
@@ -26,6 +27,8 @@ from hal.types import (
     GripperStatus,
     TactileFrame,
 )
+
+_D = TypeVar("_D", bound="Device")
 
 
 class Device(abc.ABC):
@@ -44,7 +47,7 @@ class Device(abc.ABC):
     def is_connected(self) -> bool:
         """True between a successful ``connect()`` and ``close()``."""
 
-    def __enter__(self) -> Device:
+    def __enter__(self: _D) -> _D:
         self.connect()
         return self
 

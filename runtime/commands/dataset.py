@@ -307,7 +307,8 @@ def attempt_picture(attempt: Any, observation: Any, *, zoom_px: int = 160) -> An
                 cv2.circle(img, (int(u), int(v)), 3 if c else 2, (0, 0, 255) if c else (160, 160, 160), -1 if c else 1,
                            cv2.LINE_AA)
         if proj.in_image.any():
-            centre = tuple(int(x) for x in proj.pixel[proj.in_image].mean(axis=0))
+            cu, cv = proj.pixel[proj.in_image].mean(axis=0)
+            centre = (int(cu), int(cv))
     except (VtgraspError, ValueError, KeyError) as exc:  # a record the kinematics cannot place: the scene alone still helps
         cv2.putText(img, f"taxels not drawn: {exc}"[:80], (5, h - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 255, 255), 1)
     half = min(zoom_px, h, w) // 2

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Any
 
 from hal.errors import ConfigError
 
@@ -29,7 +30,7 @@ def taxels(args: argparse.Namespace) -> int:
     kin = GripperKinematics(args.urdf)
     q = counts_to_joint_angles(counts, args.mode)
     pos, nrm = kin.taxel_poses(q)
-    doc = {
+    doc: dict[str, Any] = {
         "urdf": str(kin.urdf_path),
         "joints": {name: float(v) for name, v in zip(kin.joint_names, q[0], strict=True)},
         "taxels": [

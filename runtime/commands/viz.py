@@ -132,9 +132,9 @@ def viz(args: argparse.Namespace) -> int:
     tiles = []
     for k, name in enumerate(enc.channel_names):
         ch = x[k]
-        tile = depth_to_bgr(ch + 1.0) if k == 0 else heat_overlay(np.full((*ch.shape, 3), 30, np.uint8), ch)
+        small = depth_to_bgr(ch + 1.0) if k == 0 else heat_overlay(np.full((*ch.shape, 3), 30, np.uint8), ch)
         scale = tile_h / ch.shape[0]
-        tile = cv2.resize(tile, (int(round(ch.shape[1] * scale)), tile_h), interpolation=cv2.INTER_NEAREST)
+        tile = cv2.resize(small, (int(round(ch.shape[1] * scale)), tile_h), interpolation=cv2.INTER_NEAREST)
         cv2.putText(tile, f"input {k}: {name}", (5, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
         tiles.append(tile)
     bottom = np.concatenate(tiles, axis=1)
