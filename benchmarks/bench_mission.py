@@ -18,7 +18,9 @@ devices per run, the same frame, planner seed and candidates):
 Task ``TASKS[i % 4]`` on scene ``i``. Task success: the committed lift held the object (the oracle) and the fingers
 touched only parts compatible with the task; counted over the scenes where the task is possible (an object in the scene
 has a compatible part; an object without a lid cannot be opened). Held: the committed lift held, over all valid scenes.
-Scenes where the simulation diverged in any run are left out of all. Prints a table, then ends with one JSON line:
+Scenes where the simulation diverged in any run are left out of all. ``--objects-dir DIR``: scenes from a lab's URDF / mesh
+files (docs/objects.md; an unlabelled file makes only carry possible); the JSON adds objects_dir, objects_loaded and
+objects_rejected. Prints a table, then ends with one JSON line:
 ``trials``, per strategy ``<s>_task_success``, ``<s>_held``, and ``strategies.<s>`` with ``per_task``.
 """
 
@@ -45,8 +47,8 @@ STRATEGIES = ("task_blind", "predicted_map", "ground_truth_map", "touch_predicte
 class MissionRig(TrialRig):
     """TrialRig with the task heat map chosen per run (``"none"``, ``"predicted"`` or ``"ground_truth"``)."""
 
-    def __init__(self, n_objects: tuple[int, int], taskmap: Any) -> None:
-        super().__init__(n_objects)
+    def __init__(self, n_objects: tuple[int, int], taskmap: Any, *, objects_dir: str | None = None) -> None:
+        super().__init__(n_objects, objects_dir=objects_dir)
         self.taskmap = taskmap
 
     def run_with(self, seed: int, task: str, selection: dict[str, Any], scorer: Any, maps: str) -> Any:
@@ -86,6 +88,8 @@ def main() -> int:
     ap.add_argument("--max-attempts", type=int, default=3)
     ap.add_argument("--task-threshold", type=float, default=0.5)
     ap.add_argument("--strategies", default=",".join(STRATEGIES))
+    ap.add_argument("--objects-dir", default=None, metavar="DIR",
+                    help="scenes from this folder of URDF / OBJ / STL / GLB files, every file of it (docs/objects.md)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     from hal.sim.world import SimulationDivergedError
@@ -100,7 +104,10 @@ def main() -> int:
     taskmap = OnnxTaskMapSource(args.taskmap)
     scorer = ModelScorer(GraspPredictor(args.model))
     lo, hi = (int(x) for x in args.objects.split(","))
-    rig = MissionRig((lo, hi), taskmap)
+    from hal.sim.mesh_objects import objects_report
+
+    rig = MissionRig((lo, hi), taskmap, objects_dir=None if args.objects_dir is None else str(Path(args.objects_dir).resolve()))
+    objects = objects_report(rig.world.library)  # {} on the library; with --objects-dir what loaded and what was rejected
     w = args.task_weight
     plans: dict[str, tuple[dict[str, Any], str]] = {
         "task_blind": ({"strategy": "vision"}, "none"),
@@ -134,7 +141,8 @@ def main() -> int:
     possible = [r for r in valid if r["possible"]]
     doc: dict[str, Any] = {"trials": len(valid), "invalid_trials": len(rows) - len(valid), "task_possible_trials": len(possible),
                            "seed_base": args.seed_base, "objects": [lo, hi], "task_weight": w, "taskmap": args.taskmap,
-                           "model": args.model, "wall_s": round(time.perf_counter() - t0, 1), "strategies": {}}
+                           "model": args.model, "wall_s": round(time.perf_counter() - t0, 1), "strategies": {},
+                           **{k: objects[k] for k in ("objects_dir", "objects_loaded", "objects_rejected") if k in objects}}
     print(f"\nclosed-loop sim, {len(valid)} held-out scenes (seeds {args.seed_base}..{args.seed_base + args.trials - 1}; "
           f"{len(rows) - len(valid)} invalid), {lo}-{hi} objects; task possible in {len(possible)}:")
     print(f"  {'strategy':22s} {'task success':>12s} {'held':>6s}  " + "  ".join(f"{t:>8s}" for t in TASKS))

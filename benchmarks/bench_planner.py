@@ -16,6 +16,9 @@ Per scene (a seed; held-out shapes of every family with ``--split test``, D435 d
 3. The oracle (:mod:`hal.sim.grasp_oracle`) samples pinches on the true shapes and tries up to ``--oracle-trials`` in physics:
    the scene is holdable when one holds.
 
+``--objects-dir DIR``: the scenes draw from a lab's URDF / mesh files (docs/objects.md; family "file"); the JSON adds
+objects_dir, objects_loaded and objects_rejected (with reasons).
+
 Prints per-family and overall comparisons, then one JSON line: scenes, scenes_with_candidate_rate, oracle_holdable_rate,
 coverage_vs_oracle (of the scenes the oracle can hold, the share where the planner gives a candidate),
 median_candidates, task_compatible_top_rate (per task), old_scenes_with_candidate_rate, plan_ms_median, old_plan_ms_median,
@@ -87,6 +90,8 @@ def main() -> int:
     ap.add_argument("--timing-candidates", type=int, default=200)
     ap.add_argument("--oracle-trials", type=int, default=3, help="physics trials per scene (0: no oracle)")
     ap.add_argument("--pictures", default=None, help="write one picture of the candidates per family here (PNG)")
+    ap.add_argument("--objects-dir", default=None, metavar="DIR",
+                    help="scenes from this folder of URDF / OBJ / STL / GLB files, every file of it (docs/objects.md)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     cv2.setNumThreads(1)
@@ -94,12 +99,16 @@ def main() -> int:
 
     from hal.sim.config import SimWorldConfig
     from hal.sim.grasp_oracle import GraspOracle, GraspOracleConfig
+    from hal.sim.mesh_objects import objects_report
     from hal.sim.trial import SimRig
     from hal.sim.world import SimulationDivergedError
     from perception.antipodal import AntipodalPlanner
     from perception.pinch import PinchPlanner
 
-    rig = SimRig(SimWorldConfig(split=args.split, n_objects=(lo, hi))).connect()
+    # --objects-dir: a lab's files (family "file"), every one of them (no model is trained here, so no file is a training one)
+    rig = SimRig(SimWorldConfig(split=args.split, n_objects=(lo, hi), objects_dir=args.objects_dir,
+                                objects_split=None if args.objects_dir is None else "all")).connect()
+    args.objects_report = objects_report(rig.world.library)  # {} on the library; else objects_loaded, objects_rejected
     assert rig.camera is not None
     oracle = GraspOracle(rig, GraspOracleConfig(max_trials=max(1, args.oracle_trials)))
     old, new = AntipodalPlanner(), PinchPlanner()
@@ -168,7 +177,7 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> int:
         return sum(xs) / len(xs) if xs else float("nan")
 
     doc: dict[str, Any] = {"scenes": n, "seed": args.seed, "objects": args.objects, "split": args.split,
-                           "candidates_asked": args.candidates}
+                           "candidates_asked": args.candidates, **getattr(args, "objects_report", {})}
     for tag, key in (("", "new_n"), ("old_", "old_n")):
         doc[f"{tag}scenes_with_candidate_rate"] = round(rate([r[key] > 0 for r in rows]), 4)
         doc[f"{tag}median_candidates"] = median([float(r[key]) for r in rows])

@@ -53,7 +53,7 @@ from hal.config import check_positive
 from hal.errors import ConfigError, VtgraspError
 from hal.geometry import make_pose, rpy_to_matrix
 from hal.sim.config import SPLITS
-from hal.sim.objects import ObjectSpec, Part
+from hal.sim.objects import ObjectSpec, Part, Primitive
 from hal.tasks import TASKS
 
 log = logging.getLogger(__name__)
@@ -147,7 +147,8 @@ class MeshObjectSpec(ObjectSpec):
     """An object loaded from a file: a triangle mesh whose faces are grouped into labelled parts, and convex hulls.
 
     ``parts`` carry no primitives: the geometry is ``vertices`` / ``faces`` (``face_part`` gives each face's part) and the
-    collision ``hulls``, all in the object frame (the file's frame, scaled: a URDF's root link)."""
+    collision ``hulls``, all in the object frame (the file's frame, scaled: a URDF's root link). :attr:`primitives` gives the
+    hulls as convex primitives (the world builds them from ``hulls`` itself, with the visual mesh)."""
 
     source: str  # the object file, as given
     digest: str  # sha256 of the file's bytes
@@ -162,6 +163,7 @@ class MeshObjectSpec(ObjectSpec):
     _tree: Any = field(init=False, repr=False, default=None)
     _sample_part: NDArray[np.int64] = field(init=False, repr=False, default_factory=lambda: np.zeros(0, dtype=np.int64))
     _samples: NDArray[np.float64] = field(init=False, repr=False, default_factory=lambda: np.zeros((0, 3)))
+    _hull_prims: list[tuple[int, Primitive]] = field(init=False, repr=False, default_factory=list)
 
     def __post_init__(self) -> None:
         from scipy.spatial import cKDTree
@@ -181,6 +183,16 @@ class MeshObjectSpec(ObjectSpec):
         rng = np.random.default_rng(self.shape_id)
         pick = rng.choice(len(pts), size=min(2000, len(pts)), replace=False)
         object.__setattr__(self, "_surface", np.concatenate([*self.hulls, pts[pick]]))
+        # the hulls as convex primitives: what code written for the library reads (signed distances, surface samples, the
+        # grasp oracle) sees the shape the physics collides with; each hull is filed under the part nearest its centre
+        prims = [Primitive("convex", np.eye(4), (), vertices=np.asarray(h, dtype=np.float64)) for h in self.hulls]
+        owners = self.part_of(np.array([h.mean(axis=0) for h in self.hulls])) if self.hulls else np.zeros(0, dtype=np.int64)
+        object.__setattr__(self, "_hull_prims", [(int(k), p) for k, p in zip(owners, prims, strict=True)])
+
+    @property
+    def primitives(self) -> list[tuple[int, Primitive]]:
+        """The collision hulls as convex primitives, each with the index of the part nearest its centre."""
+        return list(self._hull_prims)
 
     @property
     def name(self) -> str:

@@ -285,7 +285,7 @@ class SimWorld:
         shapes_parts: list[tuple[Any, int]] = []
         if isinstance(spec, MeshObjectSpec):  # a file object: convex hulls and one triangle mesh per part (it has no primitives)
             shapes_parts = attach_mesh_shapes(sapien, spec, body, render, mat, lambda k: _material(sapien, spec, k), mass_kg=mass_kg)
-        for part_index, prim in spec.primitives:
+        for part_index, prim in () if isinstance(spec, MeshObjectSpec) else spec.primitives:  # a file object's are its hulls
             local = matrix_to_pose(sapien, prim.pose)
             if prim.kind == "box":
                 half = np.asarray(prim.size, dtype=np.float32)

@@ -16,6 +16,7 @@ from hal.geometry import invert, transform_points
 from hal.registry import create
 from hal.sim.camera import SimDepthCamera
 from hal.sim.config import SimWorldConfig
+from hal.sim.grasp_oracle import object_sdf
 from hal.sim.mesh_objects import (
     FileObjectLibrary,
     MeshLoadConfig,
@@ -114,6 +115,7 @@ def test_urdf_and_bare_obj_load_settle_and_render(world: SimWorld, library: File
         lowest = transform_points(T, o.spec.vertices)[:, 2].min()
         assert abs(lowest) < 0.004
     assert world.objects[0].body.mass == pytest.approx(0.35, rel=1e-3)  # the URDF's inertial reached PhysX
+    assert [len(o.body.collision_shapes) for o in world.objects] == [len(can.hulls), len(mug.hulls)]  # the hulls, once
     assert sorted(world.objects[0].body.inertia) == pytest.approx([0.00019, 0.00045, 0.00045], rel=1e-3)
     cam = _camera(world)
     try:
@@ -220,6 +222,10 @@ def test_oracle_parts_follow_the_labels(library: FileObjectLibrary) -> None:
     comp = {t: mug.compatible(t, np.array([[0.04, 0.0, 0.09], [0.04, 0.0, 0.04], [0.076, 0.0, 0.05]])) for t in TASKS}
     assert comp["pour"].tolist() == [False, True, True] and comp["handover"].tolist() == [True, True, False]
     pts, lab = mug.label_points(500)
+    # code written for the library's primitives (the grasp oracle's signed distance) reads the hulls: the shape physics sees
+    assert np.all(np.abs(object_sdf(bottle, np.eye(4), bottle.vertices)) < 1e-3)
+    assert object_sdf(bottle, np.eye(4), np.array([[0.0, 0.0, 0.05], [0.1, 0.0, 0.05]])).tolist() == pytest.approx([-0.033, 0.067],
+                                                                                                                abs=1e-3)
     assert pts.shape == (500, 3) and lab["carry"].all() and not lab["open"].any() and 0 < lab["pour"].mean() < 1
 
 
