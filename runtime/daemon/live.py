@@ -270,8 +270,8 @@ def create_live_router(service: Any) -> APIRouter:
         if kind not in PICTURE_KINDS:
             raise HTTPException(status_code=404, detail=f"no picture kind {kind!r}; one of {list(PICTURE_KINDS)}")
         png = cache.get(view_id, kind)
-        if png is None:
-            await asyncio.to_thread(views, VIEW_HISTORY)
+        if png is None and any(int(v["id"]) == view_id for v in await asyncio.to_thread(service.attempt_views, VIEW_HISTORY)):
+            await asyncio.to_thread(views, VIEW_HISTORY)  # a kept view not cached here yet: its pictures cross the pipe once
             png = cache.get(view_id, kind)
         if png is None:
             raise HTTPException(status_code=404, detail=f"no {kind} picture of view {view_id} (the daemon keeps the last "
