@@ -77,12 +77,13 @@ def build_config(args: argparse.Namespace):  # type: ignore[no-untyped-def]
         from runtime.daemon.config import SimConfig
 
         overrides.setdefault("sim", {})["world"] = {**SimConfig().world, "regime": args.regime}
-    if args.objects_dir is not None:
+    objects_dir = getattr(args, "objects_dir", None)  # callers may build the Namespace without the newer flags
+    if objects_dir is not None:
         if not args.sim:
             raise ConfigError("--objects-dir", "goes with --sim", hint="in a config file, give sim.world.objects_dir (absolute)")
         # every file of the folder: the shipped model was trained on the procedural library, so none of them is a training object
         sim = overrides.setdefault("sim", {})
-        sim["world"] = {**sim.get("world", {"split": "test"}), "objects_dir": os.path.abspath(args.objects_dir), "objects_split": "all"}
+        sim["world"] = {**sim.get("world", {"split": "test"}), "objects_dir": os.path.abspath(objects_dir), "objects_split": "all"}
     return sim_config(overrides) if args.sim else load_config(args.config, overrides=overrides)
 
 
