@@ -108,7 +108,8 @@ def main() -> int:
     # --objects-dir: a lab's files (family "file"), every one of them (no model is trained here, so no file is a training one)
     rig = SimRig(SimWorldConfig(split=args.split, n_objects=(lo, hi), objects_dir=args.objects_dir,
                                 objects_split=None if args.objects_dir is None else "all")).connect()
-    args.objects_report = objects_report(rig.world.library)  # {} on the library; else objects_loaded, objects_rejected
+    rep = objects_report(rig.world.library)  # {} on the library
+    args.objects_report = {k: rep[k] for k in ("objects_dir", "objects_loaded", "objects_rejected") if k in rep}
     assert rig.camera is not None
     oracle = GraspOracle(rig, GraspOracleConfig(max_trials=max(1, args.oracle_trials)))
     old, new = AntipodalPlanner(), PinchPlanner()
