@@ -16,7 +16,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_MODEL = REPO_ROOT / "models" / "vtgrasp-default.onnx"
+# = runtime.daemon.config.DEFAULT_MODEL_PATH (package data, in the wheel too), not imported: doctor must run with packages missing
+DEFAULT_MODEL = Path(__file__).resolve().parent / "daemon" / "models" / "vtgrasp-default.onnx"
 
 # module, distribution, minimum version, required, fix
 PACKAGES: tuple[tuple[str, str, str, bool, str], ...] = (
