@@ -312,7 +312,7 @@ class PinchPlanner(AntipodalPlanner):
             if n > 0:
                 self._reject("no_normal", n)
             return None
-        pick = self._draw_seeds(cloud, eligible, rng, n, tmd)
+        pick = self._draw_seeds(cloud, eligible, rng, n, tmd, scene.table_z_m)
         p1 = cloud.points_world[pick]
         n1 = cloud.normals_world[pick]
         d0 = -n1
@@ -327,27 +327,59 @@ class PinchPlanner(AntipodalPlanner):
         ok = ang1 <= cone
         self._reject("friction", np.sum(~ok))
         # contacts on a column's top edge: the pad would half hang over it
-        z_top1 = self._height_at(scene, (p1 + 1.5 * scene.resolution_m * d)[:, :2])
+        z_top1 = self._column_top(scene, p1, d)
         table = scene.table_z_m
         low = ok & (p1[:, 2] < table + cfg.min_contact_height_m)
         self._reject("table", np.sum(low))
         ok &= ~low
-        top = ok & (p1[:, 2] > z_top1 - cfg.grasp_depth_range_m[0])
-        self._reject("top", np.sum(top))
-        ok &= ~top
+        # a seed in the top band of its column (a rim's or lid's edge, where the normal mixes top and side) is moved down
+        # its wall to a contact depth drawn in grasp_depth_range_m (at most 1.5 cm), the wall taken as vertical there:
+        # foreshortened side walls leave the edges most of the seeds, and a pad on an edge holds nothing
+        lo_d, hi_d = cfg.grasp_depth_range_m
+        top = ok & (p1[:, 2] > z_top1 - lo_d)
+        h1 = np.linalg.norm(n1[:, :2], axis=1)
+        movable = top & (h1 > 0.3)
+        self._reject("top", np.sum(top & ~movable))
+        ok &= ~(top & ~movable)
+        if np.any(movable):
+            mv = np.flatnonzero(movable)
+            p1 = p1.copy()
+            p1[mv, 2] = z_top1[mv] - rng.uniform(lo_d, max(lo_d, min(hi_d, 0.015)), len(mv))
+            # the wall's normal there: the height map's gradient (the edge's own normal mixes in the top, and at a corner
+            # the neighbouring side); the closing axis along it, jittered, and the friction test against it
+            g = self._grad_at(scene, p1[mv, :2])
+            gn = np.linalg.norm(g, axis=1)
+            n1 = n1.copy()
+            n1[mv, :2] = -g / np.maximum(gn, 1e-9)[:, None]
+            n1[mv, 2] = 0.0
+            a = np.arctan2(-n1[mv, 1], -n1[mv, 0]) + rng.uniform(-0.5, 0.5, len(mv)) * cfg.axis_jitter_rad
+            d = d.copy()
+            d[mv] = np.stack([np.cos(a), np.sin(a), np.zeros(len(mv))], axis=1)
+            ang1 = ang1.copy()
+            ang1[mv] = np.arccos(np.clip(np.einsum("ij,ij->i", d[mv], -n1[mv]), -1.0, 1.0))
+            bad = np.zeros(len(p1), dtype=bool)
+            bad[mv] = (gn < 0.5) | (ang1[mv] > cone)
+            self._reject("friction", np.sum(bad & ok))
+            ok &= ~bad
+            low = ok & (p1[:, 2] < table + cfg.min_contact_height_m)
+            self._reject("table", np.sum(low))
+            ok &= ~low
         idx = np.flatnonzero(ok)
         if len(idx) == 0:
             return None
         p1, n1, d, ang1 = p1[idx], n1[idx], d[idx], ang1[idx]
         m = len(idx)
-        # march along the closing line through the seen occupancy
+        # march along the closing line through the seen occupancy, from entry_within_m outside the seed (depth noise, a
+        # moved seed in front of a sloped wall) to the first two free samples after the entry
         step = cfg.march_step_m
-        n_steps = int(math.ceil((self.max_width_m + cfg.entry_within_m) / step)) + 2
+        back = cfg.entry_within_m
+        n_steps = int(math.ceil((self.max_width_m + 2 * back) / step)) + 2
         t = (np.arange(n_steps) + 0.5) * step
         T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
-        x = p1[:, None, :] + t[None, :, None] * d[:, None, :]
+        start = p1 - back * d
+        x = start[:, None, :] + t[None, :, None] * d[:, None, :]
         inside = self._inside(scene, frame, x, T_cw)
-        k_entry_max = max(1, int(cfg.entry_within_m / step))
+        k_entry_max = max(1, int(2 * back / step))
         entered = inside[:, :k_entry_max].any(axis=1)
         k_in = np.argmax(inside[:, :k_entry_max], axis=1)
         ar = np.arange(n_steps)[None, :]
@@ -356,7 +388,8 @@ class PinchPlanner(AntipodalPlanner):
         out2 = out_after[:, :-1] & out_after[:, 1:]
         k_out = np.argmax(out2, axis=1)
         left = out2[np.arange(m), k_out]
-        width = k_out * step  # the boundary between the last inside sample and the first outside one
+        width = (k_out - k_in) * step  # between the boundaries: before the first inside sample, before the first outside one
+        p1 = start + (k_in * step)[:, None] * d
         ok = entered & left & (width >= cfg.min_width_m) & (width <= self.max_width_m)
         self._reject("width", m - int(np.sum(ok)))
         idx = np.flatnonzero(ok)
@@ -366,7 +399,7 @@ class PinchPlanner(AntipodalPlanner):
         p2 = p1 + width[:, None] * d
         n2, assumed = self._far_normals(scene, frame, cloud, p2, d, n1, width, T_cw)
         ang2 = np.arccos(np.clip(np.einsum("ij,ij->i", d, n2), -1.0, 1.0))
-        z_top2 = self._height_at(scene, (p2 - 1.5 * scene.resolution_m * d)[:, :2])
+        z_top2 = self._column_top(scene, p2, -d)
         ok = ang2 <= cone
         self._reject("friction", np.sum(~ok))
         top = ok & (p2[:, 2] > z_top2 - cfg.grasp_depth_range_m[0])
@@ -378,16 +411,31 @@ class PinchPlanner(AntipodalPlanner):
         p1, d, ang1, ang2, width, p2, assumed = p1[idx], d[idx], ang1[idx], ang2[idx], width[idx], p2[idx], assumed[idx]
         return self._poses(scene, rng, p1, p2, d, width, np.maximum(ang1, ang2), assumed)
 
+    def _column_top(self, scene: SceneModel, p: NDArray[np.float64], inward: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The height map's top just inside a contact (the highest of the cells 0 to 1 cell inward: a 5 mm wall is
+        crossed within 2 cells)."""
+        res = scene.resolution_m
+        return np.asarray(np.max([self._height_at(scene, (p + f * res * inward)[:, :2]) for f in (0.0, 0.5, 1.0)], axis=0))
+
     def _draw_seeds(self, cloud: CloudModel, eligible: NDArray[np.int64], rng: np.random.Generator, n: int,
-                    tmd: NDArray[np.float32] | None) -> NDArray[np.int64]:
+                    tmd: NDArray[np.float32] | None, table_z: float) -> NDArray[np.int64]:
+        # weighted toward points well above the table: below ~3 cm the closing fingertips (up to 3 cm past the pads)
+        # reach the table, so a low seed is mostly a wasted sample (a low object keeps its few feasible seeds)
+        z = cloud.points_world[eligible, 2] - table_z
+        w = np.clip((z - 0.01) / 0.03, 0.05, 1.0)
+
+        def draw(idx: NDArray[np.int64], wi: NDArray[np.float64], k: int) -> NDArray[np.int64]:
+            if k <= 0 or len(idx) == 0:
+                return np.zeros(0, dtype=np.int64)
+            c = np.cumsum(wi)
+            return np.asarray(idx[np.minimum(np.searchsorted(c, rng.uniform(0.0, c[-1], size=k)), len(idx) - 1)])
+
         if tmd is None:
-            return np.asarray(eligible[rng.integers(0, len(eligible), size=n)])
+            return draw(eligible, w, n)
         u, v = cloud.pixels[eligible, 0], cloud.pixels[eligible, 1]
-        good = eligible[tmd[v, u] >= self.config.task_threshold]
-        n_task = int(round(self.config.task_seed_fraction * n)) if len(good) else 0
-        a = good[rng.integers(0, len(good), size=n_task)] if n_task else np.zeros(0, dtype=np.int64)
-        b = eligible[rng.integers(0, len(eligible), size=n - n_task)]
-        return np.concatenate([a, b]).astype(np.int64)
+        sel = tmd[v, u] >= self.config.task_threshold
+        n_task = int(round(self.config.task_seed_fraction * n)) if np.any(sel) else 0
+        return np.concatenate([draw(eligible[sel], w[sel], n_task), draw(eligible, w, n - n_task)]).astype(np.int64)
 
     def _far_normals(self, scene: SceneModel, frame: DepthFrame, cloud: CloudModel, p2: NDArray[np.float64],
                      d: NDArray[np.float64], n1: NDArray[np.float64], width: NDArray[np.float64],

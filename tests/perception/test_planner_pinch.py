@@ -1,0 +1,168 @@
+"""The pinch planner on synthetic depth: solid walls, a thin-walled tube (a rim with a finger inside), a cap drawn by a task
+map, distinct candidates, rejection counts, determinism, and the interface every planner shares (task_map keyword)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hal.errors import ConfigError
+from hal.types import DepthFrame
+from perception.gripper_model import pinch_geometry
+from perception.planner import (
+    DEFAULT_PLANNER,
+    PLANNERS,
+    AntipodalPlanner,
+    GraspCandidate,
+    PinchPlanner,
+    PinchPlannerConfig,
+    create_planner,
+)
+from perception.projection import backproject
+from perception.synthetic import Box, Cylinder, Scene, default_camera_pose, default_intrinsics, render_frame
+
+MU = 0.5
+
+
+@pytest.fixture(scope="module")
+def planner() -> PinchPlanner:
+    return PinchPlanner(PinchPlannerConfig(friction_coefficient=MU))
+
+
+@pytest.fixture(scope="module")
+def dense_gripper_points() -> np.ndarray:
+    return pinch_geometry(None, palm_spacing_m=0.003, finger_spacing_m=0.003).open_points_m
+
+
+def _frame(scene: Scene, elevation_deg: float = 70.0) -> DepthFrame:
+    pose = default_camera_pose(distance_m=0.6, elevation_deg=elevation_deg, azimuth_deg=-90.0)
+    return render_frame(scene, default_intrinsics(), pose, seed=3)
+
+
+def _box_sdf(box: Box, p: np.ndarray) -> np.ndarray:
+    c, s = math.cos(box.yaw_rad), math.sin(box.yaw_rad)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    q = np.abs((np.atleast_2d(p) - np.asarray(box.center_m)) @ R) - np.asarray(box.size_m) / 2
+    return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+
+
+def _cyl_sdf(cyl: Cylinder, p: np.ndarray) -> np.ndarray:
+    p = np.atleast_2d(p) - np.asarray(cyl.center_m)
+    d = np.stack([np.linalg.norm(p[:, :2], axis=1) - cyl.radius_m, np.abs(p[:, 2]) - cyl.height_m / 2], axis=1)
+    return np.minimum(d.max(axis=1), 0.0) + np.linalg.norm(np.maximum(d, 0.0), axis=1)
+
+
+def _sdf(obj: Box | Cylinder, p: np.ndarray) -> np.ndarray:
+    return _box_sdf(obj, p) if isinstance(obj, Box) else _cyl_sdf(obj, p)
+
+
+# a square tube: 5 mm walls, 17 cm across, 6.5 cm tall (a big bowl's wall without the curve: the executor approaches with the
+# fingers fully open, 19 cm apart, so the finger inside needs that room); the antipodal planner's level march sees each wall
+# as a sliver narrower than its minimum width and the whole tube as too wide to pinch
+TUBE = tuple(
+    Box(center_m=(c[0], c[1], 0.0325), size_m=(s[0], s[1], 0.065))
+    for c, s in (((0.0825, 0.0), (0.005, 0.17)), ((-0.0825, 0.0), (0.005, 0.17)),
+                 ((0.0, 0.0825), (0.16, 0.005)), ((0.0, -0.0825), (0.16, 0.005)))
+)
+
+
+def test_thin_walls_are_pinched_with_a_finger_inside(planner, dense_gripper_points):
+    scene = Scene(objects=TUBE)
+    frame = _frame(scene, elevation_deg=75.0)
+    cands = planner.plan(frame, n_candidates=16, seed=0)
+    assert len(cands) >= 12, planner.last_rejections
+    thin = [c for c in cands if c.width_m < 0.015]
+    assert len(thin) >= 4  # rim pinches, not only grasps across the whole tube
+    for c in cands:
+        walls = np.array([_sdf(w, c.grasp_center_world)[0] for w in TUBE])
+        if c.width_m < 0.015:
+            assert walls.min() < 0.001, walls  # the grasp centre lies in a wall: the pads straddle it
+        for p in (c.contact_a_world, c.contact_bc_world):
+            assert min(_sdf(w, p)[0] for w in TUBE) > -0.003  # contacts on a surface, not deep in a wall
+        for back in (0.0, 0.05, 0.10):  # the open gripper hits no wall, inside or outside the tube, nor the table
+            pw = dense_gripper_points @ c.T_world_wrist[:3, :3].T + c.T_world_wrist[:3, 3] - back * c.approach_world
+            assert min(float(_sdf(w, pw).min()) for w in TUBE) > -0.007
+            assert pw[:, 2].min() > 0.0
+    assert len(AntipodalPlanner().plan(frame, n_candidates=16, seed=0)) < len(cands)
+
+
+def test_solid_objects_give_distinct_friction_grasps(planner):
+    box = Box(center_m=(0.01, -0.02, 0.05), size_m=(0.06, 0.08, 0.10), yaw_rad=0.3)
+    cyl = Cylinder(center_m=(0.0, 0.01, 0.06), radius_m=0.035, height_m=0.12)
+    cone = math.atan(MU)
+    for obj in (box, cyl):
+        cands = planner.plan(_frame(Scene(objects=(obj,))), n_candidates=16, seed=1)
+        assert len(cands) == 16
+        scores = [c.score for c in cands]
+        assert scores == sorted(scores, reverse=True)
+        for c in cands:
+            for p in (c.contact_a_world, c.contact_bc_world):
+                assert abs(_sdf(obj, p)[0]) < 0.005
+            # the closing axis inside the friction cone of the true normal at the seen (B/C) contact (numeric gradient)
+            e = np.eye(3) * 1e-4
+            n = np.array([(_sdf(obj, c.contact_bc_world + e[k]) - _sdf(obj, c.contact_bc_world - e[k]))[0] for k in range(3)])
+            n /= np.linalg.norm(n)
+            assert math.acos(np.clip(np.dot(c.closing_axis_world, -n), -1, 1)) <= cone + math.radians(8)
+            assert c.approach_world[2] < -0.5 and np.linalg.det(c.T_world_wrist[:3, :3]) == pytest.approx(1.0)
+        # distinct: no two candidates share both the centre (1 cm) and the closing axis (0.4 rad)
+        for i in range(len(cands)):
+            for j in range(i):
+                near = np.linalg.norm(cands[i].grasp_center_world - cands[j].grasp_center_world) < 0.01
+                same = cands[i].closing_axis_world @ cands[j].closing_axis_world > math.cos(0.4)
+                assert not (near and same)
+
+
+def _cap_scene_and_map() -> tuple[DepthFrame, np.ndarray]:
+    body = Cylinder(center_m=(0.0, 0.0, 0.06), radius_m=0.035, height_m=0.12)
+    cap = Cylinder(center_m=(0.0, 0.0, 0.135), radius_m=0.016, height_m=0.03)
+    frame = _frame(Scene(objects=(body, cap)))
+    pts = backproject(frame.depth_m, frame.intrinsics)
+    T = frame.T_world_camera
+    z = np.einsum("j,hwj->hw", T[2, :3], pts) + T[2, 3]
+    task_map = ((z > 0.122) & frame.valid).astype(np.float32)  # the cap's pixels: what `open` may take
+    return frame, task_map
+
+
+def test_a_task_map_draws_the_grasps_to_its_regions(planner):
+    frame, task_map = _cap_scene_and_map()
+
+    def on_cap(cs: list[GraspCandidate]) -> int:
+        return sum(bool(c.contact_a_world[2] > 0.121 and c.contact_bc_world[2] > 0.121) for c in cs)
+
+    blind = planner.plan(frame, n_candidates=16, seed=2)
+    drawn = planner.plan(frame, n_candidates=16, seed=2, task_map=task_map)
+    assert on_cap(drawn) >= 6 and on_cap(drawn) > on_cap(blind), (on_cap(drawn), on_cap(blind))
+    assert planner.plan(frame, n_candidates=16, seed=2, task_map=None)[0].to_dict() == blind[0].to_dict()  # None: task-blind
+    with pytest.raises(ConfigError, match="task_map"):
+        planner.plan(frame, n_candidates=4, seed=0, task_map=task_map[:10])
+    with pytest.raises(ConfigError, match="task_map"):
+        planner.plan(frame, n_candidates=4, seed=0, task_map=task_map * 2.0)
+
+
+def test_rejections_are_counted_and_plans_are_deterministic(planner):
+    frame, _ = _cap_scene_and_map()
+    a = planner.plan(frame, n_candidates=40, seed=5)
+    rej = dict(planner.last_rejections)
+    assert {"width", "friction", "table", "collision", "reach", "top"} <= set(rej)
+    assert sum(rej.values()) > 0 and all(isinstance(v, int) and v >= 0 for v in rej.values())
+    b = planner.plan(frame, n_candidates=40, seed=5)
+    assert [x.to_dict() for x in a] == [x.to_dict() for x in b] and planner.last_rejections == rej
+    assert [x.to_dict() for x in a] != [x.to_dict() for x in planner.plan(frame, n_candidates=40, seed=6)]
+    assert planner.plan(_frame(Scene(objects=())), n_candidates=5, seed=0) == []
+    assert planner.last_rejections["no_object"] == 1
+
+
+def test_every_planner_takes_the_task_map_keyword_and_the_registry_knows_both():
+    frame, task_map = _cap_scene_and_map()
+    old = AntipodalPlanner()
+    assert [c.to_dict() for c in old.plan(frame, n_candidates=8, seed=1, task_map=task_map)] == \
+        [c.to_dict() for c in old.plan(frame, n_candidates=8, seed=1)]
+    assert sum(old.last_rejections.values()) > 0
+    assert DEFAULT_PLANNER == "pinch" and {"pinch", "antipodal"} <= set(PLANNERS)
+    p = create_planner({"type": "pinch", "separation_m": 0.02})
+    assert isinstance(p, PinchPlanner) and p.config.separation_m == 0.02
+    assert create_planner(p.config.to_dict()).config == p.config
+    with pytest.raises(ConfigError, match="cloud_fraction"):
+        PinchPlannerConfig(cloud_fraction=1.5)
