@@ -160,8 +160,10 @@ class TrialRig:
 
 
 def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[float], max_attempts: int,
-               label: str, on_exhausted: str = "best") -> dict[str, Any]:
-    """Per scene: the vision run, then one touch run per threshold. Returns the rows and the touch decision latencies."""
+               label: str, on_exhausted: str = "best", touch_retry: bool = False) -> dict[str, Any]:
+    """Per scene: the vision run, then one touch run per threshold ("next in the list" after a rejection), and with
+    ``touch_retry`` one more per threshold with the touch-guided retry (policy.touch_retry). Returns the rows and the touch
+    decision latencies."""
     from hal.sim.world import SimulationDivergedError
 
     rows: list[dict[str, Any]] = []
@@ -174,6 +176,8 @@ def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[f
             res = trig.run(seed, task, {"strategy": "vision"}, scorer)
             row["vision"] = bool(res.oracle_success) if res.committed else False
             row["vision_task"] = bool(res.task_success)
+            # taxel coverage: did a held grasp touch any taxel when it closed (the tactile channel is empty otherwise)
+            row["vision_held_contacts"] = res.chosen.n_contacts if row["vision"] and res.chosen is not None else None
             row["task_possible"] = trig.task_possible(task)
             row["candidates"] = res.n_candidates
             for thr in thresholds:
@@ -183,6 +187,12 @@ def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[f
                 row[f"touch_task@{thr}"] = bool(res.task_success)
                 row[f"closes@{thr}"] = len([a for a in res.attempts if a.outcome is not None])
                 decisions[thr] += [a.decision_s for a in res.attempts if a.outcome is not None]
+                if touch_retry:
+                    res = trig.run(seed, task, {"strategy": "touch", "max_attempts": max_attempts, "threshold": thr,
+                                                "on_exhausted": on_exhausted, "retry": "touch"}, scorer)
+                    row[f"touch_retry@{thr}"] = bool(res.oracle_success) if res.committed else False
+                    row[f"touch_retry_task@{thr}"] = bool(res.task_success)
+                    row[f"touch_retry_corrections@{thr}"] = sum(a.candidate.retry_of is not None for a in res.attempts)
         except SimulationDivergedError as exc:
             row["invalid"] = str(exc)
         rows.append(row)
@@ -192,6 +202,19 @@ def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[f
             print(f"  {label}: {i + 1}/{len(seeds)} scenes ({time.perf_counter() - t_all:.0f} s): vision "
                   f"{sum(r['vision'] for r in ok)}, {touch} of {len(ok)}", flush=True)
     return {"rows": rows, "decisions_s": decisions}
+
+
+def paired_bootstrap_ci95(rows: list[dict[str, Any]], key_a: str, key_b: str, *, n_boot: int = 10000,
+                          seed: int = 0) -> tuple[float, float]:
+    """95 % interval of mean(a) - mean(b) over the valid scenes, resampling scenes (the pairs stay together)."""
+    ok = [r for r in rows if "invalid" not in r]
+    if not ok:
+        return float("nan"), float("nan")
+    d = np.array([float(r[key_a]) - float(r[key_b]) for r in ok])
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, len(d), size=(n_boot, len(d)))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(lo), float(hi)
 
 
 def rates(rows: list[dict[str, Any]], key: str) -> float:
@@ -286,6 +309,8 @@ def main() -> int:
     ap.add_argument("--status-rate-hz", type=float, default=100.0)
     ap.add_argument("--work-dir", default=None, help="where collected data and trained models go (default: a temp dir)")
     ap.add_argument("--latency-only", action="store_true", help="skip the success-rate trials (status and decision latency only)")
+    ap.add_argument("--no-touch-retry", action="store_true",
+                    help="skip the third run per scene (touch verification with the touch-guided retry, policy.touch_retry)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(prefix="bench-runtime-"))
@@ -332,7 +357,7 @@ def main() -> int:
         chosen = thresholds[0]
     t0 = time.perf_counter()
     trials = run_trials(trig, scorer, list(range(args.seed0, args.seed0 + args.trials)), [chosen], args.max_attempts, "trials",
-                        args.on_exhausted)
+                        args.on_exhausted, touch_retry=not args.no_touch_retry)
     trig.close()
     trials_wall = time.perf_counter() - t0
     ok = [r for r in trials["rows"] if "invalid" not in r]
@@ -366,6 +391,25 @@ def main() -> int:
           f"vision {task_vision:.3f}, touch {task_touch:.3f}; per task: "
           + ", ".join(f"{t} {task_rate(rs, 'vision_task'):.2f}/{task_rate(rs, f'touch_task@{chosen}'):.2f} of {len(rs)}"
                       for t, rs in by_task.items()))
+    gain_ci = paired_bootstrap_ci95(trials["rows"], f"touch@{chosen}", "vision")
+    print(f"  touch - vision: {100 * (touch - vision):+.1f} points, paired bootstrap 95 % interval "
+          f"[{100 * gain_ci[0]:+.1f}, {100 * gain_ci[1]:+.1f}]")
+    retry_doc: dict[str, Any] = {}
+    if not args.no_touch_retry and ok:
+        retry = rates(trials["rows"], f"touch_retry@{chosen}")
+        retry_ci = paired_bootstrap_ci95(trials["rows"], f"touch_retry@{chosen}", f"touch@{chosen}")
+        corrections = statistics.mean(r[f"touch_retry_corrections@{chosen}"] for r in ok)
+        retry_task = task_rate(possible, f"touch_retry_task@{chosen}")
+        print(f"  touch-verified with the touch-guided retry: held {retry:.3f} ({100 * (retry - touch):+.1f} points vs next in "
+              f"the list, 95 % [{100 * retry_ci[0]:+.1f}, {100 * retry_ci[1]:+.1f}]; {corrections:.2f} corrected grasps per "
+              f"scene); task success {retry_task:.3f}")
+        retry_doc = {"touch_retry_success_rate": round(retry, 4), "touch_retry_gain_vs_next_points": round(100 * (retry - touch), 2),
+                     "touch_retry_gain_vs_next_ci95": [round(100 * retry_ci[0], 2), round(100 * retry_ci[1], 2)],
+                     "touch_retry_corrections_per_trial": round(corrections, 3),
+                     "task_success_rate_touch_retry": round(retry_task, 4)}
+    held = [r["vision_held_contacts"] for r in ok if r.get("vision_held_contacts") is not None]
+    contact_rate = sum(1 for c in held if c > 0) / len(held) if held else float("nan")
+    print(f"  taxel coverage: {sum(1 for c in held if c > 0)} of {len(held)} held vision grasps touched a taxel ({contact_rate:.3f})")
     print(f"  decision latency (tactile frame -> decision), {len(dec_ms)} closes: p50 {pct(dec_ms, 50):.2f} ms, "
           f"p99 {pct(dec_ms, 99):.2f} ms")
 
@@ -402,12 +446,26 @@ def main() -> int:
         "task_success_rate_vision_by_task": {t: round(task_rate(rs, "vision_task"), 4) for t, rs in by_task.items()},
         "task_success_rate_touch_by_task": {t: round(task_rate(rs, f"touch_task@{chosen}"), 4) for t, rs in by_task.items()},
         "task_possible_scenes_by_task": {t: len(rs) for t, rs in by_task.items()},
+        "gain_ci95": [round(100 * gain_ci[0], 2), round(100 * gain_ci[1], 2)],  # touch - vision, points
+        "taxel_contact_rate_held": round(contact_rate, 4), "held_vision_grasps": len(held),
+        **retry_doc,
     }
     if objects:
         doc.update({"objects_dir": objects["objects_dir"], "objects_loaded": objects["objects_loaded"],
                     "objects_rejected": objects["objects_rejected"]})
-    print(json.dumps(doc))
+    print(json.dumps(_finite(doc)))
     return 0
+
+
+def _finite(x: Any) -> Any:
+    """NaN (a rate over no scene) as null: the JSON line stays strict JSON."""
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_finite(v) for v in x]
+    return x
 
 
 if __name__ == "__main__":
