@@ -290,11 +290,12 @@ class GraspOracle:
 
     # ---------------------------------------------------------------- physics
 
-    def trial(self, seed: int, grasp: OracleGrasp) -> TrialOutcome:
-        """Restart ``seed``'s scene and try ``grasp``: approach, pinch, lift, hold."""
+    def trial(self, seed: int, grasp: OracleGrasp, *, objects: Any = None) -> TrialOutcome:
+        """Restart ``seed``'s scene (``objects`` as given to :meth:`SimWorld.reset`) and try ``grasp``: approach, pinch,
+        lift, hold."""
         rig, cfg = self.rig, self.config
         world = rig.world
-        world.reset(seed)
+        world.reset(seed, objects=objects)
         goal = grasp.T_world_wrist
         pre = goal.copy()
         pre[:3, 3] -= PRE_GRASP_M * goal[:3, 1]
@@ -325,15 +326,16 @@ class GraspOracle:
         tasks = {t: bool(held and self.oracle.task_success(t, contacts, k)) for t in TASKS}
         return TrialOutcome(grasp=grasp, held=held, task_success=tasks)
 
-    def evaluate(self, seed: int, *, stop_on_hold: bool = True) -> SceneVerdict:
-        """Sample on ``seed``'s scene, then try the best distinct pinches (round-robin over objects, best first)."""
+    def evaluate(self, seed: int, *, objects: Any = None, stop_on_hold: bool = True) -> SceneVerdict:
+        """Sample on ``seed``'s scene (``objects`` as given to :meth:`SimWorld.reset`, None: drawn from the seed), then try
+        the best distinct pinches (round-robin over objects, best first)."""
         world = self.rig.world
-        world.reset(seed)
+        world.reset(seed, objects=objects)
         grasps = self.sample(seed=seed)
         verdict = SceneVerdict(seed=seed, holdable=False, pairs=len(grasps))
         for g in self._trial_order(grasps)[: self.config.max_trials]:
             try:
-                out = self.trial(seed, g)
+                out = self.trial(seed, g, objects=objects)
             except SimulationDivergedError as exc:
                 verdict.invalid = str(exc)
                 break
@@ -343,7 +345,7 @@ class GraspOracle:
                 verdict.task_holdable[t] = verdict.task_holdable.get(t, False) or ok
             if out.held and stop_on_hold:
                 break
-        world.reset(seed)  # leave the scene as the camera saw it
+        world.reset(seed, objects=objects)  # leave the scene as the camera saw it
         return verdict
 
     @staticmethod
