@@ -175,14 +175,16 @@ class PinchPlanner(AntipodalPlanner):
         # the map two ways: eroded where a contact is seen (the seed, B/C: well inside a compatible region, so a pinch just
         # below a cap does not read as one on it) and dilated where it is usually hidden (A, behind the object: its pixel
         # shows the surface in front of it, often a neighbour of the compatible region)
-        maps = None
+        maps: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
         if tm is not None:
             kk = np.ones((2 * cfg.task_window_px + 1,) * 2, np.uint8)
-            maps = (cv2.erode(tm, np.ones((3, 3), np.uint8)), cv2.dilate(tm, kk) if cfg.task_window_px > 0 else tm)
+            eroded = np.asarray(cv2.erode(tm, np.ones((3, 3), np.uint8)), dtype=np.float32)
+            dilated = np.asarray(cv2.dilate(tm, kk), dtype=np.float32) if cfg.task_window_px > 0 else tm
+            maps = (eroded, dilated)
         rng = np.random.default_rng(seed)
         pools: list[Arrays] = []
         kept: list[int] = []
-        kept_pool: list[Arrays] = []
+        kept_pool: Arrays = {}
         n_total = 0
         for _ in range(cfg.max_rounds):
             n = cfg.samples_per_candidate * n_candidates
