@@ -154,7 +154,7 @@ REPORT_CSS = """body{font-family:system-ui,sans-serif;margin:1em 2em;color:#1d23
 td,th{padding:.2em .6em;border-bottom:1px solid #dde;text-align:left;font-size:.9em}section{margin:1.2em 0}
 .attempt{border:1px solid #dde;border-radius:6px;padding:.4em .7em;margin:.5em 0}.chosen{border:2px solid #2e8b57}
 .pictures{display:flex;gap:.5em;flex-wrap:wrap}img{max-width:420px;width:100%;border:1px solid #ccd}
-figure{margin:0}figcaption{font-size:.8em;color:#556}.success{color:#2e8b57}.failure,.error,.aborted{color:#c0392b}"""
+figure{margin:0;max-width:420px}figcaption{font-size:.8em;color:#556}.success{color:#2e8b57}.failure,.error,.aborted{color:#c0392b}"""
 CAPTIONS = {"scene": "depth image, candidates (green best .. red worst), the gripper at the grasp tried",
             "tactile": "tactile channels over the image", "task": "task map over the image"}
 
