@@ -337,6 +337,10 @@ class DaemonService:
         stays and :class:`ModelRejected` says why (the load never holds up the status, abort or the jobs)."""
         return self.models.swap(path)
 
+    def _model_failed(self, model: LoadedModel, exc: BaseException) -> None:
+        """The model's inference failed mid-grasp: fall back to the previous model, if there is one."""
+        self.models.failed(model, exc)
+
     # ----------------------------------------------------------------------------------------------------------- worker
 
     def _run(self) -> None:
@@ -638,7 +642,7 @@ class DaemonService:
             result = selector.run(job.task, seed=seed or 0, should_abort=lambda: job.abort.is_set() or self._stop.is_set(),
                                   on_observation=on_observation, on_attempt=on_attempt, max_attempts=job.max_attempts)
         except (VtgraspError, OSError) as exc:  # a device, the model (PredictorError) or the log (DatasetError, OSError)
-            self.models.failed(model, exc)
+            self._model_failed(model, exc)
             self._device_error(job, exc)
             return
         finally:
