@@ -147,11 +147,17 @@ def main() -> int:
             from perception.viz import depth_to_bgr, draw_candidates, write_png
 
             base = depth_to_bgr(frame.depth_m, frame.valid)
-            left = cv2.putText(draw_candidates(base, c_old, frame.intrinsics, frame.T_world_camera), f"antipodal: {len(c_old)}",
-                               (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
-            right = cv2.putText(draw_candidates(base, c_new, frame.intrinsics, frame.T_world_camera), f"pinch: {len(c_new)}",
-                                (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
-            write_png(Path(args.pictures) / f"{fams[0]}.png", np.concatenate([left, right], axis=1))
+            # both panels cropped to the object (the seen points above the table, from the true object mask) plus a margin
+            ys, xs = np.nonzero(rig.camera.object_mask() >= 0)
+            pad = 60
+            y0, y1 = max(0, ys.min() - pad), min(base.shape[0], ys.max() + pad)
+            x0, x1 = max(0, xs.min() - pad), min(base.shape[1], xs.max() + pad)
+            panels = []
+            for name, cs in (("antipodal", c_old), ("pinch", c_new)):
+                img = draw_candidates(base, cs, frame.intrinsics, frame.T_world_camera)[y0:y1, x0:x1].copy()
+                cv2.putText(img, f"{name}: {len(cs)}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
+                panels.append(img)
+            write_png(Path(args.pictures) / f"{fams[0]}.png", np.concatenate(panels, axis=1))
             pictured.add(fams[0])
         if args.oracle_trials > 0:
             try:
