@@ -24,7 +24,8 @@ frame and its sequence gaps, the arm's pose, a camera frame every ``camera_probe
 success or error to the :class:`~runtime.daemon.health.HealthMonitor`; a watchdog thread marks silent devices stale.
 
 Beside this module: :mod:`runtime.daemon.errors` (the refusals and their HTTP status), :mod:`runtime.daemon.jobs` (a job
-as the API sees it) and :mod:`runtime.daemon.model` (the model slot: load, validate, swap, roll back, fall back, cancel).
+as the API sees it) and :mod:`runtime.daemon.model` (the model slot: load, validate, swap, roll back, fall back, cancel) and
+:mod:`runtime.daemon.probes` (the idle probes and reconnects of the worker).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
-from hal.errors import DeviceFaultError, DeviceInitError, FaultSeverity, HalError, NotConnectedError, VtgraspError
+from hal.errors import DeviceFaultError, FaultSeverity, HalError, VtgraspError
 from hal.interfaces import Arm, DepthCamera, Gripper, TactileArray
 from hal.sim.world import SimulationDivergedError
 from perception.planner import create_planner
@@ -67,6 +68,7 @@ from runtime.daemon.jobs import JOB_HISTORY, JOB_KINDS, Job
 from runtime.daemon.live import ViewKeeper
 from runtime.daemon.metrics import DaemonMetrics
 from runtime.daemon.model import LoadedModel, ModelLoading, ModelSlot, check_model_file, load_model
+from runtime.daemon.probes import DeviceProbes
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +79,7 @@ MODEL_PART = "model"  # names a failed model in a job's reason (it is no device:
 # --------------------------------------------------------------------------------------------------------------------- service
 
 
-class DaemonService:
+class DaemonService(DeviceProbes):
     """See the module docstring. ``start()`` launches the worker; ``shutdown()`` stops it safely. Every public method is
     thread-safe and cheap (the API calls them from its event loop)."""
 
@@ -446,18 +448,6 @@ class DaemonService:
             self.health.report_error("gripper", exc)
             self._holding = None
 
-    def _connect(self, name: str) -> bool:
-        self._last_reconnect[name] = time.monotonic()
-        try:
-            self.hal.connect(name)
-        except (HalError, OSError) as exc:
-            self.health.report_error(name, exc)
-            return False
-        self._failures[name] = 0
-        self.health.report_ok(name)
-        self._make_executor()
-        return True
-
     def _teardown(self) -> None:
         with self._lock:
             holding = self._holding
@@ -470,74 +460,6 @@ class DaemonService:
             except DatasetError:
                 log.exception("closing the attempt log failed")
         log.info("worker stopped (%d attempts logged this session)", 0 if self._attempt_log is None else self._attempt_log.logged)
-
-    # ----------------------------------------------------------------------------------------------------------- probes
-
-    def _idle(self) -> None:
-        h = self.config.health
-        now = time.monotonic()
-        for name in CATEGORIES:
-            if not self.hal.devices:
-                return
-            if not self.hal.is_connected(name):
-                if now - self._last_reconnect.get(name, 0.0) >= h.reconnect_period_s:
-                    self._connect(name)
-                continue
-            if name == "camera" and now - self._last_probe.get("camera", 0.0) < h.camera_probe_period_s:
-                continue
-            self._last_probe[name] = now
-            try:
-                self._probe(name)
-                self._failures[name] = 0
-            except (HalError, OSError) as exc:
-                self.health.report_error(name, exc)
-                self._failures[name] += 1
-                if isinstance(exc, NotConnectedError | DeviceInitError) or self._failures[name] >= 5:
-                    if now - self._last_reconnect.get(name, 0.0) >= h.reconnect_period_s:
-                        self._reconnect(name)
-        self._refresh_metrics()
-
-    def _reconnect(self, name: str) -> None:
-        self._last_reconnect[name] = time.monotonic()
-        if name == "tactile":
-            self.health.reset_tactile_sequence()
-        try:
-            self.hal.reconnect(name)
-        except (HalError, OSError) as exc:
-            self.health.report_error(name, exc)
-            return
-        self._failures[name] = 0
-        self.health.report_ok(name)
-
-    def _probe(self, name: str) -> None:
-        dev = self.hal.devices[name]
-        h = self.config.health
-        if name == "gripper":
-            assert isinstance(dev, Gripper)
-            st = dev.status()
-            with self._lock:
-                if self._holding is not False and st.activated and not st.object_detected:
-                    if self._holding:
-                        log.warning("the held object is gone (no object detected any more)")
-                    self._holding = False
-                elif self._holding is None and st.activated and st.object_detected:
-                    log.warning("after an error the gripper reports an object: holding it until POST /release")
-                    self._holding = True
-            self.health.report_ok(name, fault=st.fault if st.fault.is_fault else None, activated=st.activated,
-                                  object_detected=st.object_detected)
-        elif name == "tactile":
-            assert isinstance(dev, TactileArray)
-            frame = dev.read(timeout_s=h.tactile_timeout_s)
-            self.health.record_tactile_frame(frame.seq, frame.dropped_before)
-            self.health.report_ok(name, valid_cells=int(frame.valid.sum()), contacts=int(frame.contact.sum()), seq=frame.seq)
-        elif name == "camera":
-            assert isinstance(dev, DepthCamera)
-            depth = dev.capture(timeout_s=h.camera_timeout_s)
-            self.health.report_ok(name, seq=depth.seq, valid_fraction=round(float(depth.valid.mean()), 4))
-        elif name == "arm":
-            assert isinstance(dev, Arm)
-            dev.wrist_pose()
-            self.health.report_ok(name)
 
     # ----------------------------------------------------------------------------------------------------------- jobs
 
