@@ -133,7 +133,8 @@ class ModelScorer:
 
     def encode(self, obs: GraspObservation, task_map: NDArray[np.float32] | None) -> NDArray[np.float32]:
         return self.encoder.encode(obs.frame, obs.taxel_positions_cam, obs.taxel_normals_cam, obs.contact,
-                                   task_map=task_map if self.needs_task_map else None, T_camera_wrist=obs.T_camera_wrist)
+                                   task_map=task_map if self.needs_task_map else None, T_camera_wrist=obs.T_camera_wrist,
+                                   pressure_kpa=obs.tactile.delta_kpa)
 
     def score(self, obs: GraspObservation, task_map: NDArray[np.float32] | None) -> tuple[float, float | None]:
         """(P(grasp success), P(task success) or None)."""

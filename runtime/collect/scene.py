@@ -147,7 +147,7 @@ class SceneCollector:
         self.config = config
         self.name = name
         self.executor_config = executor_config if executor_config is not None else ExecutorConfig()
-        wc = world_config if world_config is not None else SimWorldConfig(families=config.families, split=config.split)
+        wc = world_config if world_config is not None else config.world_config()  # object source and regime
         if not wc.render:
             raise ConfigError("world_config.render", "collection renders depth: the world needs render=True")
         self.world = SimWorld(wc)
