@@ -164,7 +164,7 @@ class SceneCollector:
     def reconfigure(self, config: CollectConfig) -> None:
         """Collect with ``config`` from now on. Its families, split and planner must be this simulator's (they shape the
         world and the planner it was built with); everything else may change."""
-        built = ("families", "split", "planner")
+        built = ("families", "split", "planner", "regime", "objects_dir", "mix_library")
         diff = [k for k in built if getattr(config, k) != getattr(self.config, k)]
         if diff:
             raise ConfigError("collector", f"this simulator was built for other {diff}; make a new SceneCollector")
