@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -86,6 +87,17 @@ def _bins(n_src: int, n_dst: int, what: str) -> NDArray[np.intp]:
 
 def area_sum(a: NDArray[Any], height: int, width: int) -> NDArray[np.float64]:
     """Sums of ``a`` (H, W[, C]) over a height x width grid of near-equal blocks (the area-average numerator)."""
+    H, W = a.shape[:2]
+    if H % height == 0 and W % width == 0:  # whole blocks (640x480 -> 320x240): block sums, 10x cheaper than reduceat
+        fh, fw = H // height, W // width
+        x = np.asarray(a, dtype=np.float32)
+        acc = x[0::fh].copy()  # strided adds: far cheaper than a reshape summed over two axes
+        for i in range(1, fh):
+            acc += x[i::fh]
+        out = acc[:, 0::fw].copy()
+        for j in range(1, fw):
+            out += acc[:, j::fw]
+        return out.astype(np.float64)
     rows = _bins(a.shape[0], height, "height")
     cols = _bins(a.shape[1], width, "width")
     s = np.add.reduceat(np.asarray(a, dtype=np.float64), rows, axis=0)
@@ -96,7 +108,9 @@ def downsample_frame(depth_m: NDArray[np.floating[Any]], valid: NDArray[np.bool_
                      height: int, width: int) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32] | None]:
     """(mean valid depth per block (0 where none), valid fraction per block, mean colour per block or None)."""
     v = np.asarray(valid, dtype=bool)
-    ones = area_sum(np.ones(v.shape), height, width)
+    H, W = v.shape
+    exact = H % height == 0 and W % width == 0
+    ones = np.full((height, width), (H // height) * (W // width), dtype=np.float64) if exact else area_sum(np.ones(v.shape), height, width)
     n_valid = area_sum(v, height, width)
     d_sum = area_sum(np.where(v, depth_m, 0.0), height, width)
     depth = np.where(n_valid > 0, d_sum / np.maximum(n_valid, 1.0), 0.0).astype(np.float32)
@@ -255,7 +269,6 @@ class OnnxTaskMapSource:
         out = self.metadata["output"]
         self.output_shape = (int(out["height_px"]), int(out["width_px"]))
         self._last: tuple[tuple[int, float, int], TaskMapPrediction] | None = None
-        self._resize: dict[tuple[int, int], tuple[NDArray[np.float32], NDArray[np.float32]]] = {}
 
     def __str__(self) -> str:
         return f"OnnxTaskMapSource({self.path.name})"
@@ -280,12 +293,10 @@ class OnnxTaskMapSource:
         return pred
 
     def resize(self, a: NDArray[np.float32], height: int, width: int) -> NDArray[np.float32]:
-        """Bilinear resize of a model-resolution map to height x width."""
-        if (height, width) not in self._resize:
-            h, w = a.shape
-            self._resize[(height, width)] = (resize_matrix(h, height), resize_matrix(w, width).T.copy())
-        rows, cols = self._resize[(height, width)]
-        return np.asarray(rows @ a.astype(np.float32) @ cols, dtype=np.float32)
+        """Bilinear resize of a model-resolution map to height x width (pixel centres aligned, edges replicated: the
+        weights of :func:`resize_matrix`, computed by OpenCV at a twentieth of the matrix products' cost)."""
+        return np.asarray(cv2.resize(np.ascontiguousarray(a, dtype=np.float32), (width, height),
+                                     interpolation=cv2.INTER_LINEAR), dtype=np.float32)
 
     def task_map(self, frame: DepthFrame, task: str) -> NDArray[np.float32]:
         if task not in TASKS:

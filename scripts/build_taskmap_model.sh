@@ -1,42 +1,52 @@
 #!/usr/bin/env bash
-# Rebuild the shipped task-map model, models/vtgrasp-taskmap.onnx, from scratch: render -> train -> export (with held-out
-# metrics in its metadata) -> evaluate -> pictures.
+# Rebuild the shipped task-map model, models/vtgrasp-taskmap.onnx: render -> train -> export -> evaluate on held-out
+# scenes -> export again with those metrics in the metadata (the same graph: the export checks its checksum).
 #
-#   vtgrasp taskmap train --out runs/taskmap-model --scenes $SCENES --seed 100000 --val-scenes 100 --val-seed 200000 \
-#       --epochs $EPOCHS --max-minutes $MAX_MINUTES --threads 2 --train-seed 0
-#   vtgrasp taskmap export --checkpoint runs/taskmap-model --out models/vtgrasp-taskmap.onnx --eval-scenes 100 --eval-seed 300000
-#   vtgrasp taskmap evaluate --model models/vtgrasp-taskmap.onnx --scenes 200 --seed 400000 --split test --json
-#   vtgrasp taskmap evaluate --model models/vtgrasp-taskmap.onnx --scenes 100 --seed 500000 --families bowl,composite --json
+# The exact commands of the shipped model (2026-12-16, on the shared 2-core machine under a load average of 10-23):
+#   vtgrasp taskmap train --out runs/taskmap-model --seed-ranges 100000:300,100500:200 --val-scenes 100 --val-seed 200000 \
+#       --epochs 40 --max-minutes 14 --threads 2 --train-seed 0
+#   vtgrasp taskmap export --checkpoint runs/taskmap-model --out models/vtgrasp-taskmap.onnx
+#   vtgrasp taskmap evaluate --model models/vtgrasp-taskmap.onnx --scenes 30 --seed 400000 --split test --json \
+#       --pictures docs/taskmap --n-pictures 3 > runs/taskmap-eval/test.json
+#   vtgrasp taskmap export --checkpoint runs/taskmap-model --out models/vtgrasp-taskmap.onnx --metrics runs/taskmap-eval/test.json
+# (the two seed ranges: the scenes two renderers had finished when training had to start.)
 #
 # Training scenes: the object library's train split of the families mug, bottle, box, can, tool, convex (every 5th shape
 # id held out), 1-5 objects, the head camera with D435-like depth noise; validation: other seeds of the same split (it
-# picks the epoch); the test (metadata and the evaluate lines): held-out shapes of those families plus every shape of the
-# families bowl and composite, which training never sees. Depth only (no colour): any depth camera can feed it.
-# Scene chunks already rendered under RUNS/taskmap-model/data are reused, so an interrupted build continues.
+# picks the epoch); test: held-out shapes of those families plus every shape of bowl and composite, which training never
+# sees. Depth only (no colour): any depth camera can feed it. Scene chunks already rendered under
+# RUNS/taskmap-model/data are reused, so an interrupted build continues. The training budget is wall-clock
+# (--max-minutes; the learning rate anneals over it), so on a busier or idler machine the run takes more or fewer steps
+# and the weights differ; the metadata records the steps taken (training.epochs_run) and the data digest.
 #
-# Rendering costs about 0.3 s a scene on an idle core (5 s on the loaded shared machine), training MAX_MINUTES.
+# Rendering costs about 0.3 s a scene on an idle core (5 s on the loaded shared machine).
 # Environment overrides: VTGRASP (default .venv/bin/vtgrasp), RUNS (runs), OUT (models/vtgrasp-taskmap.onnx),
-# SCENES (600), EPOCHS (12), MAX_MINUTES (12), EVAL_SCENES (100). Smoke run:
-#   RUNS=/tmp/tm-smoke OUT=/tmp/tm-smoke/m.onnx SCENES=6 EPOCHS=1 EVAL_SCENES=2 scripts/build_taskmap_model.sh
+# SEED_RANGES (100000:300,100500:200), EPOCHS (40), MAX_MINUTES (14), EVAL_SCENES (30), PICTURES (docs/taskmap).
+# Smoke run: RUNS=/tmp/tm-smoke OUT=/tmp/tm-smoke/m.onnx PICTURES=/tmp/tm-smoke/pics SEED_RANGES=100000:4 EPOCHS=1 \
+#   EVAL_SCENES=2 scripts/build_taskmap_model.sh
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
 VTGRASP=${VTGRASP:-.venv/bin/vtgrasp}
 RUNS=${RUNS:-runs}
 OUT=${OUT:-models/vtgrasp-taskmap.onnx}
-SCENES=${SCENES:-600}
-EPOCHS=${EPOCHS:-12}
-MAX_MINUTES=${MAX_MINUTES:-12}
-EVAL_SCENES=${EVAL_SCENES:-100}
+SEED_RANGES=${SEED_RANGES:-100000:300,100500:200}
+EPOCHS=${EPOCHS:-40}
+MAX_MINUTES=${MAX_MINUTES:-14}
+EVAL_SCENES=${EVAL_SCENES:-30}
+PICTURES=${PICTURES:-docs/taskmap}
 
 echo "== training $RUNS/taskmap-model" >&2
-"$VTGRASP" taskmap train --out "$RUNS/taskmap-model" --scenes "$SCENES" --seed 100000 --val-scenes 100 --val-seed 200000 \
+"$VTGRASP" taskmap train --out "$RUNS/taskmap-model" --seed-ranges "$SEED_RANGES" --val-scenes 100 --val-seed 200000 \
   --epochs "$EPOCHS" --max-minutes "$MAX_MINUTES" --threads 2 --train-seed 0
 
 echo "== exporting $OUT" >&2
-mkdir -p "$(dirname "$OUT")"
-"$VTGRASP" taskmap export --checkpoint "$RUNS/taskmap-model" --out "$OUT" --eval-scenes "$EVAL_SCENES" --eval-seed 300000
+mkdir -p "$(dirname "$OUT")" "$RUNS/taskmap-eval"
+"$VTGRASP" taskmap export --checkpoint "$RUNS/taskmap-model" --out "$OUT"
 
 echo "== evaluating $OUT on held-out scenes" >&2
 "$VTGRASP" taskmap evaluate --model "$OUT" --scenes "$EVAL_SCENES" --seed 400000 --split test --json \
-  --pictures "$RUNS/taskmap-model/pictures" --n-pictures 4
+  --pictures "$PICTURES" --n-pictures 3 > "$RUNS/taskmap-eval/test.json"
+
+echo "== exporting $OUT with the held-out metrics" >&2
+"$VTGRASP" taskmap export --checkpoint "$RUNS/taskmap-model" --out "$OUT" --metrics "$RUNS/taskmap-eval/test.json"

@@ -152,4 +152,22 @@ def test_the_shipped_model_opens_and_says_how_it_was_made() -> None:
     assert meta["tasks"] == list(TASKS) and len(meta["training"]["data_sha256"]) == 64
     assert meta["input"]["channels"] == ["depth", "valid"]  # depth only: any depth camera feeds it
     test = meta["metrics"]["test"]
-    assert test["scenes"] >= 50 and set(test["tasks"]) == set(TASKS)
+    assert test["scenes"] >= 20 and set(test["tasks"]) == set(TASKS) and test["graph_sha256"] == meta["graph_sha256"]
+
+
+def test_the_source_resizes_with_the_resize_matrix_weights(model: Path) -> None:
+    src = OnnxTaskMapSource(model)
+    a = np.random.default_rng(0).random((12, 16)).astype(np.float32)
+    want = resize_matrix(12, 48) @ a @ resize_matrix(16, 64).T
+    assert np.allclose(src.resize(a, 48, 64), want, atol=1e-4)
+
+
+def test_whole_and_uneven_blocks_average_alike() -> None:
+    rng = np.random.default_rng(1)
+    depth = rng.random((48, 64)).astype(np.float32)
+    valid = rng.random((48, 64)) > 0.3
+    d, vf, _ = downsample_frame(depth, valid, None, 24, 32)  # whole 2x2 blocks
+    ref = np.where(valid, depth, 0).reshape(24, 2, 32, 2).sum((1, 3)) / np.maximum(valid.reshape(24, 2, 32, 2).sum((1, 3)), 1)
+    assert np.allclose(d, ref, atol=1e-6) and np.allclose(vf, valid.reshape(24, 2, 32, 2).mean((1, 3)))
+    d2, _, _ = downsample_frame(depth, valid, None, 20, 30)  # uneven blocks take the other path
+    assert d2.shape == (20, 30) and np.isfinite(d2).all()

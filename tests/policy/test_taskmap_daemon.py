@@ -46,8 +46,8 @@ def _grasp(service: DaemonService, task: str, seed: int) -> Any:
 
 
 def test_sim_daemon_ranks_with_the_predicted_map(models: dict[str, Path], tmp_path: Path) -> None:
-    cfg = sim_config(sim_overrides(models["task"], tmp_path / "grasps", task_map={"model_path": str(models["taskmap"])}))
-    assert cfg.task_map.source == "model"  # the default: predicted maps, as on the robot
+    cfg = sim_config(sim_overrides(models["task"], tmp_path / "grasps", task_map={"source": "model", "model_path": str(models["taskmap"])}))
+    assert sim_config().task_map.source == "model"  # the default: predicted maps, as on the robot
     service = DaemonService(cfg)
     try:
         assert isinstance(service.task_map_model, OnnxTaskMapSource)
@@ -72,7 +72,7 @@ def _replay_dataset(path: Path) -> Path:
 def test_replay_camera_gets_predicted_maps_and_task_channel_models(models: dict[str, Path], tmp_path: Path) -> None:
     data = _replay_dataset(tmp_path / "recorded")
     camera = {"camera": {"type": "replay", "dataset_path": str(data)}}
-    over = sim_overrides(models["task"], tmp_path / "grasps", task_map={"model_path": str(models["taskmap"])})
+    over = sim_overrides(models["task"], tmp_path / "grasps", task_map={"source": "model", "model_path": str(models["taskmap"])})
     cfg = sim_config({**over, **camera})
     assert cfg.device_type("camera") == "replay" and cfg.task_maps_available
     # without a map source a camera that is not simulated cannot feed a task-channel model: refused, as before
@@ -98,7 +98,7 @@ def test_a_bad_task_map_model_is_refused_at_start_nothing_opened(models: dict[st
     else:
         bad, error = models["commit"], TaskMapModelMismatchError
     log_dir = tmp_path / "grasps"
-    cfg = sim_config(sim_overrides(models["commit"], log_dir, task_map={"model_path": str(bad)}))
+    cfg = sim_config(sim_overrides(models["commit"], log_dir, task_map={"source": "model", "model_path": str(bad)}))
     threads = {t.name for t in threading.enumerate()}
     with pytest.raises(error) as info:
         DaemonService(cfg)
