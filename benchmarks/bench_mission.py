@@ -141,7 +141,8 @@ def main() -> int:
     possible = [r for r in valid if r["possible"]]
     doc: dict[str, Any] = {"trials": len(valid), "invalid_trials": len(rows) - len(valid), "task_possible_trials": len(possible),
                            "seed_base": args.seed_base, "objects": [lo, hi], "task_weight": w, "taskmap": args.taskmap,
-                           "model": args.model, "wall_s": round(time.perf_counter() - t0, 1), "strategies": {},
+                           "model": args.model, "planner": type(rig.planner).__name__,
+                           "wall_s": round(time.perf_counter() - t0, 1), "strategies": {},
                            **{k: objects[k] for k in ("objects_dir", "objects_loaded", "objects_rejected") if k in objects}}
     print(f"\nclosed-loop sim, {len(valid)} held-out scenes (seeds {args.seed_base}..{args.seed_base + args.trials - 1}; "
           f"{len(rows) - len(valid)} invalid), {lo}-{hi} objects; task possible in {len(possible)}:")

@@ -172,14 +172,17 @@ def _export(args: argparse.Namespace) -> int:
     for path in args.metrics:
         ev = json.loads(Path(path).read_text(encoding="utf-8"))
         metrics[Path(path).stem] = ev
-    meta = export_onnx(net, doc, args.out, input_hw=input_hw, metrics=metrics)  # type: ignore[arg-type]
+    out = Path(args.out)
+    staged = out.with_name(out.name + ".staged")  # the file at --out is replaced only once the metrics check passed
+    meta = export_onnx(net, doc, staged, input_hw=input_hw, metrics=metrics)  # type: ignore[arg-type]
     stale = [k for k, v in metrics.items() if v.get("graph_sha256") not in (None, meta["graph_sha256"])]
     if stale:
         from hal.errors import ConfigError
 
-        Path(args.out).unlink()
+        staged.unlink()
         raise ConfigError("metrics", f"{stale} were measured on another graph than this checkpoint exports",
                           hint="evaluate the model exported from this checkpoint")
+    staged.replace(out)
     size = Path(args.out).stat().st_size
     print(json.dumps({"out": args.out, "bytes": size, "graph_sha256": meta["graph_sha256"], "metrics": metrics}))
     return EXIT_OK
