@@ -103,6 +103,7 @@ def main() -> int:
     from hal.sim.trial import SimRig
     from hal.sim.world import SimulationDivergedError
     from perception.antipodal import AntipodalPlanner
+    from perception.gripper_model import oracle_geometry
     from perception.pinch import PinchPlanner
 
     # --objects-dir: a lab's files (family "file"), every one of them (no model is trained here, so no file is a training one)
@@ -111,7 +112,7 @@ def main() -> int:
     rep = objects_report(rig.world.library)  # {} on the library
     args.objects_report = {k: rep[k] for k in ("objects_dir", "objects_loaded", "objects_rejected") if k in rep}
     assert rig.camera is not None
-    oracle = GraspOracle(rig, GraspOracleConfig(max_trials=max(1, args.oracle_trials)))
+    oracle = GraspOracle(rig, oracle_geometry(), GraspOracleConfig(max_trials=max(1, args.oracle_trials)))
     old, new = AntipodalPlanner(), PinchPlanner()
     sep_m, sep_rad = new.config.separation_m, new.config.separation_rad
     rows: list[dict[str, Any]] = []

@@ -152,3 +152,9 @@ def pinch_geometry(urdf_path: str | None = None, *, palm_spacing_m: float = 0.01
         open_points_m=np.concatenate(open_pts), open_point_link=np.concatenate(open_link).astype(np.int64),
         open_corners_m=np.concatenate(open_corners), sweep_corners_m=np.concatenate(sweep, axis=1), link_names=link_names,
     )
+
+
+def oracle_geometry(urdf_path: str | None = None) -> PinchGeometry:
+    """The gripper model the sim grasp oracle (:mod:`hal.sim.grasp_oracle`) checks its pinches with: the planners' own,
+    sampled densely (1.8 cm on the palm, 6 mm on the fingers) because the oracle tests few grasps."""
+    return pinch_geometry(urdf_path, palm_spacing_m=0.018, finger_spacing_m=0.006)

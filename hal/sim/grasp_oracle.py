@@ -12,7 +12,8 @@ true poses and asks the physics:
 2. **The same gripper collision model** as the planners (:func:`perception.gripper_model.pinch_geometry`): the open gripper's
    surface points at the goal and backed off along the approach must be outside every object (signed distance above
    ``collision_margin_m``) and above the table; the closing sweep of the distal and medial phalanges above the table.
-   (This sim-only reference reaches one floor up for that model on purpose: a copy here would drift from the planners'.)
+   (The caller passes that model in, :func:`perception.gripper_model.oracle_geometry`: a copy here would drift from the
+   planners', and an import of it would make the HAL floor import the one above.)
 3. **A physics trial** (SAPIEN) of the best distinct pairs, up to ``max_trials``: from ``pregrasp_offset_m`` back, approach,
    close in pinch mode, lift, hold; held when the oracle of :mod:`hal.sim.oracle` says so. Each trial restarts the scene
    from its seed, so every trial sees the same settled scene the camera saw.
@@ -157,12 +158,12 @@ def contact_labels(world: SimWorld, points_world: NDArray[np.float64], *, max_di
 class GraspOracle:
     """Samples pinches on the true shapes of a :class:`SimRig`'s world and tries them in physics."""
 
-    def __init__(self, rig: SimRig, config: GraspOracleConfig | None = None, *, urdf_path: str | None = None) -> None:
-        from perception.gripper_model import pinch_geometry  # the planners' own gripper model (see the module text)
-
+    def __init__(self, rig: SimRig, geometry: Any, config: GraspOracleConfig | None = None) -> None:
+        """``geometry``: the planners' own gripper model, a :class:`perception.gripper_model.PinchGeometry`
+        (``oracle_geometry()`` there), passed in so that this floor never imports the one above it."""
         self.rig = rig
         self.config = config if config is not None else GraspOracleConfig()
-        self.geometry = pinch_geometry(urdf_path, palm_spacing_m=0.018, finger_spacing_m=0.006)
+        self.geometry = geometry
         self.max_width_m = self.geometry.max_opening_m - 2.0 * self.config.finger_clearance_m
         self.oracle = Oracle(rig.world)
 

@@ -13,6 +13,7 @@ from hal.sim.grasp_oracle import GraspOracle, GraspOracleConfig, contact_labels,
 from hal.sim.objects import ObjectSpec, Part, Primitive, make_object
 from hal.sim.trial import SimRig
 from hal.tasks import TASKS
+from perception.gripper_model import oracle_geometry
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,7 @@ def _only(rig: SimRig, spec: ObjectSpec, seed: int = 3) -> list:
 def test_pairs_lie_on_the_true_surface_and_a_trial_holds(rig):
     spec = make_object("box", 7)
     objects = _only(rig, spec)
-    oracle = GraspOracle(rig, GraspOracleConfig(max_trials=2))
+    oracle = GraspOracle(rig, oracle_geometry(), GraspOracleConfig(max_trials=2))
     grasps = oracle.sample(seed=3)
     assert len(grasps) >= 10
     T = rig.world.object_poses()[0]
@@ -53,7 +54,7 @@ def test_nothing_to_pinch_when_every_width_exceeds_the_opening(rig):
     slab = Part("body", (Primitive("box", make_pose(None, (0.0, 0.0, 0.02)), (0.12, 0.12, 0.02)),),
                 {"carry": True, "pour": True, "handover": True, "open": False}, (0.5, 0.5, 0.5))
     spec = ObjectSpec(family="box", shape_id=1, parts=(slab,), mass_kg=0.2, friction=0.8, rest_rotations=(np.eye(3),))
-    v = GraspOracle(rig).evaluate(3, objects=_only(rig, spec))
+    v = GraspOracle(rig, oracle_geometry()).evaluate(3, objects=_only(rig, spec))
     assert v.pairs == 0 and not v.holdable and v.trials == []
 
 
