@@ -427,7 +427,7 @@ class GraspPredictor:
         except _ort_errors() as exc:
             raise ModelFileError(f"onnxruntime cannot load {self.path}: {exc}", hint="the file is corrupt: re-export it") from exc
         self._check_graph()
-        if encoder_config is not None:
+        if encoder_config is not None:  # the caller's encoder must be the one the model was trained with
             diffs = encoder_config_differences(self.metadata.get("encoder_config"), encoder_config)
             if diffs:
                 field = diffs[0].split(":", 1)[0]

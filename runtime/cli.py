@@ -16,7 +16,7 @@ import sys
 from collections.abc import Sequence
 
 import runtime.commands
-from hal.errors import ConfigError, DeviceFaultError, HalError
+from hal.errors import ConfigError, DeviceFaultError, VtgraspError
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -63,7 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DeviceFaultError as exc:
         print(f"device fault: {exc}", file=sys.stderr)
         return EXIT_FAULT
-    except HalError as exc:
+    except VtgraspError as exc:  # a device, the model, a dataset, a collection: the message names it and the fix
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_COMMS
 

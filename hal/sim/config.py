@@ -10,11 +10,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from hal.config import check_choice, check_positive, check_range
+from hal.config import check_choice, check_int, check_positive, check_range
 from hal.errors import ConfigError
 from hal.sim.regime import REGIME_NAMES
 from hal.takktile.processing import ProcessingConfig
-from hal.tasks import TASKS
 from hal.types import GripperMode
 
 FAMILIES: tuple[str, ...] = ("mug", "bottle", "bowl", "box", "can", "tool", "composite", "convex")
@@ -93,8 +92,7 @@ class SimWorldConfig:
         for name in ("solver_position_iterations", "solver_velocity_iterations", "max_spawn_attempts", "held_out_shape_every",
                      "health_check_every_steps"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(name, f"must be an integer >= 1, got {v!r}")
+            check_int(name, v, low=1)
         check_positive("contact_offset_m", self.contact_offset_m)
         check_range("gravity_m_s2", self.gravity_m_s2, 0.0, 20.0)
         _check_vec("table_size_m", self.table_size_m, 3)
@@ -182,12 +180,10 @@ class SimGripperConfig:
             raise ConfigError("free_error_rad", "must be below stall_error_rad")
         if self.stiffness_nm_per_rad * self.stall_error_rad < self.proximal_torque_nm[1] * max(1.0, self.opposed_finger_torque_ratio):
             raise ConfigError("stiffness_nm_per_rad", "stiffness * stall_error_rad must reach the largest torque limit")
-        if isinstance(self.control_period_steps, bool) or not isinstance(self.control_period_steps, int) or self.control_period_steps < 1:
-            raise ConfigError("control_period_steps", "must be an integer >= 1")
+        check_int("control_period_steps", self.control_period_steps, low=1)
         for name in ("max_force", "max_speed"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 255:
-                raise ConfigError(name, f"must be a count in 0..255, got {v!r}")
+            check_int(name, v, low=0, high=255)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -219,8 +215,7 @@ class SimArmConfig:
         _check_vec("workspace_max_m", self.workspace_max_m, 3)
         if any(lo >= hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m, strict=True)):
             raise ConfigError("workspace_min_m", "must be below workspace_max_m on every axis")
-        if isinstance(self.control_period_steps, bool) or not isinstance(self.control_period_steps, int) or self.control_period_steps < 1:
-            raise ConfigError("control_period_steps", "must be an integer >= 1")
+        check_int("control_period_steps", self.control_period_steps, low=1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -266,8 +261,7 @@ class SimTactileConfig:
         _check_interval("preload_kpa", self.preload_kpa, positive=False)
         check_range("temperature_c", self.temperature_c, -40.0, 105.0)
         check_range("ambient_kpa", self.ambient_kpa, 50.0, 115.0)
-        if isinstance(self.tare_frames_on_reset, bool) or not isinstance(self.tare_frames_on_reset, int) or self.tare_frames_on_reset < 0:
-            raise ConfigError("tare_frames_on_reset", "must be an integer >= 0")
+        check_int("tare_frames_on_reset", self.tare_frames_on_reset, low=0)
         if not isinstance(self.processing, ProcessingConfig):
             raise ConfigError("processing", "must be a hal.takktile.processing.ProcessingConfig")
 
@@ -298,8 +292,7 @@ class SimCameraConfig:
     def __post_init__(self) -> None:
         for name in ("width", "height"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not 16 <= v <= 4096:
-                raise ConfigError(name, f"must be an integer in 16..4096, got {v!r}")
+            check_int(name, v, low=16, high=4096)
         for name in ("fx", "fy", "near_m", "far_m", "min_depth_m", "max_depth_m"):
             check_positive(name, getattr(self, name))
         check_range("cx", self.cx, 0.0, float(self.width))

@@ -35,7 +35,8 @@ from numpy.typing import NDArray
 
 from hal.errors import ConfigError
 from hal.geometry import make_pose, rot_x, rot_y, rot_z
-from hal.sim.config import FAMILIES, SPLITS, TASKS
+from hal.sim.config import FAMILIES, SPLITS
+from hal.tasks import TASKS
 
 PRIMITIVE_KINDS = ("box", "cylinder", "sphere", "capsule", "convex")
 

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from hal.config import check_positive, config_from_dict
+from hal.config import check_int, check_positive, config_from_dict
 from hal.errors import ConfigError
 from hal.geometry import as_pose
 from hal.registry import backends, resolve
@@ -76,11 +76,6 @@ def check_finite(name: str, value: Any, *, allow_zero: bool = False) -> None:
     check_positive(name, value, allow_zero=allow_zero)
     if not math.isfinite(value):
         raise ConfigError(name, f"must be a finite number, got {value!r}")
-
-
-def check_int(name: str, value: Any, lo: int, hi: int | None = None) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo or (hi is not None and value > hi):
-        raise ConfigError(name, f"must be an integer {f'in {lo}..{hi}' if hi is not None else f'>= {lo}'}, got {value!r}")
 
 
 def check_optional_str(name: str, value: Any) -> None:
@@ -173,9 +168,9 @@ class ApiConfig:
         check_finite("graceful_shutdown_s", self.graceful_shutdown_s)
         check_finite("header_timeout_s", self.header_timeout_s)
         check_finite("worker_call_timeout_s", self.worker_call_timeout_s)
-        check_int("worker_nice", self.worker_nice, 0, 19)
-        check_int("max_body_bytes", self.max_body_bytes, 1024)
-        check_int("max_connections", self.max_connections, 1)
+        check_int("worker_nice", self.worker_nice, low=0, high=19)
+        check_int("max_body_bytes", self.max_body_bytes, low=1024)
+        check_int("max_connections", self.max_connections, low=1)
         for name in ("allowed_hosts", "allowed_origins"):
             values = getattr(self, name)
             if not isinstance(values, tuple) or not all(isinstance(v, str) and v and v == v.strip() for v in values):
@@ -251,7 +246,7 @@ class ModelConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "intra_op_threads" else 0):
                 raise ConfigError(name, f"must be an integer >= {1 if name == 'intra_op_threads' else 0}, got {v!r}")
-        check_int("max_file_bytes", self.max_file_bytes, 1)
+        check_int("max_file_bytes", self.max_file_bytes, low=1)
 
 
 # the shipped task-map model (policy.taskmap), package data beside the default model (a link to models/ in a checkout)
@@ -275,7 +270,7 @@ class TaskMapConfig:
             raise ConfigError("source", f"must be one of {list(TASK_MAP_SOURCES)}, got {self.source!r}")
         if not isinstance(self.model_path, str) or not self.model_path:
             raise ConfigError("model_path", "is required")
-        check_int("intra_op_threads", self.intra_op_threads, 1)
+        check_int("intra_op_threads", self.intra_op_threads, low=1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -306,8 +301,7 @@ class HealthConfig:
             check_finite(name, getattr(self, name))
         if not 0.0 <= self.max_dropped_fraction <= 1.0 or math.isnan(self.max_dropped_fraction):
             raise ConfigError("max_dropped_fraction", f"must be in [0, 1], got {self.max_dropped_fraction!r}")
-        if isinstance(self.drop_window_frames, bool) or not isinstance(self.drop_window_frames, int) or self.drop_window_frames < 1:
-            raise ConfigError("drop_window_frames", f"must be an integer >= 1, got {self.drop_window_frames!r}")
+        check_int("drop_window_frames", self.drop_window_frames, low=1)
         if self.stale_after_s <= self.probe_period_s:
             raise ConfigError("stale_after_s", f"must exceed probe_period_s ({self.probe_period_s} s), or idle devices read as stale")
 
@@ -341,8 +335,7 @@ class SimConfig:
     hold_s: float = 0.3
 
     def __post_init__(self) -> None:
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError("seed", f"must be an integer >= 0, got {self.seed!r}")
+        check_int("seed", self.seed, low=0)
         check_finite("hold_s", self.hold_s, allow_zero=True)
         if not isinstance(self.world, Mapping):
             raise ConfigError("world", "must be a mapping of SimWorldConfig fields")
