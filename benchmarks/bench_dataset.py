@@ -19,7 +19,7 @@ noise hits them alike):
 - ``batches_global``: the same with a global shuffle (each batch decodes the images of its own attempts);
 - ``batches_raw``: ``batches`` on the raw (level 0) copy;
 - ``batches_warm``: ``batches`` in a later epoch of the same reader (its default depth cache holds every image);
-- ``model``: training steps of :class:`policy.model.GraspCNN` at its default size (2 channels, 120x160, batch 64, AdamW,
+- ``model``: training steps of :class:`policy.training.model.GraspCNN` at its default size (2 channels, 120x160, batch 64, AdamW,
   forward + backward + step), in samples per second, with ``--threads`` torch threads and with 1; ``model_samples_per_s``
   and every ``feed_over_model`` use the faster of the two (2 threads win on an idle machine, 1 thread when it is shared).
 
@@ -133,7 +133,7 @@ def _batches(path: Path, grouped: bool) -> int:
 def _model_stepper() -> Callable[[int, int], int]:
     import torch
 
-    from policy.model import GraspCNN, ModelConfig
+    from policy.training.model import GraspCNN, ModelConfig
 
     torch.manual_seed(0)
     model = GraspCNN(ModelConfig(in_channels=2, height_px=120, width_px=160))

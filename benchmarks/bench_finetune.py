@@ -129,8 +129,8 @@ def learning_curve(w: Path, base_onnx: Path, sizes: list[int], *, seeds: int) ->
     """Held-out error of fine-tuning vs training from scratch on N randomly drawn logged attempts (same split for both)."""
     import numpy as np
 
-    from policy.finetune import FinetuneConfig, LogData, finetune, load_base, load_logs
-    from policy.train import TrainConfig, train_model
+    from policy.training.finetune import FinetuneConfig, LogData, finetune, load_base, load_logs
+    from policy.training.train import TrainConfig, train_model
 
     if not sizes:
         return []

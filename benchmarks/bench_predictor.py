@@ -29,9 +29,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from policy.export import build_metadata, export_onnx
-from policy.model import GraspCNN, ModelConfig, ProbabilityWrapper, macs_per_sample
 from policy.predictor import GraspPredictor
+from policy.training.export import build_metadata, export_onnx
+from policy.training.model import GraspCNN, ModelConfig, ProbabilityWrapper, macs_per_sample
 
 BLOCK = 5
 

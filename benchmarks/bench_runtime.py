@@ -62,10 +62,10 @@ def pct(xs: list[float], q: float) -> float:
 def train_model(dataset: Path, out: Path, *, epochs: int, seed: int, encoder: dict[str, Any]) -> Path:
     """Train the grasp-success CNN on ``dataset`` with the encoder config ``encoder`` (split by object) and export it."""
     from perception.encoder import EncoderConfig
-    from policy.export import export_checkpoint
     from policy.inputs import load_training_data
-    from policy.train import TrainConfig
-    from policy.train import train_model as train
+    from policy.training.export import export_checkpoint
+    from policy.training.train import TrainConfig
+    from policy.training.train import train_model as train
 
     t0 = time.perf_counter()
     data = load_training_data(dataset, EncoderConfig.from_dict(encoder), group_by="object")

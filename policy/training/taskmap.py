@@ -306,8 +306,8 @@ def export_onnx(net: TaskMapNet, checkpoint: Mapping[str, Any], out_path: str | 
     import onnx
     import onnxruntime as ort
 
-    from policy.export import versions
     from policy.predictor import graph_sha256
+    from policy.training.export import versions
 
     net.eval()
     h, w = input_hw

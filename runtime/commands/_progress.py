@@ -1,6 +1,6 @@
 """The training progress of `vtgrasp train`, `finetune` and `experiment`: a tqdm bar over the epochs on a terminal.
 
-The training loop (policy.train.train_model) reports every validation point to a callback; :class:`EpochBar` is that
+The training loop (policy.training.train.train_model) reports every validation point to a callback; :class:`EpochBar` is that
 callback. On a terminal it draws a bar over ``total_epochs`` (tqdm's rate in epochs per second and its ETA to the last
 epoch: early stopping usually ends sooner) with the last validation figures beside it, and writes one line per finished
 epoch above the bar. Off a terminal (CI, a log file) there is no bar: one plain line per validation point, as a log wants.

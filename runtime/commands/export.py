@@ -31,8 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from policy.export import export_checkpoint, parity_max_abs_diff
-    from policy.train import load_checkpoint
+    from policy.training.export import export_checkpoint, parity_max_abs_diff
+    from policy.training.train import load_checkpoint
 
     out = Path(args.out)
     meta = export_checkpoint(args.checkpoint, out)

@@ -69,9 +69,9 @@ def _finetune(args: argparse.Namespace) -> int:
     import torch
 
     from hal.errors import VtgraspError
-    from policy.finetune import FinetuneConfig, FinetuneError, finetune, load_base, load_logs
     from policy.inputs import load_training_data
     from policy.metrics import json_safe
+    from policy.training.finetune import FinetuneConfig, FinetuneError, finetune, load_base, load_logs
     from runtime.commands.train import progress_printer
 
     t0 = time.monotonic()

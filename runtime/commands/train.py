@@ -100,7 +100,7 @@ def encoder_config_from_args(args: argparse.Namespace, **overrides: Any) -> Any:
 
 def train_config_from_args(args: argparse.Namespace) -> Any:
     from hal.errors import ConfigError
-    from policy.train import TrainConfig
+    from policy.training.train import TrainConfig
 
     model: dict[str, Any] = {}
     if getattr(args, "model", None):
@@ -152,7 +152,7 @@ def load_with_test_data(args: argparse.Namespace, enc: Any) -> tuple[Any, list[s
 def _train(args: argparse.Namespace) -> int:
     from policy.dataset import DatasetError
     from policy.metrics import json_safe
-    from policy.train import train_model
+    from policy.training.train import train_model
 
     enc = encoder_config_from_args(args, representation=args.representation, view=args.view, task_channel=bool(args.task))
     cfg = train_config_from_args(args)
@@ -185,7 +185,7 @@ def _train(args: argparse.Namespace) -> int:
         "test": training["test_metrics"],
     }
     if args.export:
-        from policy.export import export_checkpoint
+        from policy.training.export import export_checkpoint
 
         meta = export_checkpoint(args.out, args.export)
         out["exported"] = {"path": args.export, "graph_sha256": meta["graph_sha256"]}

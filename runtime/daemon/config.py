@@ -230,7 +230,7 @@ class CameraCalibration:
 
 @dataclass(frozen=True, kw_only=True)
 class ModelConfig:
-    # the exported ONNX model (policy/export.py); the daemon refuses to start without a valid one
+    # the exported ONNX model (policy/training/export.py); the daemon refuses to start without a valid one
     path: str = str(DEFAULT_MODEL_PATH)
     # onnxruntime threads per inference; 1 leaves the other cores to the device threads
     intra_op_threads: int = 1

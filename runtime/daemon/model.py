@@ -70,7 +70,7 @@ def check_model_file(path: str | Path) -> Path:
     p = Path(path)
     if not p.is_file():
         raise ConfigError("model.path", f"no model file at {p}",
-                          hint="export one with policy/export.py (the shipped default needs collected sim data), or pass --model")
+                          hint="export one with policy/training/export.py (the shipped default needs collected sim data), or pass --model")
     return p
 
 

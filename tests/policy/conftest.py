@@ -58,8 +58,8 @@ class Trained:
 
 
 def _train_and_export(tmp: Path, *, tasks: bool) -> Trained:
-    from policy.export import export_checkpoint
-    from policy.train import TrainConfig, TrainingData, load_checkpoint, train_model
+    from policy.training.export import export_checkpoint
+    from policy.training.train import TrainConfig, TrainingData, load_checkpoint, train_model
 
     data = synthetic(400, seed=3, tasks=tasks)
     names = ("depth", "tactile_constant", "task") if tasks else ("depth", "tactile_constant")

@@ -126,7 +126,7 @@ def test_experiment_representations_report(tmp_path, capsys) -> None:
 
 @pytest.mark.slow
 def test_experiment_dexnet_report(tmp_path, capsys) -> None:
-    from tests.policy.test_dexnet import write_dexnet
+    from tests.policy.training.test_dexnet import write_dexnet
 
     write_dexnet(tmp_path / "dn", files=3, per_file=50, object_labels=True)
     report = tmp_path / "dexnet.md"

@@ -87,9 +87,9 @@ def test_load_training_data(pred_dataset) -> None:
 
 def test_model_scorer_scores_a_logged_grasp_as_the_training_encoder_does(pred_dataset, kin, tmp_path) -> None:
     from policy.executor import GraspObservation
-    from policy.export import build_metadata, export_onnx
-    from policy.model import GraspCNN, ModelConfig
     from policy.predictor import GraspPredictor, ModelMismatchError
+    from policy.training.export import build_metadata, export_onnx
+    from policy.training.model import GraspCNN, ModelConfig
 
     path, _ = pred_dataset
     cfg = EncoderConfig.from_dict(SMALL_ENCODER)

@@ -34,8 +34,8 @@ def _model_with_history(path: Path) -> Path:
     import torch
 
     from perception.encoder import EncoderConfig
-    from policy.export import build_metadata, export_onnx
-    from policy.model import GraspCNN, ModelConfig
+    from policy.training.export import build_metadata, export_onnx
+    from policy.training.model import GraspCNN, ModelConfig
 
     enc = EncoderConfig.from_dict(SMALL_ENCODER)
     torch.manual_seed(0)

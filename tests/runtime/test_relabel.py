@@ -14,7 +14,7 @@ import pytest
 from policy.dataset import DatasetReader
 from runtime.cli import main
 from runtime.commands.dataset import _interactive
-from tests.policy.test_finetune import write_log
+from tests.policy.training.test_finetune import write_log
 
 
 @pytest.fixture

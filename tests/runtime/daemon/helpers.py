@@ -13,12 +13,12 @@ SMALL_ENCODER: dict[str, Any] = {"representation": "constant", "view": "full", "
 
 def export_untrained_model(path: Path, *, encoder: dict[str, Any] | None = None, task_head: bool = False,
                            threshold: float = 0.5, seed: int = 0) -> Path:
-    """An untrained GraspCNN exported with the predictor engineer's policy.export (needs torch: tests only)."""
+    """An untrained GraspCNN exported with the predictor engineer's policy.training.export (needs torch: tests only)."""
     import torch
 
     from perception.encoder import EncoderConfig
-    from policy.export import build_metadata, export_onnx
-    from policy.model import GraspCNN, ModelConfig
+    from policy.training.export import build_metadata, export_onnx
+    from policy.training.model import GraspCNN, ModelConfig
 
     enc = EncoderConfig.from_dict({**SMALL_ENCODER, **(encoder or {})})
     c = len(enc.channel_names)

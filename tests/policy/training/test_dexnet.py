@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hal.errors import ConfigError
-from policy.dexnet import (
+from policy.training.dexnet import (
     DexNetConfig,
     DexNetError,
     build_inputs,
@@ -139,7 +139,7 @@ def test_inputs(tmp_path) -> None:
 
 @pytest.mark.slow
 def test_depth_vs_touch_comparison_end_to_end(tmp_path) -> None:
-    from policy.train import TrainConfig
+    from policy.training.train import TrainConfig
 
     write_dexnet(tmp_path / "dn", files=3, per_file=120, object_labels=True)
     data = load_dexnet(tmp_path / "dn")

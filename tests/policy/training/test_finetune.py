@@ -1,4 +1,4 @@
-"""Fine-tuning on logged grasps (policy.finetune, vtgrasp finetune), end to end on small generated logs.
+"""Fine-tuning on logged grasps (policy.training.finetune, vtgrasp finetune), end to end on small generated logs.
 
 The base model is trained on a sim-style dataset where a grasp holds when at least 6 taxels touch; the "real" logs are
 daemon-style (one observation per request, gripper-detection labels, sessions) from a shifted domain where it takes 9.
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from policy.finetune import FinetuneConfig, FinetuneError, finetune, load_base, load_logs, model_from_onnx
+from policy.training.finetune import FinetuneConfig, FinetuneError, finetune, load_base, load_logs, model_from_onnx
 from runtime.cli import main
 from tests.policy.conftest import SMALL_ENCODER, write_grasp_dataset
 from tests.policy.dataset.helpers import column, execute, flip_byte_of
@@ -67,9 +67,9 @@ def write_log(path: Path, *, requests: int = 48, per_request: int = 3, min_conta
 
 @pytest.fixture(scope="module")
 def base(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    from policy.export import export_checkpoint
     from policy.inputs import load_training_data
-    from policy.train import TrainConfig, train_model
+    from policy.training.export import export_checkpoint
+    from policy.training.train import TrainConfig, train_model
 
     tmp = tmp_path_factory.mktemp("ft_base")
     write_grasp_dataset(tmp / "sim", scenes=24, seed=0)
@@ -91,7 +91,7 @@ def _json(capsys: pytest.CaptureFixture[str]) -> dict[str, Any]:
 
 def test_an_onnx_base_is_rebuilt_exactly(base: dict[str, Path]) -> None:
     from policy.predictor import GraspPredictor
-    from policy.train import load_checkpoint
+    from policy.training.train import load_checkpoint
 
     rebuilt, meta = model_from_onnx(base["onnx"])
     trained, _ = load_checkpoint(base["run"])
@@ -143,9 +143,9 @@ def test_corrupt_and_unlabelled_attempts_are_skipped_and_counted(base: dict[str,
 
 def test_finetune_cli_end_to_end(base: dict[str, Path], logs: tuple[Path, dict[str, Any]], tmp_path: Path, capsys) -> None:
     from hal.digest import file_sha256
-    from policy.export import parity_max_abs_diff
     from policy.predictor import GraspPredictor, read_metadata
-    from policy.train import load_checkpoint
+    from policy.training.export import parity_max_abs_diff
+    from policy.training.train import load_checkpoint
 
     log_dir, truth = logs
     out = tmp_path / "ft"

@@ -16,17 +16,17 @@ What :func:`finetune` guarantees:
   of train / validation / held-out test; or whole logs held out (``held_out_logs``: another session or day, the others
   are then split into train / validation). The before/after report is on the held-out logs only, base and fine-tuned
   model scored on the same attempts. Sim data (``sim``) only ever joins the training part, with its own loss weight.
-- **The training loop is** :func:`policy.train.train_model` (its fine-tuning hooks: start from the base network, an explicit
+- **The training loop is** :func:`policy.training.train.train_model` (its fine-tuning hooks: start from the base network, an explicit
   split, per-sample weights), with early stopping on the validation logs and the best weights kept. Batch-norm statistics
   stay those of the base model (a few hundred grasps give noisy statistics, and a network rebuilt from ONNX has them folded
   into its convolutions); ``freeze`` can also keep whole parts fixed (``stem``, ``features``, ``trunk``).
 - **Outputs** in ``out_dir``: the checkpoint (``weights.pt`` + ``checkpoint.json``, loadable by
-  :func:`policy.train.load_checkpoint`), ``history.json``, ``model.onnx`` (exported by :func:`policy.export.export_checkpoint`
-  and parity-checked against torch), and ``report.json``. The metadata's ``lineage`` is the base model's lineage plus one
-  ``finetune`` entry naming the base (path and SHA-256) and the logs used (path, dataset uid, counts, a digest of the
-  attempt uids), then the export entry.
+  :func:`policy.training.train.load_checkpoint`), ``history.json``, ``model.onnx`` (exported by
+  :func:`policy.training.export.export_checkpoint` and parity-checked against torch), and ``report.json``. The
+  metadata's ``lineage`` is the base model's lineage plus one ``finetune`` entry naming the base (path and SHA-256) and
+  the logs used (path, dataset uid, counts, a digest of the attempt uids), then the export entry.
 
-A base given as an ONNX file (the shipped model) is rebuilt into a :class:`~policy.model.GraspCNN` from the graph's
+A base given as an ONNX file (the shipped model) is rebuilt into a :class:`~policy.training.model.GraspCNN` from the graph's
 parameters (:func:`model_from_onnx`): batch norm folded into convolutions by the exporter is rebuilt as a fixed affine step,
 and the result is checked against onnxruntime before it is used, so the starting point is exactly the model the robot ran.
 """
@@ -56,8 +56,8 @@ from hal.digest import file_sha256
 from hal.errors import ConfigError, VtgraspError
 from policy.inputs import SkipAttempt, Split, TrainingData, attempt_group, encode_attempt, split_by_group
 from policy.metrics import evaluate_predictions, json_safe
-from policy.model import GraspCNN, ModelConfig, ProbabilityWrapper
-from policy.train import (
+from policy.training.model import GraspCNN, ModelConfig, ProbabilityWrapper
+from policy.training.train import (
     HISTORY_FILE,
     CheckpointError,
     TrainConfig,
@@ -180,9 +180,9 @@ class BaseModel:
 
 def load_base(path: str | Path) -> BaseModel:
     """The base model at ``path``: a training run directory (or its ``checkpoint.json`` / ``weights.pt``) or an exported
-    ``.onnx`` file. Raises :class:`~policy.train.CheckpointError`, a :class:`~policy.predictor.PredictorError`, or
+    ``.onnx`` file. Raises :class:`~policy.training.train.CheckpointError`, a :class:`~policy.predictor.PredictorError`, or
     :class:`FinetuneError` when an ONNX graph cannot be rebuilt exactly."""
-    from policy.train import load_checkpoint, weights_path
+    from policy.training.train import load_checkpoint, weights_path
 
     p = Path(path)
     if p.suffix == ".onnx" or (p.is_file() and p.suffix not in (".json", ".pt")):
@@ -684,7 +684,7 @@ def finetune(
     meta["lineage"] = [*copy.deepcopy(list(base.metadata.get("lineage", []))), entry]
     meta["training"]["finetune"] = {k: report[k] for k in ("held_out", "val", "split", "counts")}
     meta = dict(json_safe(meta))
-    from policy.provenance import utc_now
+    from policy.training.provenance import utc_now
 
     entry_out = meta["lineage"][-1]
     entry_out.setdefault("created_utc", utc_now())
@@ -694,7 +694,7 @@ def finetune(
         save_checkpoint(out, model, meta)
         (out / HISTORY_FILE).write_text(json.dumps(json_safe(result.history), indent=1), encoding="utf-8")
         if export:
-            from policy.export import export_checkpoint, parity_max_abs_diff
+            from policy.training.export import export_checkpoint, parity_max_abs_diff
 
             onnx_path = out / MODEL_FILE
             exported = export_checkpoint(out, onnx_path)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from policy.export import build_metadata, export_onnx, extend_lineage, parity_max_abs_diff, to_onnx_bytes
-from policy.model import GraspCNN, ModelConfig, ProbabilityWrapper
 from policy.predictor import GraspPredictor, parse_metadata, read_metadata
+from policy.training.export import build_metadata, export_onnx, extend_lineage, parity_max_abs_diff, to_onnx_bytes
+from policy.training.model import GraspCNN, ModelConfig, ProbabilityWrapper
 from tests.policy.conftest import ENCODER_CONFIG
 
 

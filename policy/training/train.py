@@ -2,7 +2,7 @@
 
 The core is independent of where the arrays come from: :class:`TrainingData` holds ``X`` float32 ``(N, C, H, W)`` (the encoder's
 output), grasp labels ``y``, the object (or object family) id of every sample in ``groups``, and optionally task names and
-task-success labels. :mod:`policy.inputs` builds it from a dataset directory; :mod:`policy.dexnet` from Dex-Net 2.0 tensors;
+task-success labels. :mod:`policy.inputs` builds it from a dataset directory; :mod:`policy.training.dexnet` from Dex-Net 2.0 tensors;
 tests from synthetic arrays.
 
 What :func:`train_model` guarantees:
@@ -42,8 +42,8 @@ from hal.digest import file_sha256
 from hal.errors import ConfigError, VtgraspError
 from policy.inputs import Split, TrainingData, split_by_group
 from policy.metrics import classification_metrics, evaluate_predictions, json_safe
-from policy.model import GraspCNN, ModelConfig
-from policy.provenance import utc_now, versions
+from policy.training.model import GraspCNN, ModelConfig
+from policy.training.provenance import utc_now, versions
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +82,7 @@ class TrainConfig:
     # the network cannot know which task it is asked about, so a task head would only learn the task-label base rate)
     task_head: bool | None = None
     # batch-norm layers keep their running statistics (eval mode) while everything else trains. For fine-tuning
-    # (policy.finetune): the statistics of a few hundred logged grasps are noisy next to those of the large sim set the base
+    # (policy.training.finetune): the statistics of a few hundred logged grasps are noisy next to those of the large sim set the base
     # model learnt, and a network rebuilt from an ONNX file has its batch norm folded into the convolutions
     freeze_batchnorm: bool = False
 
@@ -230,7 +230,7 @@ def train_model(
 ) -> TrainResult:
     """Train a :class:`GraspCNN` on ``data`` (see the module docstring). ``progress`` is called with every validation point.
 
-    Fine-tuning (:mod:`policy.finetune`) uses three further arguments: ``init_model`` starts from a copy of that network
+    Fine-tuning (:mod:`policy.training.finetune`) uses three further arguments: ``init_model`` starts from a copy of that network
     (its architecture, weights and normalisation; the caller's model is left as it is, and its parameters with
     ``requires_grad`` False stay frozen); ``split`` uses these train / validation / test indices instead of a split by group;
     ``sample_weight`` (one value >= 0 per sample of ``data``) weights each training sample's loss.

@@ -1,4 +1,4 @@
-"""Export a trained :class:`~policy.model.GraspCNN` to ONNX with its metadata inside the file (training extra: torch, onnx).
+"""Export a trained :class:`~policy.training.model.GraspCNN` to ONNX with its metadata inside the file (training extra: torch, onnx).
 
 The metadata is one JSON document stored in the ONNX ``metadata_props`` under :data:`METADATA_KEY` (plus the format version under
 :data:`FORMAT_VERSION_KEY`), so a model file is self-describing and the robot side (:mod:`policy.predictor`, onnxruntime only)
@@ -34,10 +34,10 @@ import torch
 
 from hal.digest import file_sha256
 from policy.metrics import json_safe
-from policy.model import INPUT_NAME, TASK_OUTPUT, GraspCNN, ModelConfig, ProbabilityWrapper, output_names
 from policy.predictor import FORMAT, FORMAT_VERSION, FORMAT_VERSION_KEY, METADATA_KEY, graph_sha256
-from policy.provenance import OPSET, utc_now, versions
-from policy.train import load_checkpoint, weights_path
+from policy.training.model import INPUT_NAME, TASK_OUTPUT, GraspCNN, ModelConfig, ProbabilityWrapper, output_names
+from policy.training.provenance import OPSET, utc_now, versions
+from policy.training.train import load_checkpoint, weights_path
 
 log = logging.getLogger(__name__)
 
@@ -163,7 +163,7 @@ def export_onnx(model: GraspCNN, out_path: str | Path, metadata: Mapping[str, An
 
 
 def export_checkpoint(checkpoint: str | Path, out_path: str | Path) -> dict[str, Any]:
-    """Export a training checkpoint (:func:`policy.train.load_checkpoint`) to ONNX; returns the metadata written.
+    """Export a training checkpoint (:func:`policy.training.train.load_checkpoint`) to ONNX; returns the metadata written.
 
     The lineage is the checkpoint's lineage (training, and any fine-tuning) with the checkpoint's weights hash recorded in an
     ``export`` entry, so a model file can be traced back to the exact weights it came from.

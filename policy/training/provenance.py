@@ -1,6 +1,6 @@
 """What every trained or exported model records about how it was made: when (UTC) and with which library versions.
 
-Its own module so that training (:mod:`policy.train`) and export (:mod:`policy.export`) both use it without importing each
+Its own module so that training (:mod:`policy.training.train`) and export (:mod:`policy.training.export`) both use it without importing each
 other. Training side: imports torch and onnx.
 """
 

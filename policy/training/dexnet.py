@@ -303,7 +303,7 @@ def compare_depth_vs_touch(
     their error-vs-steps curves, and ``error_ratio`` (depth+touch error / depth error). With ``out_dir``, each run's
     checkpoint goes to ``out_dir/<name>/`` and the Fig. 6 plot to ``out_dir/fig6_dexnet.svg``. Needs the training extra."""
     from policy.metrics import write_error_plot
-    from policy.train import TrainConfig, TrainingData, train_model
+    from policy.training.train import TrainConfig, TrainingData, train_model
 
     cfg = train_config or TrainConfig()
     out = Path(out_dir) if out_dir is not None else None

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from hal.errors import ConfigError
-from policy.train import (
+from policy.training.train import (
     CheckpointError,
     TrainConfig,
     TrainingData,

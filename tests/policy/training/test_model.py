@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from hal.errors import ConfigError
-from policy.model import GraspCNN, ModelConfig, ProbabilityWrapper, count_parameters, macs_per_sample, output_names
+from policy.training.model import GraspCNN, ModelConfig, ProbabilityWrapper, count_parameters, macs_per_sample, output_names
 
 
 @pytest.mark.parametrize("shape", [(1, 32, 32), (5, 64, 64), (7, 48, 80), (2, 120, 160)])

@@ -3,7 +3,7 @@
 Input: one float32 tensor ``(B, C, H, W)`` laid out exactly as the encoder builds it (:mod:`perception.encoder`): channel 0 is depth,
 then the tactile channels of the chosen representation (none: 0, constant / z / thickness: 1, normal: 3), then the task channel
 when the encoder has one. Outputs: the logit of grasp success ``(B,)`` and, when ``task_head`` is set, the logit of task success
-``(B,)``. The exported graph (:mod:`policy.export`) applies the sigmoid, so ONNX outputs are probabilities.
+``(B,)``. The exported graph (:mod:`policy.training.export`) applies the sigmoid, so ONNX outputs are probabilities.
 
 Architecture, and why:
 
@@ -24,7 +24,7 @@ Architecture, and why:
 - **Flatten, not global pooling**, before the fully-connected layer: where a contact sits relative to the depth edges (left jaw vs
   right jaw, on the rim vs on the handle) is the information the tactile channels add, and global pooling would discard it.
 - **Two heads on one trunk**: grasp success is trained on every attempt; task success only on attempts that carry a task label
-  (masked loss, :mod:`policy.train`), so the task head never degrades the grasp head when labels are sparse.
+  (masked loss, :mod:`policy.training.train`), so the task head never degrades the grasp head when labels are sparse.
 """
 
 from __future__ import annotations
