@@ -15,8 +15,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.geometry import look_at
-from hal.types import CameraIntrinsics, DepthFrame
+from hal.geometry import invert, look_at
+from hal.types import CameraIntrinsics, DepthFrame, GripperMode
+from perception.kinematics import GripperKinematics
 
 if TYPE_CHECKING:
     from perception.kinematics import GripperKinematics
@@ -194,8 +195,6 @@ def synthetic_contacts(
     """Taxel poses in the camera frame and contact flags for a pinch closed to ``finger_count`` at ``T_world_wrist``
     (free-motion kinematics): a taxel is in contact when it lies within ``contact_distance_m`` of an object's surface.
     Returns (positions_cam (N, 3), normals_cam (N, 3), contact (N,))."""
-    from hal.geometry import invert
-    from hal.types import GripperMode
 
     kin = _kinematics()
     c = float(finger_count)
@@ -210,6 +209,5 @@ def synthetic_contacts(
 
 @functools.lru_cache(maxsize=1)
 def _kinematics() -> GripperKinematics:
-    from perception.kinematics import GripperKinematics
 
     return GripperKinematics()

@@ -29,6 +29,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.errors import ConfigError, VtgraspError
+from hal.geometry import invert
+from perception.encoder import EncoderConfig, VisuotactileEncoder
+from perception.kinematics import GripperKinematics, counts_to_joint_angles
+from policy.dataset import DatasetReader
 
 if TYPE_CHECKING:
     from perception.encoder import VisuotactileEncoder
@@ -222,8 +226,6 @@ def taxels_in_camera(
     kinematics: GripperKinematics, attempt: Attempt, T_world_camera: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """(positions (N, 3), normals (N, 3), T_camera_wrist) of the attempt's taxels when closed, as the executor computes them."""
-    from hal.geometry import invert
-    from perception.kinematics import counts_to_joint_angles
 
     status = attempt.status_after
     q = counts_to_joint_angles(status.counts(), status.mode)
@@ -276,9 +278,6 @@ def load_training_data(
     ``source["skipped"]``; corrupt records are skipped by the reader and counted in ``source["corrupt"]``. ``progress`` is
     called with (done, total) every 256 attempts.
     """
-    from perception.encoder import EncoderConfig, VisuotactileEncoder
-    from perception.kinematics import GripperKinematics
-    from policy.dataset import DatasetReader
 
     cfg = encoder_config if isinstance(encoder_config, EncoderConfig) else EncoderConfig.from_dict(dict(encoder_config))
     encoder = VisuotactileEncoder(cfg)

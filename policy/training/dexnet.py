@@ -40,6 +40,8 @@ from scipy import ndimage
 
 from hal.config import check_choice, check_positive
 from hal.errors import ConfigError, VtgraspError
+from policy.metrics import write_error_plot
+from policy.training.train import TrainConfig, TrainingData, train_model
 
 log = logging.getLogger(__name__)
 
@@ -302,8 +304,6 @@ def compare_depth_vs_touch(
     """Train depth-only and depth+touch models with the same seed and the same split by group; return both test results,
     their error-vs-steps curves, and ``error_ratio`` (depth+touch error / depth error). With ``out_dir``, each run's
     checkpoint goes to ``out_dir/<name>/`` and the Fig. 6 plot to ``out_dir/fig6_dexnet.svg``. Needs the training extra."""
-    from policy.metrics import write_error_plot
-    from policy.training.train import TrainConfig, TrainingData, train_model
 
     cfg = train_config or TrainConfig()
     out = Path(out_dir) if out_dir is not None else None

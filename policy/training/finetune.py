@@ -54,16 +54,24 @@ from torch import nn
 from hal.config import check_choice, check_positive, check_range
 from hal.digest import file_sha256
 from hal.errors import ConfigError, VtgraspError
+from perception.encoder import EncoderConfig, VisuotactileEncoder
+from perception.kinematics import GripperKinematics
+from policy.dataset import CorruptRecordError, DatasetReader, LabelSource
 from policy.inputs import SkipAttempt, Split, TrainingData, attempt_group, encode_attempt, split_by_group
 from policy.metrics import evaluate_predictions, json_safe
+from policy.predictor import GraspPredictor, encoder_config_differences, read_metadata
+from policy.training.export import export_checkpoint, parity_max_abs_diff
 from policy.training.model import GraspCNN, ModelConfig, ProbabilityWrapper
+from policy.training.provenance import utc_now
 from policy.training.train import (
     HISTORY_FILE,
     CheckpointError,
     TrainConfig,
+    load_checkpoint,
     predict_proba,
     save_checkpoint,
     train_model,
+    weights_path,
 )
 
 log = logging.getLogger(__name__)
@@ -182,7 +190,6 @@ def load_base(path: str | Path) -> BaseModel:
     """The base model at ``path``: a training run directory (or its ``checkpoint.json`` / ``weights.pt``) or an exported
     ``.onnx`` file. Raises :class:`~policy.training.train.CheckpointError`, a :class:`~policy.predictor.PredictorError`, or
     :class:`FinetuneError` when an ONNX graph cannot be rebuilt exactly."""
-    from policy.training.train import load_checkpoint, weights_path
 
     p = Path(path)
     if p.suffix == ".onnx" or (p.is_file() and p.suffix not in (".json", ".pt")):
@@ -240,7 +247,6 @@ def model_from_onnx(path: str | Path, *, tolerance: float = REBUILD_TOLERANCE) -
     """
     import onnx
 
-    from policy.predictor import GraspPredictor, read_metadata
 
     p = Path(path)
     meta = read_metadata(p)
@@ -412,9 +418,6 @@ def load_logs(
     refuses). Raises :class:`FinetuneError` when no attempt at all could be used, and the dataset errors of
     :mod:`policy.dataset` when a log cannot be opened.
     """
-    from perception.encoder import EncoderConfig, VisuotactileEncoder
-    from perception.kinematics import GripperKinematics
-    from policy.dataset import CorruptRecordError, DatasetReader, LabelSource
 
     check_choice("group_by", group_by, GROUP_BY)
     wanted_sources = None
@@ -604,7 +607,6 @@ def finetune(
     t0 = time.monotonic()
     data = logs.data
     enc = base.encoder_config
-    from policy.predictor import encoder_config_differences
 
     diffs = encoder_config_differences(enc, dict(data.encoder_config or {}))
     if diffs:
@@ -684,7 +686,6 @@ def finetune(
     meta["lineage"] = [*copy.deepcopy(list(base.metadata.get("lineage", []))), entry]
     meta["training"]["finetune"] = {k: report[k] for k in ("held_out", "val", "split", "counts")}
     meta = dict(json_safe(meta))
-    from policy.training.provenance import utc_now
 
     entry_out = meta["lineage"][-1]
     entry_out.setdefault("created_utc", utc_now())
@@ -694,7 +695,6 @@ def finetune(
         save_checkpoint(out, model, meta)
         (out / HISTORY_FILE).write_text(json.dumps(json_safe(result.history), indent=1), encoding="utf-8")
         if export:
-            from policy.training.export import export_checkpoint, parity_max_abs_diff
 
             onnx_path = out / MODEL_FILE
             exported = export_checkpoint(out, onnx_path)

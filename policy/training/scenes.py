@@ -19,7 +19,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.sim.config import FAMILIES
+from hal.errors import HalError
+from hal.sim.camera import SimDepthCamera
+from hal.sim.config import FAMILIES, SimWorldConfig
+from hal.sim.world import SimWorld
 from hal.tasks import TASKS
 from hal.types import DepthFrame
 from policy.metrics import roc_auc
@@ -43,7 +46,6 @@ class SceneSpec:
     n_objects: tuple[int, int] = (1, 5)  # objects per scene, inclusive
 
     def world_config(self) -> Any:
-        from hal.sim.config import SimWorldConfig
 
         fams = self.families if self.split == "train" else tuple(f for f in self.families if f not in self.held_out_families)
         return SimWorldConfig(split=self.split, families=fams, held_out_families=self.held_out_families, n_objects=self.n_objects)
@@ -64,9 +66,6 @@ class RenderedScene:
 
 def render_scenes(seeds: Sequence[int], spec: SceneSpec) -> Iterator[RenderedScene]:
     """One frame per seed (seeds whose scene cannot be built are skipped with a warning)."""
-    from hal.errors import HalError
-    from hal.sim.camera import SimDepthCamera
-    from hal.sim.world import SimWorld
 
     world = SimWorld(spec.world_config())
     camera = SimDepthCamera(world=world)

@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from hal.tasks import TASKS
+from policy.predictor import graph_sha256
 from policy.taskmap import (
     DEPTH_CHANNELS,
     FORMAT,
@@ -39,6 +40,7 @@ from policy.taskmap import (
     RGB_CHANNELS,
     normalise,
 )
+from policy.training.export import versions
 from policy.training.scenes import TaskMapData
 
 log = logging.getLogger(__name__)
@@ -306,8 +308,6 @@ def export_onnx(net: TaskMapNet, checkpoint: Mapping[str, Any], out_path: str | 
     import onnx
     import onnxruntime as ort
 
-    from policy.predictor import graph_sha256
-    from policy.training.export import versions
 
     net.eval()
     h, w = input_hw
