@@ -42,7 +42,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.config import check_positive, check_range, config_to_dict
+from hal.config import check_int, check_positive, check_range, config_to_dict
 from hal.errors import ConfigError
 from hal.geometry import as_pose, invert
 from hal.types import DepthFrame
@@ -110,12 +110,10 @@ class AntipodalPlannerConfig:
         if not checks or any(x < 0 for x in checks):
             raise ConfigError("approach_check_m", f"must be non-negative distances (at least one), got {self.approach_check_m}")
         object.__setattr__(self, "approach_check_m", checks)
-        if isinstance(self.max_hole_fill_px, bool) or not isinstance(self.max_hole_fill_px, int) or self.max_hole_fill_px < 0:
-            raise ConfigError("max_hole_fill_px", f"must be an integer >= 0, got {self.max_hole_fill_px!r}")
+        check_int("max_hole_fill_px", self.max_hole_fill_px, low=0)
         for name in ("cloud_stride_px", "samples_per_candidate", "max_rounds"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(name, f"must be an integer >= 1, got {v!r}")
+            check_int(name, v, low=1)
         ws = [getattr(self, n) for n in ("weight_friction", "weight_centering", "weight_width", "weight_approach")]
         for n, w in zip(("weight_friction", "weight_centering", "weight_width", "weight_approach"), ws, strict=True):
             check_positive(n, w, allow_zero=True)

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hal.config import check_choice, check_positive, check_range, config_from_dict, config_to_dict
+from hal.config import check_choice, check_int, check_positive, check_range, config_from_dict, config_to_dict
 from hal.errors import ConfigError
 from hal.types import DepthFrame
 from perception.crop import View, crop_view, full_view, resample, resample_depth
@@ -98,8 +98,7 @@ class EncoderConfig:
         check_choice("depth_normalization", self.depth_normalization, DEPTH_NORMALIZATIONS)
         for name in ("output_height_px", "output_width_px"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not 4 <= v <= 4096:
-                raise ConfigError(name, f"must be an integer in 4..4096, got {v!r}")
+            check_int(name, v, low=4, high=4096)
         for name in ("task_channel", "inpaint"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")

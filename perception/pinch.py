@@ -43,8 +43,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.config import check_positive, check_range, config_to_dict
-from hal.errors import ConfigError
+from hal.config import check_int, check_positive, check_range, config_to_dict
 from hal.geometry import invert
 from hal.types import DepthFrame
 from perception.antipodal import AntipodalPlanner, AntipodalPlannerConfig, SceneModel
@@ -88,8 +87,7 @@ class PinchPlannerConfig(AntipodalPlannerConfig):
         check_range("max_axis_elevation_rad", self.max_axis_elevation_rad, 0.0, math.pi / 3)
         for name in ("normal_step_px", "task_window_px"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "normal_step_px" else 0):
-                raise ConfigError(name, f"must be an integer >= {1 if name == 'normal_step_px' else 0}, got {v!r}")
+            check_int(name, v, low=1 if name == "normal_step_px" else 0)
         for name in ("max_normal_jump_m", "march_step_m", "thin_wall_m"):
             check_positive(name, getattr(self, name))
         for name in ("entry_within_m", "surface_margin_m", "column_margin_m", "separation_m", "separation_rad"):

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.config import check_positive, config_from_dict
+from hal.config import check_int, check_positive, config_from_dict
 from hal.errors import ConfigError
 from hal.geometry import Pose, as_pose
 from hal.types import DepthFrame
@@ -154,8 +154,7 @@ class GraspPlanner(abc.ABC):
 
 def check_n_candidates(n_candidates: Any) -> int:
     """The one validation of ``n_candidates`` every planner shares."""
-    if isinstance(n_candidates, bool) or not isinstance(n_candidates, int) or n_candidates < 0:
-        raise ConfigError("n_candidates", f"must be an integer >= 0, got {n_candidates!r}")
+    check_int("n_candidates", n_candidates, low=0)
     return int(n_candidates)
 
 

@@ -36,6 +36,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from hal.config import check_int
 from hal.errors import ConfigError
 from hal.tasks import TASKS
 from hal.types import DepthFrame
@@ -262,8 +263,7 @@ class OnnxTaskMapSource:
     task (cached by the frame's ``seq`` and timestamp). Not for concurrent calls (the cache); the daemon has one worker."""
 
     def __init__(self, model_path: str | Path, *, intra_op_threads: int = 1) -> None:
-        if isinstance(intra_op_threads, bool) or not isinstance(intra_op_threads, int) or intra_op_threads < 1:
-            raise ConfigError("task_map.intra_op_threads", f"must be an integer >= 1, got {intra_op_threads!r}")
+        check_int("task_map.intra_op_threads", intra_op_threads, low=1)
         self.path = Path(model_path)
         self.session, self.metadata = _open(self.path, threads=intra_op_threads)
         out = self.metadata["output"]

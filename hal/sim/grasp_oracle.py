@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.config import check_positive, check_range
-from hal.errors import ConfigError, DeviceTimeoutError
+from hal.config import check_int, check_positive, check_range
+from hal.errors import DeviceTimeoutError
 from hal.geometry import Pose
 from hal.sim.objects import ObjectSpec
 from hal.sim.oracle import Oracle
@@ -69,8 +69,7 @@ class GraspOracleConfig:
     def __post_init__(self) -> None:
         for name in ("surface_points_per_object", "max_trials"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(name, f"must be an integer >= 1, got {v!r}")
+            check_int(name, v, low=1)
         check_range("friction_margin", self.friction_margin, 0.1, 2.0)
         for name in ("axis_jitter_rad", "max_axis_elevation_rad", "max_tilt_rad"):
             check_range(name, getattr(self, name), 0.0, math.pi / 2)

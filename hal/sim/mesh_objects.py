@@ -49,7 +49,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.config import check_positive
+from hal.config import check_int, check_positive
 from hal.errors import ConfigError, VtgraspError
 from hal.geometry import make_pose, rpy_to_matrix
 from hal.sim.config import SPLITS
@@ -114,8 +114,7 @@ class MeshLoadConfig:
         for name in ("coacd_max_hulls", "coacd_preprocess_resolution", "coacd_resolution", "coacd_mcts_iterations", "coacd_mcts_depth",
                      "coacd_mcts_nodes", "max_rest_poses"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(name, f"must be an integer >= 1, got {v!r}")
+            check_int(name, v, low=1)
         if self.cache_dir is not None and (not isinstance(self.cache_dir, str) or not self.cache_dir):
             raise ConfigError("cache_dir", f"must be a directory path or None, got {self.cache_dir!r}")
 
@@ -845,8 +844,7 @@ class FileObjectLibrary:
                  config: MeshLoadConfig | None = None) -> None:
         if split not in SPLITS:
             raise ConfigError("split", f"must be one of {list(SPLITS)}, got {split!r}")
-        if isinstance(held_out_every, bool) or not isinstance(held_out_every, int) or held_out_every < 1:
-            raise ConfigError("held_out_every", f"must be an integer >= 1, got {held_out_every!r}")
+        check_int("held_out_every", held_out_every, low=1)
         self.root = Path(objects_dir)
         self.split = split
         self.config = config if config is not None else MeshLoadConfig()

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
 
-from hal.config import check_positive, check_range
+from hal.config import check_int, check_positive, check_range
 from hal.errors import ConfigError
 from policy.dataset import rows, schema
 from policy.dataset.errors import DatasetError, DatasetNotFoundError, DuplicateSceneError, InvalidRecordError
@@ -51,8 +51,7 @@ class WriterConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.durable, bool):
             raise ConfigError("durable", f"must be a bool, got {self.durable!r}")
-        if isinstance(self.compression_level, bool) or not isinstance(self.compression_level, int):
-            raise ConfigError("compression_level", f"must be an integer, got {self.compression_level!r}")
+        check_int("compression_level", self.compression_level)
         check_range("compression_level", self.compression_level, 0, 9)
         check_positive("lock_timeout_s", self.lock_timeout_s)
         if not math.isfinite(self.lock_timeout_s):

@@ -51,7 +51,7 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
-from hal.config import check_choice, check_positive, check_range
+from hal.config import check_choice, check_int, check_positive, check_range
 from hal.digest import file_sha256
 from hal.errors import ConfigError, VtgraspError
 from perception.encoder import EncoderConfig, VisuotactileEncoder
@@ -123,8 +123,7 @@ class FinetuneConfig:
     def __post_init__(self) -> None:
         for name in ("seed", "max_epochs", "patience_epochs", "batch_size", "threads"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "seed" else 1):
-                raise ConfigError(name, f"must be an integer >= {0 if name == 'seed' else 1}, got {v!r}")
+            check_int(name, v, low=0 if name == "seed" else 1)
         check_choice("group_by", self.group_by, GROUP_BY)
         check_range("held_out_fraction", self.held_out_fraction, 0.05, 0.5)
         check_range("val_fraction", self.val_fraction, 0.05, 0.5)

@@ -37,7 +37,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from hal.config import check_positive, check_range
+from hal.config import check_int, check_positive, check_range
 from hal.errors import ConfigError
 
 GRASP_OUTPUT = "grasp_success"
@@ -67,8 +67,7 @@ class ModelConfig:
     def __post_init__(self) -> None:
         for name in ("in_channels", "height_px", "width_px", "hidden", "max_final_px"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise ConfigError(name, f"must be an integer, got {value!r}")
+            check_int(name, value)
             check_positive(name, value)
         if self.height_px < 8 or self.width_px < 8:
             raise ConfigError("height_px/width_px", f"input must be at least 8x8 pixels, got {self.height_px}x{self.width_px}")

@@ -37,7 +37,7 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
-from hal.config import check_positive, check_range, config_from_dict
+from hal.config import check_int, check_positive, check_range, config_from_dict
 from hal.digest import file_sha256
 from hal.errors import ConfigError, VtgraspError
 from policy.inputs import Split, TrainingData, split_by_group
@@ -91,8 +91,7 @@ class TrainConfig:
             raise ConfigError("freeze_batchnorm", f"must be true or false, got {self.freeze_batchnorm!r}")
         for name in ("max_epochs", "batch_size", "patience_epochs", "evals_per_epoch", "threads"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise ConfigError(name, f"must be an integer, got {value!r}")
+            check_int(name, value)
             check_positive(name, value)
         check_positive("learning_rate", self.learning_rate)
         check_positive("weight_decay", self.weight_decay, allow_zero=True)

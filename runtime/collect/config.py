@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from hal.config import check_choice, check_positive, check_range, config_from_dict
+from hal.config import check_choice, check_int, check_positive, check_range, config_from_dict
 from hal.errors import ConfigError
 from hal.sim.config import FAMILIES, SimWorldConfig
 from hal.sim.regime import REGIME_NAMES
@@ -23,11 +23,6 @@ from hal.tasks import TASKS
 CONFIG_FILE = "collect.json"  # beside dataset.sqlite: the CollectConfig every scene of this dataset was collected with
 # fields of CollectConfig that may differ between a run and the run that resumes it (they do not change any scene's records)
 RESUMABLE_FIELDS = ("scenes",)
-
-
-def _int(name: str, value: Any, lo: int, hi: int | None = None) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo or (hi is not None and value > hi):
-        raise ConfigError(name, f"must be an integer in {lo}..{'' if hi is None else hi}, got {value!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -62,9 +57,9 @@ class CollectConfig:
     mix_library: bool = False  # with objects_dir: each draw picks the folder or the procedural library (families) at even odds
 
     def __post_init__(self) -> None:
-        _int("scenes", self.scenes, 0)
-        _int("grasps_per_scene", self.grasps_per_scene, 1, 64)
-        _int("seed", self.seed, 0, 2**31 - 1)
+        check_int("scenes", self.scenes, low=0)
+        check_int("grasps_per_scene", self.grasps_per_scene, low=1, high=64)
+        check_int("seed", self.seed, low=0, high=2**31 - 1)
         if not isinstance(self.families, tuple) or not self.families:
             raise ConfigError("families", f"must be a non-empty tuple of families, got {self.families!r}")
         for f in self.families:
@@ -76,7 +71,7 @@ class CollectConfig:
             raise ConfigError("tasks", f"must be a non-empty tuple of tasks, got {self.tasks!r}")
         for t in self.tasks:
             check_choice("tasks", t, TASKS)
-        _int("n_candidates", self.n_candidates, 1, 1000)
+        check_int("n_candidates", self.n_candidates, low=1, high=1000)
         check_range("good_fraction", self.good_fraction, 0.0, 1.0)
         check_positive("hold_s", self.hold_s, allow_zero=True)
         if (not isinstance(self.poor_backoff_m, tuple) or len(self.poor_backoff_m) != 2
@@ -86,7 +81,7 @@ class CollectConfig:
         check_range("poor_yaw_rad", self.poor_yaw_rad, 0.0, math.pi)
         if not isinstance(self.teleport_to_pregrasp, bool):
             raise ConfigError("teleport_to_pregrasp", f"must be a bool, got {self.teleport_to_pregrasp!r}")
-        _int("max_tries_factor", self.max_tries_factor, 1, 10)
+        check_int("max_tries_factor", self.max_tries_factor, low=1, high=10)
         if not isinstance(self.heatmaps, bool):
             raise ConfigError("heatmaps", f"must be a bool, got {self.heatmaps!r}")
         if not isinstance(self.planner, str) or not self.planner:
@@ -130,11 +125,11 @@ class PoolConfig:
     keep_shards: bool = False  # keep the workers' shards after they were merged (they are deleted otherwise)
 
     def __post_init__(self) -> None:
-        _int("workers", self.workers, 0, 512)
+        check_int("workers", self.workers, low=0, high=512)
         for name in ("scene_timeout_s", "startup_timeout_s", "poll_interval_s"):
             check_positive(name, getattr(self, name))
         check_positive("stop_grace_s", self.stop_grace_s, allow_zero=True)
-        _int("max_retries", self.max_retries, 0, 10)
+        check_int("max_retries", self.max_retries, low=0, high=10)
         if not isinstance(self.keep_shards, bool):
             raise ConfigError("keep_shards", f"must be a bool, got {self.keep_shards!r}")
 
@@ -152,10 +147,10 @@ class RayConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.address, str) or not self.address:
             raise ConfigError("address", "must name a Ray cluster ('auto' for the local node's)")
-        _int("scenes_per_task", self.scenes_per_task, 1, 1000)
+        check_int("scenes_per_task", self.scenes_per_task, low=1, high=1000)
         check_positive("cpus_per_task", self.cpus_per_task)
         if self.max_in_flight is not None:
-            _int("max_in_flight", self.max_in_flight, 1)
+            check_int("max_in_flight", self.max_in_flight, low=1)
         if self.task_timeout_s is not None and not (isinstance(self.task_timeout_s, (int, float)) and math.isfinite(self.task_timeout_s)
                                                     and self.task_timeout_s > 0):
             raise ConfigError("task_timeout_s", f"must be a positive number of seconds or None, got {self.task_timeout_s!r}")

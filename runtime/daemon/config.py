@@ -244,8 +244,7 @@ class ModelConfig:
             raise ConfigError("path", "is required")
         for name in ("intra_op_threads", "warmup_runs"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "intra_op_threads" else 0):
-                raise ConfigError(name, f"must be an integer >= {1 if name == 'intra_op_threads' else 0}, got {v!r}")
+            check_int(name, v, low=1 if name == "intra_op_threads" else 0)
         check_int("max_file_bytes", self.max_file_bytes, low=1)
 
 
