@@ -19,6 +19,7 @@ from hal.interfaces import Arm, DepthCamera, Gripper, TactileArray
 from runtime.daemon.config import CATEGORIES, DaemonConfig
 from runtime.daemon.devices import DaemonHal
 from runtime.daemon.health import HealthMonitor
+from runtime.daemon.hold import HoldState
 
 log = logging.getLogger("runtime.daemon.service")  # the worker's log, as before the move
 
@@ -30,7 +31,7 @@ class DeviceProbes:
     hal: DaemonHal
     health: HealthMonitor
     _lock: Any  # threading.RLock
-    _holding: bool | None
+    hold: HoldState
     _last_probe: dict[str, float]
     _last_reconnect: dict[str, float]
     _failures: dict[str, int]
@@ -95,14 +96,7 @@ class DeviceProbes:
         if name == "gripper":
             assert isinstance(dev, Gripper)
             st = dev.status()
-            with self._lock:
-                if self._holding is not False and st.activated and not st.object_detected:
-                    if self._holding:
-                        log.warning("the held object is gone (no object detected any more)")
-                    self._holding = False
-                elif self._holding is None and st.activated and st.object_detected:
-                    log.warning("after an error the gripper reports an object: holding it until POST /release")
-                    self._holding = True
+            self.hold.observed(st)
             self.health.report_ok(name, fault=st.fault if st.fault.is_fault else None, activated=st.activated,
                                   object_detected=st.object_detected)
         elif name == "tactile":

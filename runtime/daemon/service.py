@@ -64,6 +64,7 @@ from runtime.daemon.errors import (
     for_log,
 )
 from runtime.daemon.health import HealthMonitor, Level, Watchdog
+from runtime.daemon.hold import HoldState
 from runtime.daemon.jobs import JOB_HISTORY, JOB_KINDS, Job
 from runtime.daemon.live import ViewKeeper
 from runtime.daemon.metrics import DaemonMetrics
@@ -108,7 +109,7 @@ class DaemonService(DeviceProbes):
         self._stop = threading.Event()
         self._ready = threading.Event()
         self._worker: threading.Thread | None = None
-        self._holding: bool | None = False  # the gripper holds a lifted object (None: unknown after an error)
+        self.hold = HoldState(real_gripper=config.device_type("gripper") != "sim")  # what the fingers hold: runtime.daemon.hold
         self._next_seed = config.sim.seed
         self._attempt_log: AttemptLog | None = None
         self._last_probe: dict[str, float] = {}
@@ -209,7 +210,7 @@ class DaemonService(DeviceProbes):
         with self._lock:
             current = None if self._current is None else {"id": self._current.id, "kind": self._current.kind,
                                                           "state": self._current.state, "task": self._current.task}
-            holding = self._holding
+            holding = self.hold.value
             n_jobs = len(self._jobs)
         return {
             "state": state, "reason": reason, "health": level.label, "health_reasons": reasons, "job": current,
@@ -234,9 +235,9 @@ class DaemonService(DeviceProbes):
                 level, reasons = self.health.overall()
                 if level == Level.FAULT:
                     raise NotReady("device fault: " + "; ".join(reasons))
-                if self._holding is not False and self.real_gripper:
-                    what = "holds the object of the last grasp" if self._holding else "may hold an object (after an error)"
-                    raise Busy(f"the gripper {what}: POST /release first")
+                refusal = self.hold.refusal()
+                if refusal is not None:
+                    raise Busy(refusal)
             job = Job(id=uuid.uuid4().hex[:12], kind=kind, **fields)
             self._current = job
             self._jobs[job.id] = job
@@ -404,7 +405,7 @@ class DaemonService(DeviceProbes):
             except HalError as exc:
                 self.health.report_error("camera", exc)
             self._initial_holding()
-            if self.config.tare_on_start and self._holding is False and self.config.device_type("tactile") != "sim":
+            if self.config.tare_on_start and self.hold.value is False and self.config.device_type("tactile") != "sim":
                 self._tare()
 
     def _tare(self) -> None:
@@ -435,23 +436,18 @@ class DaemonService(DeviceProbes):
     def _initial_holding(self) -> None:
         """A restarted daemon on the robot must not drop what the gripper holds: an object detected = holding."""
         if not self.real_gripper:
-            self._holding = False
+            self.hold.at_start(None)
             return
         g = self.hal.devices["gripper"]
         assert isinstance(g, Gripper)
         try:
-            st = g.status()
-            self._holding = bool(st.activated and st.object_detected)
-            if self._holding:
-                log.warning("the gripper reports an object at start: holding it until POST /release")
+            self.hold.at_start(g.status())
         except HalError as exc:
             self.health.report_error("gripper", exc)
-            self._holding = None
+            self.hold.at_start(None)
 
     def _teardown(self) -> None:
-        with self._lock:
-            holding = self._holding
-        if holding:
+        if self.hold.value:
             log.warning("stopping while holding an object: the fingers stay closed")
         self.hal.close_all()
         if self._attempt_log is not None:
@@ -511,9 +507,7 @@ class DaemonService(DeviceProbes):
             job.seed = seed
             job.scene = self.hal.new_scene(seed)
             self.health.reset_tactile_sequence()
-            if not self.real_gripper:
-                with self._lock:
-                    self._holding = False
+            self.hold.new_scene()
         with self._lock:
             model = self.model
         selector = self._selector()
@@ -587,8 +581,7 @@ class DaemonService(DeviceProbes):
                             threshold=sel.threshold if sel.threshold is not None else self.model.predictor.threshold)
         except Exception:
             log.exception("keeping the live views failed for job %s", job.id)
-        with self._lock:
-            self._holding = result.holding
+        self.hold.after_grasp(result.holding)
         for c in CATEGORIES:
             self.health.report_ok(c)
 
@@ -622,9 +615,7 @@ class DaemonService(DeviceProbes):
                 arm.stop()
             except HalError as exc:
                 log.error("could not stop the arm: %s", exc)
-        with self._lock:
-            if self.real_gripper:
-                self._holding = None  # unknown until the gripper says (probes) or a person releases
+        self.hold.lost_track()  # unknown until the gripper says (probes) or a person releases
 
     def _release(self, job: Job) -> None:
         g = self.hal.devices["gripper"]
@@ -635,8 +626,7 @@ class DaemonService(DeviceProbes):
         except HalError as exc:
             self._device_error(job, exc)
             return
-        with self._lock:
-            self._holding = False
+        self.hold.released()
         self.health.report_ok("gripper")
         job.outcome = "success"
 
@@ -649,9 +639,7 @@ class DaemonService(DeviceProbes):
             if name == "gripper" and self.hal.is_connected(name):
                 g = self.hal.devices[name]
                 assert isinstance(g, Gripper)
-                with self._lock:
-                    holding = self._holding
-                if holding is not False:
+                if self.hold.value is not False:
                     job.outcome, job.reason = "error", "the gripper may hold an object: release it (POST /release) first"
                     return
                 try:
