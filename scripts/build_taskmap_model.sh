@@ -2,9 +2,9 @@
 # Rebuild the shipped task-map model, models/vtgrasp-taskmap.onnx: render -> train -> export -> evaluate on held-out
 # scenes -> export again with those metrics in the metadata (the same graph: the export checks its checksum).
 #
-# The exact commands of the shipped model (2026-12-16, on the shared 2-core machine under a load average of 10-23):
+# The exact commands of the shipped model (2026-12-16, retrained at 18:15 on the shared 2-core machine, 28 minutes):
 #   vtgrasp taskmap train --out runs/taskmap-model --seed-ranges 100000:300,100500:200 --val-scenes 100 --val-seed 200000 \
-#       --epochs 40 --max-minutes 14 --threads 2 --train-seed 0
+#       --epochs 200 --max-minutes 28 --threads 2 --train-seed 0
 #   vtgrasp taskmap export --checkpoint runs/taskmap-model --out models/vtgrasp-taskmap.onnx
 #   vtgrasp taskmap evaluate --model models/vtgrasp-taskmap.onnx --scenes 30 --seed 400000 --split test --json \
 #       --pictures docs/taskmap --n-pictures 3 > runs/taskmap-eval/test.json
@@ -21,7 +21,7 @@
 #
 # Rendering costs about 0.3 s a scene on an idle core (5 s on the loaded shared machine).
 # Environment overrides: VTGRASP (default .venv/bin/vtgrasp), RUNS (runs), OUT (models/vtgrasp-taskmap.onnx),
-# SEED_RANGES (100000:300,100500:200), EPOCHS (40), MAX_MINUTES (14), EVAL_SCENES (30), PICTURES (docs/taskmap).
+# SEED_RANGES (100000:300,100500:200), EPOCHS (200), MAX_MINUTES (28), EVAL_SCENES (30), PICTURES (docs/taskmap).
 # Smoke run: RUNS=/tmp/tm-smoke OUT=/tmp/tm-smoke/m.onnx PICTURES=/tmp/tm-smoke/pics SEED_RANGES=100000:4 EPOCHS=1 \
 #   EVAL_SCENES=2 scripts/build_taskmap_model.sh
 set -euo pipefail
@@ -31,8 +31,8 @@ VTGRASP=${VTGRASP:-.venv/bin/vtgrasp}
 RUNS=${RUNS:-runs}
 OUT=${OUT:-models/vtgrasp-taskmap.onnx}
 SEED_RANGES=${SEED_RANGES:-100000:300,100500:200}
-EPOCHS=${EPOCHS:-40}
-MAX_MINUTES=${MAX_MINUTES:-14}
+EPOCHS=${EPOCHS:-200}
+MAX_MINUTES=${MAX_MINUTES:-28}
 EVAL_SCENES=${EVAL_SCENES:-30}
 PICTURES=${PICTURES:-docs/taskmap}
 
