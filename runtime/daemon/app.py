@@ -240,7 +240,9 @@ def create_app(service: ServiceAPI, *, token: str | None = None, manage_service:
 
     @app.exception_handler(ServiceError)  # every refusal of the service, mapped once by its http_status
     async def service_error(request: Request, exc: ServiceError) -> JSONResponse:
-        return JSONResponse(status_code=exc.http_status, content={"detail": exc.message})
+        retry = getattr(exc, "retry_after_s", None)
+        headers = {"Retry-After": str(retry)} if retry is not None else None
+        return JSONResponse(status_code=exc.http_status, content={"detail": exc.message}, headers=headers)
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -28,6 +28,13 @@ class Busy(ServiceError):
 
 class NotReady(ServiceError):
     http_status = 503
+    retry_after_s: int | None = None  # sent as Retry-After: how long a client should wait before asking again
+
+
+class Starting(NotReady):
+    """The daemon is still starting (its devices connect, the simulator compiles its shaders): ask again shortly."""
+
+    retry_after_s = 2
 
 
 class UnknownJob(ServiceError):
@@ -58,7 +65,7 @@ class WorkerTimeout(RemoteError):
     http_status = 504
 
 
-ERRORS: dict[str, type[ServiceError]] = {c.__name__: c for c in (ServiceError, InvalidRequest, Busy, NotReady, UnknownJob,
+ERRORS: dict[str, type[ServiceError]] = {c.__name__: c for c in (ServiceError, InvalidRequest, Busy, NotReady, Starting, UnknownJob,
                                                                   ModelRejected, ModelNotFound, Forbidden, RemoteError,
                                                                   WorkerTimeout)}
 
@@ -68,5 +75,5 @@ def for_log(value: object) -> str:
     return json.dumps(str(value), ensure_ascii=True)[1:-1]
 
 
-__all__ = ["ERRORS", "Busy", "Forbidden", "InvalidRequest", "ModelNotFound", "ModelRejected", "NotReady", "RemoteError",
+__all__ = ["ERRORS", "Busy", "Forbidden", "InvalidRequest", "ModelNotFound", "ModelRejected", "NotReady", "RemoteError", "Starting",
            "ServiceError", "UnknownJob", "WorkerTimeout", "for_log"]

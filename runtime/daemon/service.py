@@ -60,6 +60,7 @@ from runtime.daemon.errors import (
     ModelRejected,
     NotReady,
     ServiceError,
+    Starting,
     UnknownJob,
     for_log,
 )
@@ -227,7 +228,7 @@ class DaemonService(DeviceProbes):
             if self._phase in ("stopping", "stopped"):
                 raise NotReady("the daemon is shutting down")
             if self._phase != "running":
-                raise NotReady("the daemon is still starting")
+                raise Starting("the daemon is still starting")
             cur = self._current
             if cur is not None and cur.state != "done":
                 raise Busy(f"busy with {cur.kind} job {cur.id} ({cur.state}); one job at a time")

@@ -245,3 +245,11 @@ def test_connections_beyond_the_cap_are_closed_as_they_arrive(daemon_models: dic
         with _client(server) as c:
             assert c.get("/status").status_code == 200
         server.stop()
+
+
+def test_a_starting_daemon_says_when_to_ask_again(open_daemon: ServerThread) -> None:
+    # the client (runtime/commands/client.py) waits on a 503 "starting" for as long as Retry-After says
+    with _client(open_daemon) as c:
+        r = c.post("/grasps", json={"task": "pour", "seed": 3})
+    assert r.status_code == 503 and "starting" in r.json()["detail"]
+    assert r.headers.get("Retry-After") == "2"
