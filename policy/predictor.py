@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 
 from hal.config import check_positive
 from hal.errors import ConfigError, VtgraspError
+from hal.strict_json import loads_strict
 
 log = logging.getLogger(__name__)
 
@@ -179,17 +180,6 @@ def _read_model_bytes(path: Path, max_bytes: int = MAX_MODEL_FILE_BYTES) -> byte
     return data
 
 
-def _no_constant(name: str) -> Any:
-    raise ValueError(f"{name} is no JSON number")
-
-
-def _finite_float(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value):
-        raise ValueError(f"{text} overflows a float")
-    return value
-
-
 def parse_metadata(model_bytes: bytes, *, source: str = "model") -> dict[str, Any]:
     """The vtgrasp metadata dict of a serialized model; ModelFileError if the bytes are not a complete protobuf,
     ModelMetadataError if the metadata is missing, malformed, of an unknown version, or a field fails
@@ -205,8 +195,8 @@ def parse_metadata(model_bytes: bytes, *, source: str = "model") -> dict[str, An
             f"{source} has no '{METADATA_KEY}' metadata (keys: {sorted(props)})",
             hint="export the model with `vtgrasp export`, which embeds the metadata",
         )
-    try:  # strict JSON: NaN, Infinity and numbers that overflow a float are refused, not read as values
-        meta = json.loads(props[METADATA_KEY], parse_constant=_no_constant, parse_float=_finite_float)
+    try:  # strict JSON (hal.strict_json): NaN, Infinity, overflowing numbers and lone surrogates are refused
+        meta = loads_strict(props[METADATA_KEY])
     except ValueError as exc:  # json.JSONDecodeError is a ValueError
         raise ModelMetadataError(f"{source}: metadata is not valid JSON ({exc})") from exc
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:

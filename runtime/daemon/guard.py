@@ -28,12 +28,13 @@ import asyncio
 import hmac
 import ipaddress
 import json
-import math
 from collections.abc import Awaitable, Callable, Iterable, MutableMapping
 from typing import Any
 
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
+
+from hal.strict_json import NonStandardJSON, loads_strict
 
 Scope = MutableMapping[str, Any]
 Message = MutableMapping[str, Any]
@@ -46,36 +47,6 @@ LOOPBACK_NAMES = frozenset({"localhost", "localhost.localdomain", "ip6-localhost
 WILDCARD_HOSTS = frozenset({"0.0.0.0", "::", ""})
 
 
-class NonStandardJSON(ValueError):
-    """A JSON document with a value standard JSON does not have (NaN, Infinity, an overflowing number, a lone surrogate)."""
-
-
-def _no_constant(name: str) -> Any:
-    raise NonStandardJSON(f"{name} is not a JSON number")
-
-
-def _finite_float(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value):
-        raise NonStandardJSON(f"the number {text[:40]} overflows a 64-bit float")
-    return value
-
-
-def _check_strings(value: Any) -> None:
-    if isinstance(value, str):
-        try:
-            value.encode("utf-8")
-        except UnicodeEncodeError:
-            raise NonStandardJSON("a string holds a lone UTF-16 surrogate (not a character)") from None
-    elif isinstance(value, dict):
-        for k, v in value.items():
-            _check_strings(k)
-            _check_strings(v)
-    elif isinstance(value, list):
-        for v in value:
-            _check_strings(v)
-
-
 def strict_json_problem(body: bytes) -> str | None:
     """Why ``body`` is not standard JSON in a way Python's own parser would let through, or None (also None for a body
     that is not JSON at all: FastAPI reports that itself, as it always did)."""
@@ -84,7 +55,7 @@ def strict_json_problem(body: bytes) -> str | None:
     except UnicodeDecodeError:
         return None
     try:
-        _check_strings(json.loads(text, parse_constant=_no_constant, parse_float=_finite_float))
+        loads_strict(text)
     except NonStandardJSON as exc:
         return str(exc)
     except (ValueError, RecursionError):
