@@ -47,6 +47,10 @@ def remote(daemon_models: dict[str, Path], tmp_path_factory: pytest.TempPathFact
     cfg = sim_config(sim_overrides(daemon_models["plain"], d / "log", model={"warmup_runs": 1},
                                    api={"worker_call_timeout_s": CALL_TIMEOUT_S, "worker_nice": 0}))  # as measured
     server = ServerThread(cfg, split=True).start()
+    # The simulated devices start in the worker after the model opens; SAPIEN's scene building and first renders hold
+    # the worker's interpreter lock for seconds on a loaded CPU (a real device's driver does not), which would make the
+    # quick calls below miss their 2 s as a side effect of the start-up, not of the slow load under test.
+    assert server.service.wait_ready(240), "the simulated devices did not come up"
     client = httpx.Client(base_url=server.url, timeout=30.0)
     state = {"server": server, "client": client, "slow": slow, "trips": trips, "dir": d, "models": daemon_models}
     yield state
