@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from hal.errors import ConfigError
 from hal.geometry import make_pose, rpy_to_matrix
 
-DEFAULT_LAYOUT = "takktile_3f_default.json"
+DEFAULT_LAYOUT = "takktile_3f_wide.json"
 MAX_CELLS_PER_STRIP = 6  # the TakkStrip ATtiny addresses cells 0..5; index 6 is the all-call
 PHALANGES = ("proximal", "medial", "distal")
 # strips whose select addresses (strip << 3) + cell cannot be used on an I2C bus: 12 spans 0x60-0x67, which holds the
@@ -189,7 +189,8 @@ def find_layout(layout_id: str) -> TaxelLayout:
 
 
 def load_layout(path: str | Path | None = None) -> TaxelLayout:
-    """Load a layout file; ``None`` loads the shipped default (30 taxels, see the JSON's description). A bare file name
+    """Load a layout file; ``None`` loads the shipped default (``DEFAULT_LAYOUT``: 60 taxels across the pads, see the
+    JSON's description). A bare file name
     that is not a file here names a layout shipped in ``hal/description`` (``"takktile_3f_medial.json"``)."""
     p = description_path(DEFAULT_LAYOUT) if path is None else Path(path)
     if path is not None and not p.is_file() and p.name == str(path) and description_path(p.name).is_file():

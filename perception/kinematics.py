@@ -36,7 +36,6 @@ from hal.gripper_mapping import (
 from hal.layout import TaxelLayout, description_path, load_layout
 from hal.types import GripperMode
 
-URDF_NAME = "robotiq_3f.urdf"
 APPROACH_AXIS_WRIST = np.array([0.0, 1.0, 0.0])
 CLOSING_AXIS_WRIST = np.array([1.0, 0.0, 0.0])  # from fingers B/C toward finger A
 TOOL_OFFSET_M = 0.0875  # the URDF's `tool` frame along the approach axis
@@ -64,7 +63,7 @@ class GripperKinematics:
 
     def __init__(self, urdf_path: str | Path | None = None, layout: TaxelLayout | None = None) -> None:
         self.layout = layout if layout is not None else load_layout()
-        # each taxel layout names the URDF that carries its frames (hal/layout.py); the default layout's is URDF_NAME
+        # each taxel layout names the URDF that carries its frames (hal/layout.py); the default layout's is robotiq_3f_wide.urdf
         path = Path(urdf_path) if urdf_path is not None else description_path(self.layout.urdf)
         if not path.is_file():
             raise ConfigError("urdf", f"gripper URDF not found: {path}", hint="pass the path of robotiq_3f.urdf")

@@ -41,7 +41,6 @@ from hal.sim.sapien_setup import import_sapien
 
 log = logging.getLogger(__name__)
 
-GRIPPER_URDF = "robotiq_3f.urdf"
 R_APPROACH_DOWN: NDArray[np.float64] = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # palm +y -> world -z
 HAND_COLLISION_BIT = 1 << 30  # collision group 2 bit shared by the hand's shapes (no self-collision)
 TABLE = -1  # "other" index of the table in contact records

@@ -213,8 +213,9 @@ class CanTransport:
             msg = self._bus.recv(timeout=timeout_s)
         except self._can.CanError as exc:
             raise DeviceOperationError(f"CAN receive failed: {exc}", device=str(self)) from exc
-        except (OSError, ValueError) as exc:  # serial errors, or a garbled slcan line
-            raise DeviceOperationError(f"CAN receive failed: {exc}", device=str(self)) from exc
+        except (OSError, ValueError, IndexError) as exc:  # serial errors, or a garbled slcan line (python-can 4.6 raises
+            # IndexError on a line cut short, e.g. the tail of a frame left in the adapter's buffer from a previous session)
+            raise DeviceOperationError(f"CAN receive failed (garbled adapter line?): {exc!r}", device=str(self)) from exc
         if msg is None:
             return None
         if msg.is_error_frame:

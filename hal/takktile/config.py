@@ -51,7 +51,7 @@ class TakkTileConfig:
 
     # which link: "i2c:1" | "can:slcan:PORT" | "can:socketcan:can0" | "can:virtual:CHANNEL" | any "can:IFACE:CHANNEL"
     bus: str = "i2c:1"
-    # taxel layout JSON (None: the shipped 30-taxel default); frames are in its order
+    # taxel layout JSON (None: the shipped default, hal.layout.DEFAULT_LAYOUT: 60 taxels); frames are in its order
     layout: str | None = None
     # per-taxel offset/gain/temperature-coefficient JSON (None: identity), see hal.takktile.calibration
     calibration: str | None = None

@@ -24,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("takktile", help="read, tare and inspect TakkTile taxels over I2C or a CAN bridge")
     p.add_argument("--bus", required=True,
                    help="i2c:N | can:slcan:PORT | can:socketcan:can0 | can:virtual:CH | can:IFACE:CHANNEL")
-    p.add_argument("--layout", default=None, help="taxel layout JSON (default: the shipped 30-taxel layout)")
+    p.add_argument("--layout", default=None, help="taxel layout JSON (default: the shipped default, 60 taxels across the pads)")
     p.add_argument("--calibration", default=None, help="per-taxel calibration JSON")
     p.add_argument("--rate", type=float, default=100.0, help="sampling rate in Hz (default 100)")
     p.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for each frame (default 1)")
@@ -50,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     where.add_argument("--interface", help="a python-can interface to serve on instead (e.g. socketcan)")
     e.add_argument("--channel", default="vcan0", help="channel for --interface")
     e.add_argument("--cells", type=int, default=None, help="how many cells of the layout are wired (default all)")
-    e.add_argument("--layout", default=None, help="taxel layout JSON (default: the shipped 30-taxel layout)")
+    e.add_argument("--layout", default=None, help="taxel layout JSON (default: the shipped default, 60 taxels across the pads)")
     e.add_argument("--rate", type=float, default=100.0, help="cycles per second until a host asks otherwise")
     e.add_argument("--seed", type=int, default=0, help="seed of the cells' coefficients and noise")
     e.add_argument("--noise-kpa", type=float, default=0.1)

@@ -100,13 +100,17 @@ def test_intrinsics_validation() -> None:
     assert K.cx == 320 and K.cy == 240
 
 
-def test_default_layout() -> None:
+def test_default_layout_is_the_wide_one() -> None:
+    # the default since the taxel-coverage measurement (docs/benchmarks.md, bench_taxels): three strips across each
+    # distal pad, one on each proximal phalanx, 12 strips on one bus
     layout = load_layout()
-    assert layout.n_taxels == 30
-    assert len({t.name for t in layout.taxels}) == 30
-    assert [t.index for t in layout.taxels] == list(range(30))
-    t = layout.taxels[layout.index_of(3, 2)]
-    assert t.i2c_select_address == (3 << 3) + 2 and t.phalanx == "distal" and t.finger == "B"
+    assert layout.layout_id == "robotiq3f-takkstrip-wide-v1"
+    assert layout.n_taxels == 60
+    assert len({t.name for t in layout.taxels}) == 60
+    assert [t.index for t in layout.taxels] == list(range(60))
+    t = layout.taxels[layout.index_of(5, 2)]
+    assert t.i2c_select_address == (5 << 3) + 2 and t.phalanx == "distal" and t.finger == "B"
+    assert max(t.i2c_select_address for t in layout.taxels) < 0x60  # clear of the cells' own address 0x60
     with pytest.raises(ConfigError, match="not found"):
         load_layout("/nonexistent/layout.json")
 
@@ -116,7 +120,7 @@ def test_every_shipped_layout_loads_by_file_and_by_id_and_the_default_keeps_its_
 
     files = {p.name for p in layout_files()}
     assert {DEFAULT_LAYOUT, "takktile_3f_medial.json", "takktile_3f_wide.json", "takktile_3f_distal3.json"} <= files
-    assert load_layout().layout_id == "robotiq3f-takkstrip-2x3-v1"  # old datasets and models keep this id
+    assert find_layout("robotiq3f-takkstrip-2x3-v1").n_taxels == 30  # the layout before: old datasets keep this id
     ids = set()
     for name in sorted(files):
         layout = load_layout(name)  # a bare name loads the shipped file
@@ -125,7 +129,7 @@ def test_every_shipped_layout_loads_by_file_and_by_id_and_the_default_keeps_its_
         assert len({t.i2c_select_address for t in layout.taxels}) == layout.n_taxels
         links, T = taxel_frames(layout)  # every layout's URDF carries its frames, on the links the layout names
         assert links == tuple(t.link for t in layout.taxels) and T.shape == (layout.n_taxels, 4, 4)
-        assert layout.urdf != "robotiq_3f.urdf" or name == DEFAULT_LAYOUT
+        assert layout.urdf != "robotiq_3f.urdf" or name == "takktile_3f_default.json"
     assert len(ids) == len(files)
     wide = load_layout("takktile_3f_wide.json")
     distal_a = [t for t in wide.taxels if t.finger == "A" and t.phalanx == "distal"]

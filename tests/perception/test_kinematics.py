@@ -96,9 +96,14 @@ def test_vectorised_fk_equals_pinocchio(kin: GripperKinematics) -> None:
     q = rng.uniform(kin.lower, kin.upper, size=(64, len(JOINT_NAMES)))
     p, n = kin.taxel_poses(q)
     p_ref, n_ref = kin.taxel_poses_pinocchio(q)
-    assert p.shape == (64, 30, 3)
+    assert kin.n_taxels == load_layout().n_taxels and p.shape == (64, kin.n_taxels, 3) and n.shape == p.shape
     assert np.abs(p - p_ref).max() < 1e-12 and np.abs(n - n_ref).max() < 1e-12
     assert np.allclose(np.linalg.norm(n, axis=-1), 1.0)
+    old = GripperKinematics(layout=load_layout("takktile_3f_default.json"))  # the 30-cell layout and its own URDF
+    p, n = old.taxel_poses(q)
+    p_ref, n_ref = old.taxel_poses_pinocchio(q)
+    assert old.urdf_path.name == "robotiq_3f.urdf" and p.shape == (64, 30, 3)
+    assert np.abs(p - p_ref).max() < 1e-12 and np.abs(n - n_ref).max() < 1e-12
 
 
 def test_frame_argument_transforms_positions_and_normals(kin: GripperKinematics) -> None:
@@ -128,14 +133,18 @@ def test_layout_taxels_all_in_urdf(kin: GripperKinematics) -> None:
 
 
 @pytest.mark.sim
-def test_fk_agrees_with_sapien_link_poses(kin: GripperKinematics) -> None:
+@pytest.mark.parametrize("layout_file", [None, "takktile_3f_default.json"])
+def test_fk_agrees_with_sapien_link_poses(layout_file: str | None) -> None:
     from hal.sim.sapien_setup import import_sapien
 
+    kin = GripperKinematics(layout=load_layout(layout_file))
     sapien = import_sapien()
     scene = sapien.Scene()
     loader = scene.create_urdf_loader()
     loader.fix_root_link = True
-    art = loader.load(str(description_path("robotiq_3f.urdf")))
+    # SAPIEN loads the URDF that the kinematics read: the one the layout names, which carries that layout's taxel frames
+    assert kin.urdf_path == description_path(kin.layout.urdf)
+    art = loader.load(str(kin.urdf_path))
     assert art is not None, "SAPIEN could not load the URDF"
     sapien_names = [j.name for j in art.get_active_joints()]
     assert sorted(sapien_names) == sorted(JOINT_NAMES)
@@ -159,8 +168,10 @@ def test_cli_gripper_taxels_contract() -> None:
     doc = json.loads(out.stdout)
     assert Path(doc["urdf"]).is_file()
     assert set(doc["joints"]) == set(JOINT_NAMES)
-    assert len(doc["taxels"]) == 30 and {"name", "position_m", "normal"} <= set(doc["taxels"][0])
     kin = GripperKinematics()
+    assert Path(doc["urdf"]) == kin.urdf_path == description_path(load_layout().urdf)
+    assert len(doc["taxels"]) == kin.n_taxels == load_layout().n_taxels and {"name", "position_m", "normal"} <= set(doc["taxels"][0])
+    assert [t["name"] for t in doc["taxels"]] == list(kin.taxel_names)
     p, _ = kin.taxels_from_counts([100, 100, 100, 0], "pinch")
     assert np.allclose([t["position_m"] for t in doc["taxels"]], p[0], atol=1e-9)
     bad = subprocess.run([str(exe), "gripper", "taxels", "--counts", "100,300,0,0", "--json"], capture_output=True, text=True)

@@ -81,8 +81,10 @@ def test_tactile_frames_have_the_form_of_the_real_array(rig: SimRig) -> None:
     finally:
         real.close()
     s = rig.tactile.read(timeout_s=0.1)
-    check_tactile_frame(r, 30)
-    check_tactile_frame(s, 30)
+    n = load_layout().n_taxels  # the shipped default layout on both sides
+    assert rig.tactile.layout.n_taxels == n
+    check_tactile_frame(r, n)
+    check_tactile_frame(s, n)
     assert _frame_form(s) == _frame_form(r)
     # the same units: absolute kPa near ambient, degrees C near room temperature, deltas near zero with the pads free
     for f in (s, r):

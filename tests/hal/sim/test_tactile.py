@@ -31,7 +31,17 @@ def test_conformance_and_the_layout_of_the_real_array(rig: SimRig) -> None:
     try:
         check_lifecycle(a)
         check_tactile(a, timeout_s=0.1)
-        assert a.layout.names() == load_layout().names() and a.layout.n_taxels == 30
+        default = load_layout()  # the real reader's layout when its config names none (TakkTileConfig.layout = None)
+        assert a.layout.layout_id == default.layout_id and a.layout.names() == default.names()
+        assert a.layout.n_taxels == sum(s.cells for s in default.strips) and a.read(timeout_s=0.1).n_taxels == default.n_taxels
+    finally:
+        a.close()
+    old = load_layout("takktile_3f_default.json")  # a config that names another shipped layout gets that one, here 30 cells
+    a = _array(rig, layout="takktile_3f_default.json")
+    try:
+        check_tactile(a, timeout_s=0.1)
+        assert a.layout.layout_id == old.layout_id != default.layout_id and a.layout.names() == old.names()
+        assert a.read(timeout_s=0.1).n_taxels == old.n_taxels == 30
     finally:
         a.close()
 
@@ -41,7 +51,7 @@ def test_free_pads_read_their_baseline_at_the_sample_rate(rig: SimRig) -> None:
     w.reset(4)
     frames = [a.read(timeout_s=0.1) for _ in range(20)]
     for f in frames:
-        check_tactile_frame(f, 30)
+        check_tactile_frame(f, a.layout.n_taxels)
         assert f.valid.all() and not f.contact.any()
         assert np.all(np.abs(f.delta_kpa) < 0.6)  # tared at reset: noise only
     dts = np.diff([f.timestamp_s for f in frames])
@@ -69,7 +79,7 @@ def test_force_on_a_patch_to_delta_contact_and_saturation(rig: SimRig) -> None:
     a = rig.tactile
     c = a.config
     per_newton = c.transmission / (c.patch_length_m * c.patch_width_m) / 1000.0  # kPa per N on one cell
-    forces = np.zeros(30)
+    forces = np.zeros(a.layout.n_taxels)
     forces[3], forces[7], forces[12] = 0.1, 2.0, 30.0
     f = a.sample_forces(forces)
     f = a.sample_forces(forces)
@@ -78,7 +88,7 @@ def test_force_on_a_patch_to_delta_contact_and_saturation(rig: SimRig) -> None:
     assert f.valid[12] and f.contact[12] and f.pressure_kpa[12] == pytest.approx(115.0, abs=1e-3)  # overloaded: clipped
     assert a.processor.status[12] == CellStatus.OVERLOADED
     assert f.contact.sum() == 2
-    f = a.sample_forces(np.zeros(30))
+    f = a.sample_forces(np.zeros(a.layout.n_taxels))
     assert not f.contact.any() and f.valid.all()
     with pytest.raises(ConfigError, match="forces_n"):
         a.sample_forces(np.zeros(5))
@@ -89,11 +99,11 @@ def test_dead_cells_are_missing_not_zero(rig: SimRig) -> None:
     a = _array(rig, dead_cells=["taxel_b_distal_2"])
     try:
         i = a.layout.names().index("taxel_b_distal_2")
-        forces = np.zeros(30)
+        forces = np.zeros(a.layout.n_taxels)
         forces[i] = 3.0
         f = a.sample_forces(forces)
         assert not f.valid[i] and not f.contact[i] and np.isnan(f.delta_kpa[i]) and f.padc[i] == 0
-        assert f.valid.sum() == 29
+        assert f.valid.sum() == a.layout.n_taxels - 1
         assert a.processor.status[i] == CellStatus.MISSING
     finally:
         a.close()

@@ -102,9 +102,8 @@ def test_latest_and_staleness(fake_bus: FakeTakkStripBus) -> None:
     with a:
         f = a.read(timeout_s=0.5)
         assert a.latest(max_age_s=1.0).seq >= f.seq
-        fake_bus.remove_strip(0)
-        for b in range(1, 6):
-            fake_bus.remove_strip(b)  # the bus goes silent: every cycle fails
+        for s in LAYOUT.strips:
+            fake_bus.remove_strip(s.bus_index)  # every strip of the layout: the bus goes silent, every cycle fails
         time.sleep(0.3)
         with pytest.raises(StaleDataError):
             a.latest(max_age_s=0.1)

@@ -214,3 +214,26 @@ def test_slcan_adapter_on_a_pty_in_process() -> None:
         # a second session on the same adapter (the host closed it with 'C')
         with TakkTileArray(TakkTileConfig(bus=b.bus_string, slcan_settle_s=0.0)) as a:
             check_tactile(a)
+
+
+def test_a_garbled_adapter_line_is_a_receive_error_not_a_crash(bridge: TakkTileBridgeEmulator) -> None:
+    # python-can's slcan reader raises IndexError on a line cut short (the tail of a frame left in the adapter's buffer);
+    # the transport must report that as a device operation error the array counts and survives, not let it escape
+    from hal.errors import DeviceOperationError
+
+    tr = CanTransport(LAYOUT, interface="virtual", channel=bridge.channel, connect_timeout_s=1.0)
+    tr.open()
+    real_bus = tr._bus
+    try:
+        class CutShortLine:
+            def recv(self, timeout: float | None = None) -> None:
+                raise IndexError("string index out of range")
+
+        tr._bus = CutShortLine()  # type: ignore[assignment]
+        with pytest.raises(DeviceOperationError, match="garbled adapter line"):
+            tr.next_cycle(0.1)
+        tr._bus = real_bus
+        assert tr.next_cycle(1.0) is not None  # the link itself is fine: the next cycle comes
+    finally:
+        tr._bus = real_bus
+        tr.close()

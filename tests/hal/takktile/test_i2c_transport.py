@@ -10,6 +10,7 @@ import pytest
 from hal.errors import ConfigError, DeviceInitError, DeviceOperationError
 from hal.layout import TaxelLayout, load_layout
 from hal.takktile import mpl115a2 as m
+from hal.takktile.config import TakkTileConfig
 from hal.takktile.emulator_i2c import FakeTakkStripBus
 from hal.takktile.i2c_transport import I2CTransport, cycle_time_s, transaction_bits
 
@@ -42,22 +43,28 @@ def test_cycle_issues_the_takkstrip_sequence() -> None:
     assert np.all(np.abs(kpa - 101.325) < 1.0)
 
 
-def test_open_reads_each_cells_coefficients_and_finds_dead_ones() -> None:
-    layout = load_layout()
+@pytest.mark.parametrize(("layout_file", "c_distal"), [
+    ("takktile_3f_default.json", {25, 26, 27, 28, 29}),  # the 30-cell layout: c_distal is the last strip, bus index 5
+    ("takktile_3f_wide.json", {45, 46, 47, 48, 49}),  # the 60-cell layout: c_distal is bus index 9
+])
+def test_open_reads_each_cells_coefficients_and_finds_dead_ones(layout_file: str, c_distal: set[int]) -> None:
+    layout = load_layout(layout_file)
     bus = FakeTakkStripBus(layout, seed=4)
     bus.bank.kill(3, "nack")
     bus.bank.kill(11, "ones")  # answers 0xFF: a floating bus, not a cell
-    bus.remove_strip(5)  # c_distal unplugged: its ATtiny does not answer
+    strip = next(s for s in layout.strips if s.name == "c_distal")
+    assert {t.index for t in layout.taxels if t.strip == strip.name} == c_distal
+    bus.remove_strip(strip.bus_index)  # c_distal unplugged: its ATtiny does not answer
     tr = I2CTransport(layout, bus=bus)
     coeffs = tr.open()
     absent = {i for i, c in enumerate(coeffs) if c is None}
-    assert absent == {3, 11, 25, 26, 27, 28, 29}
+    assert absent == {3, 11} | c_distal
     for i, c in enumerate(coeffs):
         if c is not None:
             assert c == bus.bank.coefficients[i]
     cycle = tr.read_cycle()
     assert set(np.flatnonzero(~cycle.present)) == absent
-    assert tr.stats()["alive_cells"] == 23
+    assert tr.stats()["alive_cells"] == layout.n_taxels - 7
 
 
 def test_a_nack_mid_cycle_is_a_missing_cell_not_zero() -> None:
@@ -134,17 +141,40 @@ def test_cells_that_appear_later_are_found() -> None:
     assert tr.read_cycle().present[1]
 
 
-def test_wire_time_of_a_30_cell_cycle() -> None:
-    layout = load_layout()
+def _one_cycle(layout: TaxelLayout) -> list[tuple[str, int, int, int]]:
     bus = FakeTakkStripBus(layout, seed=2)
     tr = I2CTransport(layout, bus=bus)
     tr.open()
     bus.clear_log()
     tr.read_cycle()
-    assert len(bus.transactions) == 3 + 3 * 30
-    bits = sum(transaction_bits(k, n) for k, _, _, n in bus.transactions)
-    assert bits == 11 + 29 + 20 + 30 * (11 + (1 + 9 + 9 + 1 + 9 + 9 * 4 + 1) + 20)
-    t_1mhz = cycle_time_s(bus.transactions, bus_hz=1e6, conversion_wait_s=0.0016)
-    t_400k = cycle_time_s(bus.transactions, bus_hz=4e5, conversion_wait_s=0.0016)
+    return list(bus.transactions)
+
+
+CELL_BITS = 11 + (1 + 9 + 9 + 1 + 9 + 9 * 4 + 1) + 20  # select (quick write), 4-byte block read, deselect (read byte)
+FRAME_BITS = 11 + 29 + 20  # all-call enable, start-conversion write, all-call disable
+
+
+def test_wire_time_of_a_30_cell_cycle() -> None:
+    layout = load_layout("takktile_3f_default.json")  # the 30-cell figures of docs/takktile.md and docs/benchmarks.md
+    assert layout.n_taxels == 30
+    transactions = _one_cycle(layout)
+    assert len(transactions) == 3 + 3 * 30
+    bits = sum(transaction_bits(k, n) for k, _, _, n in transactions)
+    assert bits == FRAME_BITS + 30 * CELL_BITS
+    t_1mhz = cycle_time_s(transactions, bus_hz=1e6, conversion_wait_s=0.0016)
+    t_400k = cycle_time_s(transactions, bus_hz=4e5, conversion_wait_s=0.0016)
     assert t_1mhz == pytest.approx(bits / 1e6 + 0.0016)
     assert 1.0 / t_1mhz >= 100.0 and t_400k > t_1mhz
+
+
+def test_wire_time_of_a_cycle_of_the_default_layout() -> None:
+    layout = load_layout()
+    n = layout.n_taxels
+    transactions = _one_cycle(layout)
+    assert len(transactions) == 3 + 3 * n
+    bits = sum(transaction_bits(k, b) for k, _, _, b in transactions)
+    assert bits == FRAME_BITS + n * CELL_BITS
+    t_1mhz = cycle_time_s(transactions, bus_hz=1e6, conversion_wait_s=0.0016)
+    assert t_1mhz == pytest.approx(bits / 1e6 + 0.0016)
+    # at 1 MHz SCL one cycle of the default layout fits the reader's default sample rate (wire time only, no host overhead)
+    assert 1.0 / t_1mhz >= TakkTileConfig().rate_hz

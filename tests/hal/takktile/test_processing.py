@@ -43,7 +43,10 @@ def test_config_validation() -> None:
 
 def test_frame_types_and_layout_order() -> None:
     p = TaxelProcessor(LAYOUT, COEFFS)
-    kpa = 101.0 + np.arange(N) * 0.25  # distinct per cell: the order must survive
+    # distinct per cell, at least 2x the tolerance below apart, so the order must survive; all inside the rated range
+    # (101 + 0.25 per cell would pass 115 kPa from cell 57 on, where the chip's output is clipped)
+    kpa = np.linspace(90.0, m.PRESSURE_MAX_KPA - 2.0, N)
+    assert N > 1 and np.diff(kpa).min() >= 0.2
     padc, tadc = counts(kpa)
     f = p.process(padc, tadc, all_present(), timestamp_s=1.0, seq=7, dropped_before=2)
     assert (f.seq, f.timestamp_s, f.dropped_before, f.layout_id) == (7, 1.0, 2, LAYOUT.layout_id)
@@ -349,7 +352,7 @@ def test_contact_precision_recall_with_drift_and_noise(capsys: pytest.CaptureFix
     frozen = _precision_recall(False)
     with capsys.disabled():  # shown in the normal test output, not only on failure
         print(
-            "\ncontact detection, 30 taxels x 60 s at 100 Hz, ramped presses 1.5..10 kPa, noise 0.15 kPa, "
+            f"\ncontact detection, {N} taxels x 60 s at 100 Hz, ramped presses 1.5..10 kPa, noise 0.15 kPa, "
             "drift up to 0.05 kPa/s:\n"
             f"  Kalman drift tracking: precision {tracked['precision']:.4f} recall {tracked['recall']:.4f} "
             f"press recall {tracked['press_recall']:.4f} ({tracked['presses']} presses) "

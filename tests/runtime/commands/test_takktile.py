@@ -19,7 +19,6 @@ from tests.hal.conformance import check_tactile
 
 ROOT = Path(__file__).resolve().parents[3]
 CLI = [sys.executable, "-m", "runtime.cli"]
-LAYOUT = load_layout()
 
 
 def first_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
@@ -31,16 +30,17 @@ def first_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
     return proc.stdout.readline().strip()
 
 
-@pytest.fixture
-def emulator():
+@pytest.fixture(params=[None, "takktile_3f_default.json"], ids=["default-layout", "30-cell-layout"])
+def emulator(request: pytest.FixtureRequest):
     killed = "taxel_a_proximal_1"
+    layout_args = [] if request.param is None else ["--layout", request.param]
     proc = subprocess.Popen(
-        [*CLI, "takktile-emulator", "--slcan-pty", "--cells", "28", "--kill", killed],
+        [*CLI, "takktile-emulator", "--slcan-pty", "--cells", "28", "--kill", killed, *layout_args],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
         port = first_line(proc, 20.0)
-        yield proc, port, killed
+        yield proc, port, killed, request.param
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
@@ -52,17 +52,23 @@ def emulator():
 
 
 def test_slcan_over_a_pty_across_processes(emulator) -> None:
-    proc, port, killed = emulator
+    proc, port, killed, layout_file = emulator
     assert port.startswith("/dev/") and os.path.exists(port), port
-    k = LAYOUT.names().index(killed)
+    layout = load_layout(layout_file)  # emulator and readers all use this one (the default, or the 30-cell file pinned)
+    layout_args = [] if layout_file is None else ["--layout", layout_file]
+    n = layout.n_taxels
+    assert n > 28  # cells 28.. are not wired: the test needs some
+    k = layout.names().index(killed)
     # the library reader in this process
-    with TakkTileArray(TakkTileConfig(bus=f"can:slcan:{port}", slcan_settle_s=0.0)) as array:
+    with TakkTileArray(TakkTileConfig(bus=f"can:slcan:{port}", slcan_settle_s=0.0, layout=layout_file)) as array:
+        assert array.layout.layout_id == layout.layout_id
         check_tactile(array)
         f = array.read(timeout_s=1.0)
-        assert not f.valid[k] and not f.valid[28:].any() and f.valid.sum() == 27
+        assert f.n_taxels == n and not f.valid[k] and not f.valid[28:].any() and f.valid.sum() == 27
     # the CLI reader in a third process
     out = subprocess.run(
-        [*CLI, "takktile", "--bus", f"can:slcan:{port}", "--slcan-settle", "0", "read", "--frames", "5", "--json"],
+        [*CLI, "takktile", "--bus", f"can:slcan:{port}", "--slcan-settle", "0", *layout_args, "read", "--frames", "5",
+         "--json"],
         cwd=ROOT, capture_output=True, text=True, timeout=30,
     )
     assert out.returncode == 0, out.stderr
@@ -72,16 +78,18 @@ def test_slcan_over_a_pty_across_processes(emulator) -> None:
     assert all({"seq", "timestamp_s", "pressure_kpa", "contact"} <= set(f) for f in frames)
     assert [f["seq"] for f in frames] == sorted({f["seq"] for f in frames})
     for f in frames:
-        assert len(f["pressure_kpa"]) == 30 and len(f["contact"]) == 30
-        assert f["pressure_kpa"][k] is None and f["pressure_kpa"][29] is None  # dead and unwired: null, never 0
+        assert len(f["pressure_kpa"]) == n and len(f["contact"]) == n
+        assert f["pressure_kpa"][k] is None and f["pressure_kpa"][n - 1] is None  # dead and unwired: null, never 0
+        assert all(p is None for p in f["pressure_kpa"][28:])
         assert all(isinstance(c, bool) for c in f["contact"])
         assert all(90.0 < p < 110.0 for p in f["pressure_kpa"] if p is not None)
     info = subprocess.run(
-        [*CLI, "takktile", "--bus", f"can:slcan:{port}", "--slcan-settle", "0", "info"],
+        [*CLI, "takktile", "--bus", f"can:slcan:{port}", "--slcan-settle", "0", *layout_args, "info"],
         cwd=ROOT, capture_output=True, text=True, timeout=30,
     )
     assert info.returncode == 0, info.stderr
     doc = json.loads(info.stdout)
+    assert doc["n_taxels"] == n and doc["layout_id"] == layout.layout_id
     assert len(doc["alive"]) == 27 and killed not in doc["alive"] and doc["coefficients"][killed] is None
     # SIGTERM ends the emulator cleanly
     proc.send_signal(signal.SIGTERM)
