@@ -27,7 +27,8 @@ objects_rejected (file and reason: degenerate meshes, objects too large or too s
 
 Prints a comparison, then ends with one JSON line: touch_success_rate, vision_success_rate, trials, decision_ms_p50,
 decision_ms_p99, status_ms_p50, status_ms_p99, task_success_rate_vision, task_success_rate_touch, task_possible_scenes and
-their per-task dicts (…_by_task) (and more).
+their per-task dicts (…_by_task) (and more); with ``--ranker-model`` also vision_learned_success_rate (the top candidate
+of a depth-only network's ranking, committed without touch: the GQ-CNN-style baseline) and its task success.
 """
 
 from __future__ import annotations
@@ -127,7 +128,7 @@ class TrialRig:
         R = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
         return np.asarray(T_world_camera) @ make_pose(R, self.extrinsics_error_m * d / np.linalg.norm(d))
 
-    def run(self, seed: int, task: str, selection: dict[str, Any], scorer: Any) -> Any:
+    def run(self, seed: int, task: str, selection: dict[str, Any], scorer: Any, ranker: Any = None) -> Any:
         from hal.registry import create
         from policy.executor import AttemptExecutor, HalBundle
         from policy.selection import GraspSelector, SelectionConfig, SimGroundTruth
@@ -145,7 +146,8 @@ class TrialRig:
                 seen = CalibratedCamera(camera, T_world_camera=self.believed_pose(camera.T_world_camera, seed))
             gt = SimGroundTruth(self.world, camera, self.oracle)
             executor = AttemptExecutor(HalBundle(devices["gripper"], devices["tactile"], seen, devices["arm"]))
-            sel = GraspSelector(executor, self.planner, scorer, SelectionConfig(**selection), task_maps=gt, ground_truth=gt)
+            sel = GraspSelector(executor, self.planner, scorer, SelectionConfig(**selection), task_maps=gt, ground_truth=gt,
+                                ranker=ranker)
             return sel.run(task, seed=seed)
         finally:
             for d in devices.values():
@@ -160,10 +162,11 @@ class TrialRig:
 
 
 def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[float], max_attempts: int,
-               label: str, on_exhausted: str = "best", touch_retry: bool = False) -> dict[str, Any]:
+               label: str, on_exhausted: str = "best", touch_retry: bool = False, ranker: Any = None) -> dict[str, Any]:
     """Per scene: the vision run, then one touch run per threshold ("next in the list" after a rejection), and with
-    ``touch_retry`` one more per threshold with the touch-guided retry (policy.touch_retry). Returns the rows and the touch
-    decision latencies."""
+    ``touch_retry`` one more per threshold with the touch-guided retry (policy.touch_retry); with ``ranker`` (a depth-only
+    model) one more vision run whose candidates that model ranks before closing (the GQ-CNN-style baseline). Returns the
+    rows and the touch decision latencies."""
     from hal.sim.world import SimulationDivergedError
 
     rows: list[dict[str, Any]] = []
@@ -180,6 +183,10 @@ def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[f
             row["vision_held_contacts"] = res.chosen.n_contacts if row["vision"] and res.chosen is not None else None
             row["task_possible"] = trig.task_possible(task)
             row["candidates"] = res.n_candidates
+            if ranker is not None:
+                res = trig.run(seed, task, {"strategy": "vision"}, scorer, ranker=ranker)
+                row["vision_learned"] = bool(res.oracle_success) if res.committed else False
+                row["vision_learned_task"] = bool(res.task_success)
             for thr in thresholds:
                 res = trig.run(seed, task, {"strategy": "touch", "max_attempts": max_attempts, "threshold": thr,
                                             "on_exhausted": on_exhausted}, scorer)
@@ -309,6 +316,9 @@ def main() -> int:
     ap.add_argument("--status-rate-hz", type=float, default=100.0)
     ap.add_argument("--work-dir", default=None, help="where collected data and trained models go (default: a temp dir)")
     ap.add_argument("--latency-only", action="store_true", help="skip the success-rate trials (status and decision latency only)")
+    ap.add_argument("--ranker-model", default=None, metavar="MODEL.onnx",
+                    help="a depth-only model (vtgrasp train --representation none) that ranks the candidates before closing: "
+                         "one more run per scene, the stronger vision baseline (vision_learned_success_rate)")
     ap.add_argument("--no-touch-retry", action="store_true",
                     help="skip the third run per scene (touch verification with the touch-guided retry, policy.touch_retry)")
     args = ap.parse_args()
@@ -332,6 +342,10 @@ def main() -> int:
     from policy.selection import ModelScorer
 
     scorer = ModelScorer(GraspPredictor(model))
+    ranker = None if args.ranker_model is None else ModelScorer(GraspPredictor(args.ranker_model))
+    if ranker is not None and ranker.sees_touch:
+        raise SystemExit(f"--ranker-model {args.ranker_model}: a depth-only model is needed (representation none), this one "
+                         f"reads {ranker.encoder.config.representation!r} taxel channels")
     objects_dir = None if args.objects_dir is None else str(Path(args.objects_dir).resolve())  # the daemon's worker reads it too
     trig = TrialRig((lo, hi), extrinsics_error_m=args.extrinsics_error_mm / 1e3,
                     extrinsics_error_rad=np.deg2rad(args.extrinsics_error_deg), planner=args.planner, regime=args.regime,
@@ -357,7 +371,7 @@ def main() -> int:
         chosen = thresholds[0]
     t0 = time.perf_counter()
     trials = run_trials(trig, scorer, list(range(args.seed0, args.seed0 + args.trials)), [chosen], args.max_attempts, "trials",
-                        args.on_exhausted, touch_retry=not args.no_touch_retry)
+                        args.on_exhausted, touch_retry=not args.no_touch_retry, ranker=ranker)
     trig.close()
     trials_wall = time.perf_counter() - t0
     ok = [r for r in trials["rows"] if "invalid" not in r]
@@ -407,6 +421,17 @@ def main() -> int:
                      "touch_retry_gain_vs_next_ci95": [round(100 * retry_ci[0], 2), round(100 * retry_ci[1], 2)],
                      "touch_retry_corrections_per_trial": round(corrections, 3),
                      "task_success_rate_touch_retry": round(retry_task, 4)}
+    learned_doc: dict[str, Any] = {}
+    if ranker is not None and ok:
+        learned = rates(trials["rows"], "vision_learned")
+        learned_task = task_rate(possible, "vision_learned_task")
+        learned_ci = paired_bootstrap_ci95(trials["rows"], f"touch@{chosen}", "vision_learned")
+        print(f"  vision, candidates ranked by the depth-only model {args.ranker_model}: held {learned:.3f}; touch - it: "
+              f"{100 * (touch - learned):+.1f} points (95 % [{100 * learned_ci[0]:+.1f}, {100 * learned_ci[1]:+.1f}]); "
+              f"task success {learned_task:.3f}")
+        learned_doc = {"vision_learned_success_rate": round(learned, 4), "task_success_rate_vision_learned": round(learned_task, 4),
+                       "touch_vs_vision_learned_ci95": [round(100 * learned_ci[0], 2), round(100 * learned_ci[1], 2)],
+                       "ranker_model": args.ranker_model}
     held = [r["vision_held_contacts"] for r in ok if r.get("vision_held_contacts") is not None]
     contact_rate = sum(1 for c in held if c > 0) / len(held) if held else float("nan")
     print(f"  taxel coverage: {sum(1 for c in held if c > 0)} of {len(held)} held vision grasps touched a taxel ({contact_rate:.3f})")
@@ -448,7 +473,7 @@ def main() -> int:
         "task_possible_scenes_by_task": {t: len(rs) for t, rs in by_task.items()},
         "gain_ci95": [round(100 * gain_ci[0], 2), round(100 * gain_ci[1], 2)],  # touch - vision, points
         "taxel_contact_rate_held": round(contact_rate, 4), "held_vision_grasps": len(held),
-        **retry_doc,
+        **retry_doc, **learned_doc,
     }
     if objects:
         doc.update({"objects_dir": objects["objects_dir"], "objects_loaded": objects["objects_loaded"],

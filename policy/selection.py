@@ -136,6 +136,28 @@ class ModelScorer:
                                    task_map=task_map if self.needs_task_map else None, T_camera_wrist=obs.T_camera_wrist,
                                    pressure_kpa=obs.tactile.delta_kpa)
 
+    @property
+    def sees_touch(self) -> bool:
+        """The model reads taxel channels (False: a depth-only model, which can score a grasp before it closes)."""
+        return self.encoder.config.representation != "none"
+
+    def score_before_closing(self, frame: DepthFrame, candidates: list[GraspCandidate],
+                             task_map: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
+        """P(grasp success) of each candidate from the depth frame alone, as GQ-CNN ranks grasps: the image seen around
+        the planned wrist pose, no taxels. Only for a depth-only model (``representation: none``)."""
+        if self.sees_touch:
+            raise ConfigError("ranker", f"a model with {self.encoder.config.representation!r} taxel channels cannot score a "
+                                        "grasp before it closes", hint="train one with --representation none")
+        if self.needs_task_map and task_map is None:
+            raise ConfigError("task_map", "the ranking model has a task channel but no task heat map is available")
+        if not candidates:
+            return np.zeros(0, dtype=np.float32)
+        T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
+        none3, none = np.zeros((0, 3)), np.zeros(0, dtype=bool)
+        x = np.stack([self.encoder.encode(frame, none3, none3, none, task_map=task_map if self.needs_task_map else None,
+                                          T_camera_wrist=T_cw @ c.T_world_wrist) for c in candidates])
+        return self.predictor.predict(x).grasp_success
+
     def score(self, obs: GraspObservation, task_map: NDArray[np.float32] | None) -> tuple[float, float | None]:
         """(P(grasp success), P(task success) or None)."""
         if self.needs_task_map and task_map is None:
@@ -300,14 +322,21 @@ def task_scores(candidates: list[GraspCandidate], frame: DepthFrame, task_map: N
 
 
 def rank_candidates(candidates: list[GraspCandidate], frame: DepthFrame, task_map: NDArray[np.float32] | None,
-                    config: SelectionConfig) -> list[RankedCandidate]:
-    """Candidates best first: planner score, blended with the task-map score when there is a map."""
+                    config: SelectionConfig, *, grasp_scores: NDArray[np.floating[Any]] | None = None) -> list[RankedCandidate]:
+    """Candidates best first: planner score (or ``grasp_scores``, a ranking model's P(success) per candidate, in its
+    place), blended with the task-map score when there is a map."""
+    base = [c.score for c in candidates] if grasp_scores is None else [float(g) for g in grasp_scores]
+    if len(base) != len(candidates):
+        raise ValueError(f"{len(base)} grasp scores for {len(candidates)} candidates")
     if task_map is None:
-        return [RankedCandidate(rank=i, candidate=c, planner_rank=i, task_score=None, rank_score=c.score)
-                for i, c in enumerate(candidates)]
+        # the planner's own order as it is (a planner may order by more than its score, e.g. spread); a model's by score
+        order = list(range(len(candidates))) if grasp_scores is None else sorted(range(len(candidates)),
+                                                                                 key=lambda i: (-base[i], i))
+        return [RankedCandidate(rank=k, candidate=candidates[i], planner_rank=i, task_score=None, rank_score=base[i])
+                for k, i in enumerate(order)]
     ts = task_scores(candidates, frame, task_map, window_px=config.task_map_window_px)
     w = config.task_weight
-    scores = [(1.0 - w) * c.score + w * float(t) for c, t in zip(candidates, ts, strict=True)]
+    scores = [(1.0 - w) * b + w * float(t) for b, t in zip(base, ts, strict=True)]
     order = sorted(range(len(candidates)), key=lambda i: (-scores[i], i))
     return [RankedCandidate(rank=k, candidate=candidates[i], planner_rank=i, task_score=float(ts[i]), rank_score=scores[i])
             for k, i in enumerate(order)]
@@ -330,10 +359,17 @@ class GraspSelector:
         *,
         task_maps: TaskMapSource | None = None,
         ground_truth: GroundTruth | None = None,
+        ranker: ModelScorer | None = None,
     ) -> None:
+        """``ranker``: a depth-only model (``representation: none``) that orders the candidates by its P(success) before
+        any closes, in place of the planner's score (the GQ-CNN way); None keeps the planner's order."""
         self.executor = executor
         self.planner = planner
         self.scorer = scorer
+        self.ranker = ranker
+        if ranker is not None and ranker.sees_touch:
+            raise ConfigError("ranker", f"the ranking model reads {ranker.encoder.config.representation!r} taxel channels, "
+                                        "which exist only after a grasp closes", hint="rank with a depth-only model")
         self.config = config if config is not None else SelectionConfig()
         self.task_maps = task_maps
         self.ground_truth = ground_truth
@@ -395,7 +431,8 @@ class GraspSelector:
             candidates = self.planner.plan(frame, n_candidates=cfg.n_candidates, seed=seed, task_map=task_map)
             result.planner_rejections = {k: int(v) for k, v in dict(getattr(self.planner, "last_rejections", {}) or {}).items()}
             t = lap("plan_s", t)
-            ranked = rank_candidates(candidates, frame, task_map, cfg)
+            learned = None if self.ranker is None else self.ranker.score_before_closing(frame, candidates, task_map)
+            ranked = rank_candidates(candidates, frame, task_map, cfg, grasp_scores=learned)
             result.n_candidates = len(ranked)
             result.candidates = ranked
             lap("rank_s", t)

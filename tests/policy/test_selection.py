@@ -64,6 +64,20 @@ def test_task_map_reranks_candidates_toward_task_compatible_parts() -> None:
     assert [r.planner_rank for r in only_vision] == [0, 1]
 
 
+def test_a_ranking_models_scores_replace_the_planners_and_still_blend_with_the_task_map() -> None:
+    frame = _frame()
+    cands = [_candidate(-0.2, 0.9), _candidate(0.2, 0.6)]  # the planner prefers the left one, the model the right one
+    learned = np.array([0.2, 0.8])
+    ranked = rank_candidates(cands, frame, None, SelectionConfig(), grasp_scores=learned)
+    assert [r.planner_rank for r in ranked] == [1, 0] and ranked[0].rank_score == pytest.approx(0.8)
+    task_map = np.zeros((48, 64), np.float32)
+    task_map[:, :32] = 1.0  # the task wants the left one: 0.5 * 0.2 + 0.5 * 1 > 0.5 * 0.8 + 0.5 * 0
+    blended = rank_candidates(cands, frame, task_map, SelectionConfig(task_weight=0.5), grasp_scores=learned)
+    assert [r.planner_rank for r in blended] == [0, 1]
+    with pytest.raises(ValueError, match="1 grasp scores for 2 candidates"):
+        rank_candidates(cands, frame, None, SelectionConfig(), grasp_scores=learned[:1])
+
+
 def test_contacts_outside_the_image_score_zero() -> None:
     frame = _frame()
     far = _candidate(5.0, 0.5)  # projects far outside the 64 px image
@@ -85,7 +99,8 @@ def test_selection_config_names_the_bad_field(field: str, value: Any) -> None:
 def models(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("sel_models")
     return {"plain": export_untrained_model(d / "plain.onnx"),
-            "task": export_untrained_model(d / "task.onnx", encoder={"task_channel": True}, task_head=True)}
+            "task": export_untrained_model(d / "task.onnx", encoder={"task_channel": True}, task_head=True),
+            "depth_only": export_untrained_model(d / "depth.onnx", encoder={"representation": "none", "view": "crop"})}
 
 
 @pytest.fixture(scope="module")
@@ -266,3 +281,31 @@ def test_the_plan_report_reaches_the_observation_callback_and_the_result(rig: An
     assert len(reports) == 1 and reports[0]["n_candidates"] == result.n_candidates
     assert reports[0]["rejections"] == result.planner_rejections and sum(result.planner_rejections.values()) > 0
     assert result.to_dict()["planner_rejections"] == result.planner_rejections
+
+
+def test_a_depth_only_ranker_orders_the_candidates_before_any_close_and_the_top_one_is_tried(
+        rig: Any, models: dict[str, Path]) -> None:
+    from policy.executor import AttemptExecutor, HalBundle
+    from policy.predictor import GraspPredictor
+
+    gt = SimGroundTruth(rig.world, rig.camera, rig.oracle)
+    ranker = ModelScorer(GraspPredictor(models["depth_only"]))
+    hal = HalBundle(rig.gripper, rig.tactile, rig.camera, rig.arm)
+    sel = GraspSelector(AttemptExecutor(hal), AntipodalPlanner(), None, SelectionConfig(strategy="vision"),
+                        task_maps=gt, ground_truth=gt, ranker=ranker)
+    rig.world.reset(SEEDS[1])
+    result = sel.run(None, seed=SEEDS[1])
+    if result.n_candidates < 2:
+        pytest.skip("fewer than two candidates on this scene: nothing to order")
+    assert result.frame is not None
+    in_planner_order = sorted(result.candidates, key=lambda r: r.planner_rank)
+    ps = ranker.score_before_closing(result.frame, [r.candidate for r in in_planner_order])
+    assert float(np.ptp(ps)) > 0  # the (untrained) net tells the candidates apart, so the order below says something
+    assert [r.rank_score for r in in_planner_order] == pytest.approx(ps.tolist(), abs=1e-7)
+    assert [r.planner_rank for r in result.candidates] == sorted(range(len(ps)), key=lambda i: (-float(ps[i]), i))
+    closed = [a for a in result.attempts if a.skipped is None]
+    assert closed and closed[0].candidate.rank == min(a.candidate.rank for a in result.attempts)
+    with pytest.raises(ConfigError, match="taxel channels") as info:  # touch exists only after a close
+        GraspSelector(AttemptExecutor(hal), AntipodalPlanner(), None, SelectionConfig(strategy="vision"),
+                      ranker=ModelScorer(GraspPredictor(models["plain"])))
+    assert info.value.field == "ranker"
