@@ -28,7 +28,8 @@ objects_rejected (file and reason: degenerate meshes, objects too large or too s
 Prints a comparison, then ends with one JSON line: touch_success_rate, vision_success_rate, trials, decision_ms_p50,
 decision_ms_p99, status_ms_p50, status_ms_p99, task_success_rate_vision, task_success_rate_touch, task_possible_scenes and
 their per-task dicts (…_by_task) (and more); with ``--ranker-model`` also vision_learned_success_rate (the top candidate
-of a depth-only network's ranking, committed without touch: the GQ-CNN-style baseline) and its task success.
+of a depth-only network's ranking, committed without touch: the GQ-CNN-style baseline), touch_learned_success_rate (touch
+verification on that ranking) and their task success.
 """
 
 from __future__ import annotations
@@ -165,8 +166,8 @@ def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[f
                label: str, on_exhausted: str = "best", touch_retry: bool = False, ranker: Any = None) -> dict[str, Any]:
     """Per scene: the vision run, then one touch run per threshold ("next in the list" after a rejection), and with
     ``touch_retry`` one more per threshold with the touch-guided retry (policy.touch_retry); with ``ranker`` (a depth-only
-    model) one more vision run whose candidates that model ranks before closing (the GQ-CNN-style baseline). Returns the
-    rows and the touch decision latencies."""
+    model) one more vision run whose candidates that model ranks before closing (the GQ-CNN-style baseline) and one more
+    touch run per threshold on that ranking. Returns the rows and the touch decision latencies."""
     from hal.sim.world import SimulationDivergedError
 
     rows: list[dict[str, Any]] = []
@@ -194,6 +195,11 @@ def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[f
                 row[f"touch_task@{thr}"] = bool(res.task_success)
                 row[f"closes@{thr}"] = len([a for a in res.attempts if a.outcome is not None])
                 decisions[thr] += [a.decision_s for a in res.attempts if a.outcome is not None]
+                if ranker is not None:  # touch verification on top of the depth-only ranking (GQ-CNN order, then touch)
+                    res = trig.run(seed, task, {"strategy": "touch", "max_attempts": max_attempts, "threshold": thr,
+                                                "on_exhausted": on_exhausted}, scorer, ranker=ranker)
+                    row[f"touch_learned@{thr}"] = bool(res.oracle_success) if res.committed else False
+                    row[f"touch_learned_task@{thr}"] = bool(res.task_success)
                 if touch_retry:
                     res = trig.run(seed, task, {"strategy": "touch", "max_attempts": max_attempts, "threshold": thr,
                                                 "on_exhausted": on_exhausted, "retry": "touch"}, scorer)
@@ -429,8 +435,20 @@ def main() -> int:
         print(f"  vision, candidates ranked by the depth-only model {args.ranker_model}: held {learned:.3f}; touch - it: "
               f"{100 * (touch - learned):+.1f} points (95 % [{100 * learned_ci[0]:+.1f}, {100 * learned_ci[1]:+.1f}]); "
               f"task success {learned_task:.3f}")
+        both = rates(trials["rows"], f"touch_learned@{chosen}")
+        both_task = task_rate(possible, f"touch_learned_task@{chosen}")
+        both_ci = paired_bootstrap_ci95(trials["rows"], f"touch_learned@{chosen}", "vision_learned")
+        print(f"  touch-verified on top of that ranking (threshold {chosen}): held {both:.3f} ({100 * (both - learned):+.1f} "
+              f"points over the learned ranking alone, 95 % [{100 * both_ci[0]:+.1f}, {100 * both_ci[1]:+.1f}]); task success "
+              f"{both_task:.3f}")
         learned_doc = {"vision_learned_success_rate": round(learned, 4), "task_success_rate_vision_learned": round(learned_task, 4),
                        "touch_vs_vision_learned_ci95": [round(100 * learned_ci[0], 2), round(100 * learned_ci[1], 2)],
+                       "touch_learned_success_rate": round(both, 4), "task_success_rate_touch_learned": round(both_task, 4),
+                       "touch_learned_gain_vs_vision_learned_ci95": [round(100 * both_ci[0], 2), round(100 * both_ci[1], 2)],
+                       "task_success_rate_vision_learned_by_task": {t: round(task_rate(rs, "vision_learned_task"), 4)
+                                                                     for t, rs in by_task.items()},
+                       "task_success_rate_touch_learned_by_task": {t: round(task_rate(rs, f"touch_learned_task@{chosen}"), 4)
+                                                                    for t, rs in by_task.items()},
                        "ranker_model": args.ranker_model}
     held = [r["vision_held_contacts"] for r in ok if r.get("vision_held_contacts") is not None]
     contact_rate = sum(1 for c in held if c > 0) / len(held) if held else float("nan")
