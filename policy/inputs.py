@@ -18,6 +18,7 @@ cannot be told falls back to its scene id (and is counted in ``source["group_fal
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -239,15 +240,33 @@ class SkipAttempt(Exception):
     """This attempt cannot be encoded with this config (reason in the message); callers count it and go on."""
 
 
+@functools.lru_cache(maxsize=8)
+def _kinematics_of_layout(layout_id: str) -> GripperKinematics:
+    from hal.layout import find_layout
+
+    return GripperKinematics(layout=find_layout(layout_id))
+
+
+def kinematics_for(attempt: Attempt, kinematics: GripperKinematics | None = None) -> GripperKinematics:
+    """The kinematics of the taxel layout the attempt was recorded with: ``kinematics`` when its layout is that one, else
+    the shipped layout with the attempt's ``layout_id`` (old datasets keep their layout when the default changes).
+    Raises :class:`SkipAttempt` when no shipped layout has that id."""
+    layout_id = attempt.tactile.layout_id
+    if kinematics is not None and kinematics.layout.layout_id == layout_id:
+        return kinematics
+    try:
+        return _kinematics_of_layout(layout_id)
+    except ConfigError as exc:
+        raise SkipAttempt(f"taxel layout {layout_id!r} is not a shipped layout ({exc})") from exc
+
+
 def encode_attempt(
     encoder: VisuotactileEncoder, kinematics: GripperKinematics, attempt: Attempt, observation: Observation,
     *, task: str | None = None,
 ) -> NDArray[np.float32]:
     """The (C, H, W) network input of one stored attempt. ``task`` overrides the attempt's own task for the task channel.
     Raises :class:`SkipAttempt` when the attempt cannot be encoded (layout differs, task channel without a task map)."""
-    layout_id = kinematics.layout.layout_id
-    if attempt.tactile.layout_id != layout_id:
-        raise SkipAttempt(f"taxel layout {attempt.tactile.layout_id!r} is not the kinematics' {layout_id!r}")
+    kinematics = kinematics_for(attempt, kinematics)
     task_map = None
     if encoder.config.task_channel:
         name = task or attempt.labels.task

@@ -288,10 +288,9 @@ def attempt_picture(attempt: Any, observation: Any, *, zoom_px: int = 160) -> An
     import numpy as np
 
     from hal.errors import VtgraspError
-    from perception.kinematics import GripperKinematics
     from perception.projection import project_points
     from perception.viz import depth_to_bgr, rgb_to_bgr
-    from policy.inputs import taxels_in_camera
+    from policy.inputs import SkipAttempt, kinematics_for, taxels_in_camera
 
     frame = observation.frame
     base = rgb_to_bgr(frame.rgb) if frame.rgb is not None else depth_to_bgr(frame.depth_m, frame.valid)
@@ -299,7 +298,7 @@ def attempt_picture(attempt: Any, observation: Any, *, zoom_px: int = 160) -> An
     h, w = img.shape[:2]
     centre = (w // 2, h // 2)
     try:
-        pos, _, _ = taxels_in_camera(GripperKinematics(), attempt, frame.T_world_camera)
+        pos, _, _ = taxels_in_camera(kinematics_for(attempt), attempt, frame.T_world_camera)
         proj = project_points(pos, frame.intrinsics)
         contact = np.asarray(attempt.tactile.contact, dtype=bool)
         for (u, v), inside, c in zip(proj.pixel, proj.in_image, contact, strict=True):
@@ -309,7 +308,7 @@ def attempt_picture(attempt: Any, observation: Any, *, zoom_px: int = 160) -> An
         if proj.in_image.any():
             cu, cv = proj.pixel[proj.in_image].mean(axis=0)
             centre = (int(cu), int(cv))
-    except (VtgraspError, ValueError, KeyError) as exc:  # a record the kinematics cannot place: the scene alone still helps
+    except (VtgraspError, SkipAttempt, ValueError, KeyError) as exc:  # a record the kinematics cannot place: the scene alone still helps
         cv2.putText(img, f"taxels not drawn: {exc}"[:80], (5, h - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 255, 255), 1)
     half = min(zoom_px, h, w) // 2
     x0 = int(np.clip(centre[0] - half, 0, w - 2 * half))

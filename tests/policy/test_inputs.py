@@ -10,7 +10,7 @@ from hal.geometry import invert
 from perception.encoder import EncoderConfig, VisuotactileEncoder
 from perception.kinematics import GripperKinematics, counts_to_joint_angles
 from policy.dataset import DatasetReader
-from policy.inputs import SkipAttempt, attempt_group, encode_attempt, load_training_data, target_object
+from policy.inputs import SkipAttempt, attempt_group, encode_attempt, kinematics_for, load_training_data, target_object
 from policy.selection import ModelScorer
 from tests.policy.conftest import SMALL_ENCODER
 
@@ -30,7 +30,11 @@ def test_encode_attempt_follows_the_executor_path(pred_dataset, kin) -> None:
     # the same steps written out: counts -> joint angles -> taxel poses in the camera frame -> encoder
     q = counts_to_joint_angles(a.status_after.counts(), a.status_after.mode)
     T_cw = invert(obs.frame.T_world_camera) @ a.T_world_wrist_actual
-    pos, nrm = kin.taxel_poses(q, T_cw)
+    # the kinematics of the layout the attempt was recorded with (the synthetic data keep the 30-taxel layout; the
+    # default kinematics is the wide layout's): an old dataset still encodes after the default changed
+    k = kinematics_for(a, kin)
+    assert k.layout.layout_id == a.tactile.layout_id != kin.layout.layout_id and k.n_taxels == len(a.tactile.contact)
+    pos, nrm = k.taxel_poses(q, T_cw)
     ref = enc.encode(obs.frame, pos[0], nrm[0], a.tactile.contact, T_camera_wrist=T_cw)
     np.testing.assert_array_equal(x, ref)
     assert x.shape == enc.input_shape and x[1].max() > 0.5  # contacts landed in the image
@@ -102,7 +106,7 @@ def test_model_scorer_scores_a_logged_grasp_as_the_training_encoder_does(pred_da
         o = r.observation(a.observation_id)
     q = counts_to_joint_angles(a.status_after.counts(), a.status_after.mode)[0]
     T_cw = invert(o.frame.T_world_camera) @ a.T_world_wrist
-    pos, nrm = kin.taxel_poses(q, T_cw)
+    pos, nrm = kinematics_for(a, kin).taxel_poses(q, T_cw)  # the robot that logged it had the attempt's layout
     gobs = GraspObservation(
         frame=o.frame, T_world_wrist_goal=a.T_world_wrist, T_world_wrist=a.T_world_wrist, command=a.command,
         gripper_before=a.status_before, gripper_after=a.status_after, tactile=a.tactile, joint_angles=q,

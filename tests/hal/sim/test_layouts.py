@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from hal.layout import layout_files, load_layout, taxel_frames
 from hal.registry import create
 from hal.sim.config import SimWorldConfig
 from hal.sim.oracle import Oracle
-from hal.sim.trial import SimRig, run_scripted_trial
+from hal.sim.trial import run_scripted_trial
 from hal.sim.world import SimWorld
 
 pytestmark = pytest.mark.sim
@@ -31,29 +32,32 @@ def test_every_layout_builds_a_hand_whose_taxel_frames_are_its_urdfs(name: str) 
         world.close()
 
 
-def test_a_layout_read_on_another_layouts_hand_reads_what_its_own_hand_reads() -> None:
-    # taxel frames are massless and stripped from the articulation: the physics is the same, so the wide layout's array on
-    # the default hand must see exactly what it sees on a hand built from its own URDF
-    seed = 3
-    on_default = SimRig(SimWorldConfig(render=False), camera=False, tactile={"layout": "takktile_3f_wide.json"}).connect()
-    try:
-        assert on_default.world.layout.layout_id != on_default.tactile.layout.layout_id
-        a = run_scripted_trial(on_default, seed, render=False)
-    finally:
-        on_default.close()
-        on_default.world.close()
-    own = SimWorld(SimWorldConfig(render=False), layout=load_layout("takktile_3f_wide.json"))
-    own.reset(0)
-    devices = {c: create(c, {"type": "sim"}, world=own) for c in ("gripper", "arm", "tactile")}
+def _scripted_trial_on(hand_layout: str, array_layout: str | None, seed: int) -> Any:
+    """The scripted trial on a hand built from ``hand_layout``'s URDF, read by an array of ``array_layout`` (None: the
+    hand's own)."""
+    world = SimWorld(SimWorldConfig(render=False), layout=load_layout(hand_layout))
+    world.reset(0)
+    tactile_cfg = {"type": "sim"} if array_layout is None else {"type": "sim", "layout": array_layout}
+    devices = {c: create(c, tactile_cfg if c == "tactile" else {"type": "sim"}, world=world) for c in ("gripper", "arm", "tactile")}
     for d in devices.values():
         d.connect()
     try:
-        rig = SimpleNamespace(world=own, camera=None, oracle=Oracle(own), **devices)  # what run_scripted_trial reads
-        b = run_scripted_trial(rig, seed, render=False)  # type: ignore[arg-type]
+        if array_layout is not None:
+            assert world.layout.layout_id != devices["tactile"].layout.layout_id
+        rig = SimpleNamespace(world=world, camera=None, oracle=Oracle(world), **devices)  # what run_scripted_trial reads
+        return run_scripted_trial(rig, seed, render=False)  # type: ignore[arg-type]
     finally:
         for d in devices.values():
             d.close()
-        own.close()
+        world.close()
+
+
+def test_a_layout_read_on_another_layouts_hand_reads_what_its_own_hand_reads() -> None:
+    # taxel frames are massless and stripped from the articulation: the physics is the same, so the wide layout's array on
+    # a hand built from the 2x3 layout's URDF must see exactly what it sees on a hand built from its own URDF
+    seed = 3
+    a = _scripted_trial_on("takktile_3f_default.json", "takktile_3f_wide.json", seed)
+    b = _scripted_trial_on("takktile_3f_wide.json", None, seed)
     assert a.valid and b.valid and a.success == b.success
     assert a.taxels_in_contact > 0
     assert a.taxels == b.taxels  # the same cells, by name
