@@ -10,6 +10,7 @@
     model:      {path: models/vtgrasp-default.onnx, intra_op_threads: 1, warmup_runs: 2}
     planner:    {type: pinch, ...}                      # perception.planner (pinch: the default; antipodal: the height-map one)
     selection:  {strategy: touch, threshold: null, max_attempts: 3, ...}   # policy.selection.SelectionConfig
+    ranker:     {path: null}                            # a depth-only model that orders candidates before closing
     executor:   {lift_height_m: 0.5, ...}               # policy.executor.ExecutorConfig
     health:     {probe_period_s: 0.5, ...}              # watchdogs (runtime.daemon.health)
     log:        {dir: /var/lib/vtgrasp/grasps, durable: true}
@@ -273,6 +274,21 @@ class TaskMapConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class RankerConfig:
+    # a depth-only grasp model (`vtgrasp train --representation none`, exported) that orders the planner's candidates by
+    # its P(success) before any closes, as GQ-CNN does (policy.selection.GraspSelector ranker); null: the planner's order.
+    # In closed loop under the realistic regime it lifted the top candidate's hold rate from 0.75 to 0.90
+    # (docs/benchmarks.md); opened and checked at start, a model that reads taxel channels is refused
+    path: str | None = None
+    intra_op_threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.path is not None and (not isinstance(self.path, str) or not self.path):
+            raise ConfigError("path", "must be the path of an ONNX model, or null")
+        check_int("intra_op_threads", self.intra_op_threads, low=1)
+
+
+@dataclass(frozen=True, kw_only=True)
 class HealthConfig:
     # idle devices are probed this often (gripper status, a tactile frame); the worker that owns the devices does it
     probe_period_s: float = 0.5
@@ -363,6 +379,7 @@ class DaemonConfig:
     planner: Mapping[str, Any] = field(default_factory=lambda: {"type": "pinch"})
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     task_map: TaskMapConfig = field(default_factory=TaskMapConfig)
+    ranker: RankerConfig = field(default_factory=RankerConfig)
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
     health: HealthConfig = field(default_factory=HealthConfig)
     log: LogConfig = field(default_factory=LogConfig)
@@ -461,6 +478,7 @@ def _resolve_paths(data: dict[str, Any], base: Path) -> dict[str, Any]:
 
     fix("model", "path")
     fix("task_map", "model_path")
+    fix("ranker", "path")
     fix("log", "dir")
     fix("api", "token_file")
     fix("api", "model_dir")

@@ -69,7 +69,7 @@ from runtime.daemon.hold import HoldState
 from runtime.daemon.jobs import JOB_HISTORY, JOB_KINDS, Job
 from runtime.daemon.live import ViewKeeper
 from runtime.daemon.metrics import DaemonMetrics
-from runtime.daemon.model import LoadedModel, ModelLoading, ModelSlot, check_model_file, load_model
+from runtime.daemon.model import LoadedModel, ModelLoading, ModelSlot, check_model_file, load_model, open_ranker
 from runtime.daemon.probes import DeviceProbes
 
 log = logging.getLogger(__name__)
@@ -91,6 +91,10 @@ class DaemonService(DeviceProbes):
         # the task-map model is opened (and a corrupt or mismatched one refused) before anything else is
         tm = config.task_map
         self.task_map_model = OnnxTaskMapSource(tm.model_path, intra_op_threads=tm.intra_op_threads) if tm.source == "model" else None
+        # the ranking model too: a missing, corrupt or touch-reading one is refused here, before any device opens
+        rk = config.ranker
+        self.ranker = None if rk.path is None else open_ranker(rk.path, intra_op_threads=rk.intra_op_threads,
+                                                                  task_maps_available=self.task_maps_available)
         self.models = ModelSlot(config, task_maps_available=self.task_maps_available, stopping=lambda: self.stopping)
         self.planner = create_planner(dict(config.planner))
         self.hal = hal if hal is not None else DaemonHal(config)
@@ -497,7 +501,7 @@ class DaemonService(DeviceProbes):
         with self._lock:
             model = self.model
         return GraspSelector(self._executor, self.planner, model.scorer, self.config.selection,
-                             task_maps=self._task_maps, ground_truth=self._ground_truth)
+                             task_maps=self._task_maps, ground_truth=self._ground_truth, ranker=self.ranker)
 
     def _grasp(self, job: Job) -> None:
         seed = job.seed

@@ -107,6 +107,8 @@ def _with(path: str, value: Any) -> dict[str, Any]:
     ("model.max_file_bytes", "1GB", "model.max_file_bytes"),
     ("health.probe_period_s", float("inf"), "health.probe_period_s"),
     ("sim.hold_s", float("inf"), "sim.hold_s"),
+    ("ranker.path", "", "ranker.path"),
+    ("ranker.intra_op_threads", 0, "ranker.intra_op_threads"),
 ])
 def test_errors_name_the_field(tmp_path: Path, path: str, value: Any, field: str) -> None:
     assert field_of(tmp_path, _with(path, value)) == field
@@ -209,3 +211,43 @@ def test_a_hand_eye_result_written_by_the_calibration_is_read(tmp_path: Path) ->
     assert cfg.T_wrist_camera[1, 3] == -0.04
     doc["camera_override"] = {"T_world_camera": T}
     assert field_of(tmp_path, doc) == "camera_override.T_world_camera"  # fixed and eye-in-hand at once
+
+
+def test_the_daemon_refuses_a_ranker_that_is_missing_or_reads_touch_before_opening_anything(
+        tmp_path: Path, daemon_models: dict[str, Path]) -> None:
+    import threading
+
+    from runtime.daemon.service import DaemonService
+
+    threads = {t.name for t in threading.enumerate()}
+    log_dir = tmp_path / "log"
+    for ranker, why in ((tmp_path / "absent.onnx", "no ranking model file"), (daemon_models["plain"], "taxel channels")):
+        cfg = sim_config({"model": {"path": str(daemon_models["plain"])}, "log": {"dir": str(log_dir)},
+                          "ranker": {"path": str(ranker)}})
+        with pytest.raises(ConfigError) as info:
+            DaemonService(cfg)
+        assert info.value.field == "ranker.path" and why in str(info.value) and "fix:" in str(info.value)
+    assert not log_dir.exists() and {t.name for t in threading.enumerate()} <= threads  # nothing opened, nothing started
+    assert sim_config().ranker.path is None  # off unless configured: the planner's order
+
+
+def test_the_sim_daemon_ranks_with_a_depth_only_model(tmp_path: Path, daemon_models: dict[str, Path]) -> None:
+    from runtime.daemon.service import DaemonService
+    from tests.runtime.daemon.conftest import sim_overrides
+    from tests.runtime.daemon.helpers import export_untrained_model
+
+    ranker = export_untrained_model(tmp_path / "depth.onnx", encoder={"representation": "none", "view": "crop"})
+    cfg = sim_config(sim_overrides(daemon_models["commit"], tmp_path / "grasps", ranker={"path": str(ranker)}))
+    service = DaemonService(cfg)
+    try:
+        assert service.ranker is not None and not service.ranker.sees_touch
+        service.start()
+        assert service.wait_ready(240)
+        job = service.submit_grasp("carry", seed=105)
+        assert job.done.wait(240), "the grasp did not finish"
+        assert job.outcome != "error", job.reason
+        assert service._selector().ranker is service.ranker  # the loop the job ran ranks with it (order: test_selection)
+        tried = [a for a in job.result["attempts"] if a.get("skipped") is None]
+        assert tried and tried[0]["candidate"]["rank"] == 0  # the committing model lifts the ranking's first candidate
+    finally:
+        service.shutdown()
