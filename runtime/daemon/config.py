@@ -273,12 +273,17 @@ class TaskMapConfig:
         check_int("intra_op_threads", self.intra_op_threads, low=1)
 
 
+# the shipped depth-only ranking model (models/README.md), package data beside the default model; off unless configured
+DEFAULT_RANKER_PATH = Path(__file__).resolve().parent / "models" / "vtgrasp-ranker.onnx"
+
+
 @dataclass(frozen=True, kw_only=True)
 class RankerConfig:
     # a depth-only grasp model (`vtgrasp train --representation none`, exported) that orders the planner's candidates by
     # its P(success) before any closes, as GQ-CNN does (policy.selection.GraspSelector ranker); null: the planner's order.
     # In closed loop under the realistic regime it lifted the top candidate's hold rate from 0.75 to 0.90
-    # (docs/benchmarks.md); opened and checked at start, a model that reads taxel channels is refused
+    # (docs/benchmarks.md); opened and checked at start, a model that reads taxel channels is refused. The shipped one:
+    # DEFAULT_RANKER_PATH (vtgrasp-ranker.onnx)
     path: str | None = None
     intra_op_threads: int = 1
 

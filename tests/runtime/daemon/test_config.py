@@ -232,12 +232,12 @@ def test_the_daemon_refuses_a_ranker_that_is_missing_or_reads_touch_before_openi
 
 
 def test_the_sim_daemon_ranks_with_a_depth_only_model(tmp_path: Path, daemon_models: dict[str, Path]) -> None:
+    from runtime.daemon.config import DEFAULT_RANKER_PATH
     from runtime.daemon.service import DaemonService
     from tests.runtime.daemon.conftest import sim_overrides
-    from tests.runtime.daemon.helpers import export_untrained_model
 
-    ranker = export_untrained_model(tmp_path / "depth.onnx", encoder={"representation": "none", "view": "crop"})
-    cfg = sim_config(sim_overrides(daemon_models["commit"], tmp_path / "grasps", ranker={"path": str(ranker)}))
+    # the shipped ranker (trained on realistic-regime sim grasps, models/README.md) in the sim daemon
+    cfg = sim_config(sim_overrides(daemon_models["commit"], tmp_path / "grasps", ranker={"path": str(DEFAULT_RANKER_PATH)}))
     service = DaemonService(cfg)
     try:
         assert service.ranker is not None and not service.ranker.sees_touch
