@@ -51,7 +51,7 @@ class MissionRig(TrialRig):
         super().__init__(n_objects, objects_dir=objects_dir)
         self.taskmap = taskmap
 
-    def run_with(self, seed: int, task: str, selection: dict[str, Any], scorer: Any, maps: str) -> Any:
+    def run_with(self, seed: int, task: str, selection: dict[str, Any], scorer: Any, maps: str, ranker: Any = None) -> Any:
         from hal.registry import create
         from policy.executor import AttemptExecutor, HalBundle
         from policy.selection import GraspSelector, SelectionConfig, SimGroundTruth
@@ -64,7 +64,8 @@ class MissionRig(TrialRig):
             gt = SimGroundTruth(self.world, devices["camera"], self.oracle)
             source = {"none": None, "predicted": self.taskmap, "ground_truth": gt}[maps]
             executor = AttemptExecutor(HalBundle(devices["gripper"], devices["tactile"], devices["camera"], devices["arm"]))
-            sel = GraspSelector(executor, self.planner, scorer, SelectionConfig(**selection), task_maps=source, ground_truth=gt)
+            sel = GraspSelector(executor, self.planner, scorer, SelectionConfig(**selection), task_maps=source, ground_truth=gt,
+                                ranker=ranker)
             result = sel.run(task, seed=seed)
             possible = any(o.spec.supports(task) for o in self.world.objects)
             return result, possible
@@ -88,6 +89,9 @@ def main() -> int:
     ap.add_argument("--max-attempts", type=int, default=3)
     ap.add_argument("--task-threshold", type=float, default=0.5)
     ap.add_argument("--strategies", default=",".join(STRATEGIES))
+    ap.add_argument("--ranker-model", default=None, metavar="MODEL.onnx",
+                    help="a depth-only model that ranks the candidates before closing in every strategy (the daemon's ranker; "
+                         "e.g. models/vtgrasp-ranker.onnx); default: the planner's order")
     ap.add_argument("--objects-dir", default=None, metavar="DIR",
                     help="scenes from this folder of URDF / OBJ / STL / GLB files, every file of it (docs/objects.md)")
     args = ap.parse_args()
@@ -103,6 +107,7 @@ def main() -> int:
         ap.error(f"unknown strategies {bad}; known: {list(STRATEGIES)}")
     taskmap = OnnxTaskMapSource(args.taskmap)
     scorer = ModelScorer(GraspPredictor(args.model))
+    ranker = None if args.ranker_model is None else ModelScorer(GraspPredictor(args.ranker_model))
     lo, hi = (int(x) for x in args.objects.split(","))
     from hal.sim.mesh_objects import objects_report
 
@@ -125,7 +130,7 @@ def main() -> int:
         try:
             for s in strategies:
                 sel, maps = plans[s]
-                res, possible = rig.run_with(seed, task, sel, scorer, maps)
+                res, possible = rig.run_with(seed, task, sel, scorer, maps, ranker)
                 row["possible"] = possible
                 row[s] = {"held": bool(res.committed and res.oracle_success), "task": bool(res.task_success)}
         except SimulationDivergedError as exc:
@@ -141,7 +146,7 @@ def main() -> int:
     possible = [r for r in valid if r["possible"]]
     doc: dict[str, Any] = {"trials": len(valid), "invalid_trials": len(rows) - len(valid), "task_possible_trials": len(possible),
                            "seed_base": args.seed_base, "objects": [lo, hi], "task_weight": w, "taskmap": args.taskmap,
-                           "model": args.model, "planner": type(rig.planner).__name__,
+                           "model": args.model, "ranker_model": args.ranker_model, "planner": type(rig.planner).__name__,
                            "wall_s": round(time.perf_counter() - t0, 1), "strategies": {},
                            **{k: objects[k] for k in ("objects_dir", "objects_loaded", "objects_rejected") if k in objects}}
     print(f"\nclosed-loop sim, {len(valid)} held-out scenes (seeds {args.seed_base}..{args.seed_base + args.trials - 1}; "
