@@ -16,22 +16,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--counts", required=True, help="A,B,C,S encoder counts, each 0..255")
     t.add_argument("--mode", default="pinch", choices=["basic", "pinch", "wide", "scissor"])
     t.add_argument("--json", action="store_true", help="print one JSON object (the default output is a table)")
-    t.add_argument("--urdf", default=None, help="a gripper URDF other than the shipped one")
+    t.add_argument("--layout", default=None,
+                   help="taxel layout JSON or shipped file name (default: hal.layout.DEFAULT_LAYOUT); its URDF unless --urdf")
+    t.add_argument("--urdf", default=None, help="a gripper URDF other than the layout's (it must carry the layout's taxel frames)")
     t.set_defaults(func=taxels)
 
 
 def taxels(args: argparse.Namespace) -> int:
+    from hal.layout import load_layout
     from perception.kinematics import GripperKinematics, counts_to_joint_angles
 
     try:
         counts = [float(x) for x in args.counts.split(",")]
     except ValueError:
         raise ConfigError("--counts", f"expected four numbers A,B,C,S, got {args.counts!r}") from None
-    kin = GripperKinematics(args.urdf)
+    kin = GripperKinematics(args.urdf, layout=load_layout(args.layout) if args.layout else None)
     q = counts_to_joint_angles(counts, args.mode)
     pos, nrm = kin.taxel_poses(q)
     doc: dict[str, Any] = {
-        "urdf": str(kin.urdf_path),
+        "urdf": str(kin.urdf_path), "layout_id": kin.layout.layout_id,
         "joints": {name: float(v) for name, v in zip(kin.joint_names, q[0], strict=True)},
         "taxels": [
             {"name": name, "position_m": pos[0, i].tolist(), "normal": nrm[0, i].tolist()}

@@ -174,5 +174,10 @@ def test_cli_gripper_taxels_contract() -> None:
     assert [t["name"] for t in doc["taxels"]] == list(kin.taxel_names)
     p, _ = kin.taxels_from_counts([100, 100, 100, 0], "pinch")
     assert np.allclose([t["position_m"] for t in doc["taxels"]], p[0], atol=1e-9)
+    old = subprocess.run([str(exe), "gripper", "taxels", "--counts", "100,100,100,0", "--layout", "takktile_3f_default.json",
+                          "--json"], capture_output=True, text=True, check=True)  # the 2x3 layout, with its own URDF
+    doc_old = json.loads(old.stdout)
+    assert doc_old["layout_id"] == "robotiq3f-takkstrip-2x3-v1" and len(doc_old["taxels"]) == 30
+    assert Path(doc_old["urdf"]).name == "robotiq_3f.urdf"
     bad = subprocess.run([str(exe), "gripper", "taxels", "--counts", "100,300,0,0", "--json"], capture_output=True, text=True)
     assert bad.returncode == 2 and "0..255" in bad.stderr
