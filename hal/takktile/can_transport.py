@@ -94,7 +94,7 @@ class CanTransport:
         self.recent_errors: deque[dict[str, Any]] = deque(maxlen=20)
         self._stats: dict[str, Any] = {
             "cycles": 0, "dropped_cycles": 0, "incomplete_cycles": 0, "lost_cycle_ends": 0, "bridge_restarts": 0,
-            "bridge_errors": 0, "can_error_frames": 0, "unknown_cells": 0, "malformed_frames": 0, "error_codes": {},
+            "bridge_errors": 0, "can_error_frames": 0, "unknown_cells": 0, "malformed_frames": 0, "garbled_lines": 0, "error_codes": {},
         }
 
     def __str__(self) -> str:
@@ -213,9 +213,15 @@ class CanTransport:
             msg = self._bus.recv(timeout=timeout_s)
         except self._can.CanError as exc:
             raise DeviceOperationError(f"CAN receive failed: {exc}", device=str(self)) from exc
-        except (OSError, ValueError, IndexError) as exc:  # serial errors, or a garbled slcan line (python-can 4.6 raises
-            # IndexError on a line cut short, e.g. the tail of a frame left in the adapter's buffer from a previous session)
-            raise DeviceOperationError(f"CAN receive failed (garbled adapter line?): {exc!r}", device=str(self)) from exc
+        except (ValueError, IndexError) as exc:
+            # a garbled slcan line (python-can 4.6 raises ValueError on bad hex, IndexError on a line cut short, e.g. the
+            # tail of a frame left in the adapter's buffer by a previous session): one frame lost, like a malformed one;
+            # the cycle it belonged to comes out incomplete and is counted there
+            self._stats["garbled_lines"] += 1
+            log.debug("%s: garbled adapter line skipped: %r", self, exc)
+            return None
+        except OSError as exc:  # the serial port itself failed (unplugged, closed)
+            raise DeviceOperationError(f"CAN receive failed: {exc}", device=str(self)) from exc
         if msg is None:
             return None
         if msg.is_error_frame:
