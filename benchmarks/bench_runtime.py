@@ -349,9 +349,6 @@ def main() -> int:
 
     scorer = ModelScorer(GraspPredictor(model))
     ranker = None if args.ranker_model is None else ModelScorer(GraspPredictor(args.ranker_model))
-    if ranker is not None and ranker.sees_touch:
-        raise SystemExit(f"--ranker-model {args.ranker_model}: a depth-only model is needed (representation none), this one "
-                         f"reads {ranker.encoder.config.representation!r} taxel channels")
     objects_dir = None if args.objects_dir is None else str(Path(args.objects_dir).resolve())  # the daemon's worker reads it too
     trig = TrialRig((lo, hi), extrinsics_error_m=args.extrinsics_error_mm / 1e3,
                     extrinsics_error_rad=np.deg2rad(args.extrinsics_error_deg), planner=args.planner, regime=args.regime,

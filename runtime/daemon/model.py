@@ -65,12 +65,13 @@ class LoadedModel:
         }
 
 
-def check_model_file(path: str | Path) -> Path:
-    """The model path, or ConfigError (field ``model.path``) when no file is there."""
+def check_model_file(path: str | Path, *, field: str = "model.path",
+                     hint: str = "export one with policy/training/export.py (the shipped default needs collected sim data), "
+                                 "or pass --model") -> Path:
+    """The model path, or ConfigError (``field``) when no file is there."""
     p = Path(path)
     if not p.is_file():
-        raise ConfigError("model.path", f"no model file at {p}",
-                          hint="export one with policy/training/export.py (the shipped default needs collected sim data), or pass --model")
+        raise ConfigError(field, f"no model file at {p}", hint=hint)
     return p
 
 
@@ -117,22 +118,16 @@ def load_model(path: str | Path, *, intra_op_threads: int = 1, warmup_runs: int 
     return LoadedModel(path=p.resolve(), sha256=file_sha256(p), predictor=pred, scorer=scorer, loaded_wall_s=time.time())
 
 
-def open_ranker(path: str | Path, *, intra_op_threads: int = 1, task_maps_available: bool,
-                max_file_bytes: int = MAX_MODEL_FILE_BYTES) -> ModelScorer:
-    """The depth-only ranking model of ``ranker.path`` (policy.selection.GraspSelector ``ranker``): a valid vtgrasp ONNX
-    file that fits this robot and reads no taxel channel. Raises ConfigError (field ``ranker.path``) or a PredictorError
-    naming the file."""
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError("ranker.path", f"no ranking model file at {p}",
-                          hint="export a depth-only model (vtgrasp train --representation none, then vtgrasp export), "
-                               "or set ranker.path to null")
-    pred = GraspPredictor(p, intra_op_threads=intra_op_threads, warmup_runs=1, max_file_bytes=max_file_bytes)
-    scorer = ModelScorer(pred, VisuotactileEncoder(check_model_fits(pred, task_map_available=task_maps_available)))
+def open_ranker(path: str | Path, *, intra_op_threads: int = 1, task_maps_available: bool) -> ModelScorer:
+    """The depth-only ranking model of ``ranker.path`` (policy.selection.GraspSelector ``ranker``), opened and checked as
+    :func:`load_model` does, and refused (ConfigError, field ``ranker.path``) when it reads taxel channels."""
+    check_model_file(path, field="ranker.path", hint="export a depth-only model (vtgrasp train --representation none, "
+                                                     "then vtgrasp export), or set ranker.path to null")
+    scorer = load_model(path, intra_op_threads=intra_op_threads, warmup_runs=1, task_maps_available=task_maps_available).scorer
     if scorer.sees_touch:
-        raise ConfigError("ranker.path", f"{p.name} reads {scorer.encoder.config.representation!r} taxel channels, which "
-                                         "exist only after a grasp closes", hint="rank with a depth-only model "
-                                                                                 "(vtgrasp train --representation none)")
+        raise ConfigError("ranker.path", f"{Path(path).name} reads {scorer.encoder.config.representation!r} taxel channels, "
+                                         "which exist only after a grasp closes",
+                          hint="rank with a depth-only model (vtgrasp train --representation none)")
     return scorer
 
 

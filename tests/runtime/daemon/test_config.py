@@ -221,7 +221,7 @@ def test_the_daemon_refuses_a_ranker_that_is_missing_or_reads_touch_before_openi
 
     threads = {t.name for t in threading.enumerate()}
     log_dir = tmp_path / "log"
-    for ranker, why in ((tmp_path / "absent.onnx", "no ranking model file"), (daemon_models["plain"], "taxel channels")):
+    for ranker, why in ((tmp_path / "absent.onnx", "no model file"), (daemon_models["plain"], "taxel channels")):
         cfg = sim_config({"model": {"path": str(daemon_models["plain"])}, "log": {"dir": str(log_dir)},
                           "ranker": {"path": str(ranker)}})
         with pytest.raises(ConfigError) as info:
