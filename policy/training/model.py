@@ -219,7 +219,7 @@ def macs_per_sample(config: ModelConfig) -> int:
             h, w = _out_px(h, layer.stride[0]), _out_px(w, layer.stride[1])
             kh, kw = layer.kernel_size
             total += h * w * layer.out_channels * layer.in_channels * kh * kw
-    for layer in [*model.trunk, model.grasp_head, model.task_head]:
-        if isinstance(layer, nn.Linear):
-            total += layer.in_features * layer.out_features
+    for head in [*model.trunk, model.grasp_head, model.task_head]:  # the task head may be None
+        if isinstance(head, nn.Linear):
+            total += head.in_features * head.out_features
     return total
