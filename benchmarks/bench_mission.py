@@ -3,7 +3,7 @@ from the task-map model (as on the robot) or from the simulator's ground truth; 
 strategy in one run.
 
     .venv/bin/python benchmarks/bench_mission.py [--trials 200] [--seed-base 60000] [--taskmap models/vtgrasp-taskmap.onnx]
-                                                [--model models/vtgrasp-default.onnx] [--objects 3,5]
+                                                [--model models/vtgrasp-default.onnx] [--objects 3,5] [--regime realistic]
 
 Strategies, each run on every scene from identical starts (the trial rig of benchmarks/bench_runtime.py: one world, fresh
 devices per run, the same frame, planner seed and candidates):
@@ -47,8 +47,9 @@ STRATEGIES = ("task_blind", "predicted_map", "ground_truth_map", "touch_predicte
 class MissionRig(TrialRig):
     """TrialRig with the task heat map chosen per run (``"none"``, ``"predicted"`` or ``"ground_truth"``)."""
 
-    def __init__(self, n_objects: tuple[int, int], taskmap: Any, *, objects_dir: str | None = None) -> None:
-        super().__init__(n_objects, objects_dir=objects_dir)
+    def __init__(self, n_objects: tuple[int, int], taskmap: Any, *, objects_dir: str | None = None,
+                 regime: str = "nominal") -> None:
+        super().__init__(n_objects, objects_dir=objects_dir, regime=regime)
         self.taskmap = taskmap
 
     def run_with(self, seed: int, task: str, selection: dict[str, Any], scorer: Any, maps: str, ranker: Any = None) -> Any:
@@ -92,6 +93,7 @@ def main() -> int:
     ap.add_argument("--ranker-model", default=None, metavar="MODEL.onnx",
                     help="a depth-only model that ranks the candidates before closing in every strategy (the daemon's ranker; "
                          "e.g. models/vtgrasp-ranker.onnx); default: the planner's order")
+    ap.add_argument("--regime", default="nominal", help="simulation regime (hal.sim.regime; docs/regime.md): nominal or realistic")
     ap.add_argument("--objects-dir", default=None, metavar="DIR",
                     help="scenes from this folder of URDF / OBJ / STL / GLB files, every file of it (docs/objects.md)")
     args = ap.parse_args()
@@ -111,7 +113,8 @@ def main() -> int:
     lo, hi = (int(x) for x in args.objects.split(","))
     from hal.sim.mesh_objects import objects_report
 
-    rig = MissionRig((lo, hi), taskmap, objects_dir=None if args.objects_dir is None else str(Path(args.objects_dir).resolve()))
+    rig = MissionRig((lo, hi), taskmap, objects_dir=None if args.objects_dir is None else str(Path(args.objects_dir).resolve()),
+                     regime=args.regime)
     objects = objects_report(rig.world.library)  # {} on the library; with --objects-dir what loaded and what was rejected
     w = args.task_weight
     plans: dict[str, tuple[dict[str, Any], str]] = {
@@ -147,6 +150,7 @@ def main() -> int:
     doc: dict[str, Any] = {"trials": len(valid), "invalid_trials": len(rows) - len(valid), "task_possible_trials": len(possible),
                            "seed_base": args.seed_base, "objects": [lo, hi], "task_weight": w, "taskmap": args.taskmap,
                            "model": args.model, "ranker_model": args.ranker_model, "planner": type(rig.planner).__name__,
+                           "regime": args.regime,
                            "wall_s": round(time.perf_counter() - t0, 1), "strategies": {},
                            **{k: objects[k] for k in ("objects_dir", "objects_loaded", "objects_rejected") if k in objects}}
     print(f"\nclosed-loop sim, {len(valid)} held-out scenes (seeds {args.seed_base}..{args.seed_base + args.trials - 1}; "

@@ -43,6 +43,26 @@ class PinchGeometry:
     open_corners_m: NDArray[np.float64]  # (8 B, 3) corners of every collision box of the open gripper (table test)
     sweep_corners_m: NDArray[np.float64]  # (M, 8 Bd, 3) corners of the distal + medial boxes at each profile count
     link_names: tuple[str, ...]
+    sweep_box_links: tuple[str, ...] = ()  # (Bd,) the link of each distal / medial box, in the order of sweep_corners_m
+
+    def finger_points_at(self, width_m: NDArray[np.float64] | float, *, per_axis: int = 4,
+                         distal_only: bool = False) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """Points filling the distal (and unless ``distal_only`` the medial) phalanges at the count where the pads' centres
+        touch an object of ``width_m``, wrist frame: ``(..., P, 3)``, and ``(P,)`` True for finger A's points;
+        ``per_axis`` points along each box edge. Used to find what a closed hand touches (the pinch planner's task
+        footprint): at most counts the distal pad is tilted, so it reaches well above and below its centre."""
+        w = np.asarray(width_m, dtype=np.float64)
+        boxes = [b for b, link in enumerate(self.sweep_box_links) if not distal_only or link.endswith("_link_3")]
+        corners = np.stack([self._interp(w, self.sweep_corners_m[:, 8 * b + j, k]) for b in boxes for j in range(8)
+                            for k in range(3)], axis=-1).reshape(*w.shape, len(boxes), 8, 3)  # (..., B, 8, 3)
+        t = np.linspace(0.0, 1.0, per_axis)
+        a, b, c = (g.ravel() for g in np.meshgrid(t, t, t, indexing="ij"))
+        # trilinear weights of the 8 corners, ordered as box_corners: x slowest, z fastest
+        wts = np.stack([(a if sx else 1 - a) * (b if sy else 1 - b) * (c if sz else 1 - c)
+                        for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)], axis=1)  # (G, 8)
+        pts = np.einsum("gk,...bkj->...bgj", wts, corners)  # (..., B, G, 3)
+        is_a = np.repeat(np.array([self.sweep_box_links[i].startswith("finger_a") for i in boxes], dtype=bool), len(a))
+        return pts.reshape(*w.shape, -1, 3), is_a
 
     @property
     def max_opening_m(self) -> float:
@@ -141,16 +161,18 @@ def pinch_geometry(urdf_path: str | None = None, *, palm_spacing_m: float = 0.01
             open_pts.append(p @ Tb[:3, :3].T + Tb[:3, 3])
             open_link.append(np.full(len(p), li))
             open_corners.append(box_corners(size) @ Tb[:3, :3].T + Tb[:3, 3])
-    sweep = []
+    sweep, sweep_box_links = [], []
     for link in sweep_links:
         T = kin.link_pose(link, q)  # (M, 4, 4)
         for T_lb, size in boxes[link]:
             Tb = T @ T_lb
             sweep.append(np.einsum("mij,kj->mki", Tb[:, :3, :3], box_corners(size)) + Tb[:, None, :3, 3])
+            sweep_box_links.append(link)
     return PinchGeometry(
         counts=counts, widths_m=gap, contact_y_m=0.5 * (a[:, 1] + bc[:, 1]), contact_a_wrist_m=a, contact_bc_wrist_m=bc,
         open_points_m=np.concatenate(open_pts), open_point_link=np.concatenate(open_link).astype(np.int64),
         open_corners_m=np.concatenate(open_corners), sweep_corners_m=np.concatenate(sweep, axis=1), link_names=link_names,
+        sweep_box_links=tuple(sweep_box_links),
     )
 
 

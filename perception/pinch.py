@@ -27,9 +27,15 @@ adds the grasps a 2.5D height map cannot represent:
    ``separation_m`` from every kept one or its closing axis differs by ``separation_rad``; so ``n_candidates`` different
    grasps come back whenever the scene offers them, not sixteen copies of the best.
 6. **Task-conditioned** (``task_map``: per-pixel compatibility in [0, 1]): ``task_seed_fraction`` of the seeds are drawn
-   from the compatible pixels (the map, dilated by ``task_window_px``, at least ``task_threshold``), and the returned set is
-   filled with grasps whose two contacts read as compatible first, then the others; the list stays ordered by the
-   geometric score (the caller blends the map into its ranking). Without a map the planner is task-blind.
+   from the compatible pixels (the map, dilated by ``task_window_px``, at least ``task_threshold``). Each grasp's task
+   value is the map over its **footprint**, what the closed fingers would touch (the distal and medial phalanges at the
+   touching count, pressed ``footprint_margin_m`` into the seen occupancy, read where the camera sees them), not only at its
+   two contacts: the task succeeds only when every contact suits it, and a 2 cm tilted pad on a can's 8 mm top or under a
+   box's wider lid touches two parts. A grasp seeded on a compatible part whose fingers also reach an incompatible one is
+   backed off along its approach (``task_backoff_m``) to the first pose whose footprint is compatible: a cap, a lid or a
+   can's top taken with the fingertips. The value is the candidate's ``quality["task"]``, which the selection's ranking
+   blends in. The returned set is filled with compatible grasps first, then the others; the list stays ordered by the
+   geometric score. Without a map the planner is task-blind (no ``quality["task"]``).
 """
 
 from __future__ import annotations
@@ -80,6 +86,13 @@ class PinchPlannerConfig(AntipodalPlannerConfig):
     task_threshold: float = 0.5  # a pixel (and a grasp's mean over its two contacts) is compatible from this value
     task_window_px: int = 4  # the map is read as its maximum within this many pixels (as the selection's ranking reads it)
     weight_centering: float = 0.15  # a rim or a handle is far from the footprint's centre and still a grasp
+    # the task footprint (with a task map): where the closed distal pads would touch, not only the two contact points
+    task_footprint: bool = True
+    footprint_margin_m: float = 0.0025  # a pad point this close to the seen occupancy (toward the grasp centre) touches
+    footprint_seen_tol_m: float = 0.01  # ... and is read on the map where it lies this close to the observed surface
+    footprint_min_points: int = 3  # fewer seen touching points than this: the two contacts' reading stands
+    task_backoff_m: tuple[float, ...] = (0.004, 0.008, 0.012, 0.016)  # wrist back-offs along the approach tried when a
+    # compatible seed's pads also touch an incompatible part (a pad 2 cm long on an 8 mm can top or lid reaches the body)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -94,6 +107,11 @@ class PinchPlannerConfig(AntipodalPlannerConfig):
             check_positive(name, getattr(self, name), allow_zero=True)
         check_range("task_seed_fraction", self.task_seed_fraction, 0.0, 1.0)
         check_range("task_threshold", self.task_threshold, 0.0, 1.0)
+        for name in ("footprint_margin_m", "footprint_seen_tol_m"):
+            check_positive(name, getattr(self, name))
+        check_int("footprint_min_points", self.footprint_min_points, low=1)
+        for v in self.task_backoff_m:
+            check_range("task_backoff_m", v, 0.0, 0.05)
 
     def to_dict(self) -> dict[str, Any]:
         return {"type": "pinch", **config_to_dict(self)}
@@ -194,7 +212,12 @@ class PinchPlanner(AntipodalPlanner):
                 continue
             batch = _concat(parts)
             m = len(batch["score"])
-            batch["task"] = self._task_values(frame, maps, batch) if maps is not None else np.zeros(m)
+            batch["task"] = np.zeros(m)
+            if maps is not None and tm is not None:
+                batch["task"] = self._task_values(frame, maps, batch)
+                if cfg.task_footprint:
+                    self._fit_footprint(scene, frame, tm, batch)
+                batch["q_task"] = batch["task"].copy()  # the candidate's quality["task"]: what the ranking blends in
             batch["free"] = np.zeros(m)  # collision-free (once checked)
             batch["checked"] = np.zeros(m)
             pools.append(batch)
@@ -282,6 +305,65 @@ class PinchPlanner(AntipodalPlanner):
             inside = (pc[:, 2] > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
             vals.append(np.where(inside, tmd[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)], 0.0))
         return np.asarray(0.5 * (vals[0] + vals[1]), dtype=np.float64)
+
+    def _footprint(self, scene: SceneModel, frame: DepthFrame, tm: NDArray[np.float32], T: NDArray[np.float64],
+                   width: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """The task map over where each grasp's closed fingers would touch: (mean, number of points read).
+
+        The distal and medial phalanges' volume at the touching count (perception.gripper_model), moved
+        ``footprint_margin_m`` toward the grasp centre, is tested against the seen occupancy (as the closing line is); the
+        touching points that lie on the observed surface are read on the map at their own pixels (a hidden one would read
+        the surface in front of it, often another part, and is left out). The task succeeds only when everything the hand
+        touches suits it, which two contact points cannot tell: a 2 cm pad on a box's body under its 2 mm wider lid, or on a
+        can's 8 mm top, touches both parts."""
+        cfg = self.config
+        m = len(T)
+        if m == 0:
+            return np.zeros(0), np.zeros(0, dtype=np.int64)
+        pts, is_a = self.geometry.finger_points_at(width, per_axis=4)  # (m, P, 3) wrist frame, distal and medial
+        pts[..., 0] += np.where(is_a, -cfg.footprint_margin_m, cfg.footprint_margin_m)  # toward the grasp centre
+        X = np.einsum("mij,mpj->mpi", T[:, :3, :3], pts) + T[:, None, :3, 3]
+        T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
+        touching = self._inside(scene, frame, X, T_cw)
+        pc = np.einsum("ij,mpj->mpi", T_cw[:3, :3], X) + T_cw[:3, 3]
+        K = frame.intrinsics.K
+        z = np.maximum(pc[..., 2], 1e-6)
+        u = np.floor(K[0, 0] * pc[..., 0] / z + K[0, 1] * pc[..., 1] / z + K[0, 2]).astype(np.int64)
+        v = np.floor(K[1, 1] * pc[..., 1] / z + K[1, 2]).astype(np.int64)
+        h, w = tm.shape
+        inimg = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        u, v = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
+        seen = touching & inimg & (np.abs(pc[..., 2] - scene.depth_filled[v, u]) < cfg.footprint_seen_tol_m)
+        n = seen.sum(axis=1)
+        mean = np.where(n > 0, np.where(seen, tm[v, u], 0.0).sum(axis=1) / np.maximum(n, 1), 0.0)
+        return np.asarray(mean, dtype=np.float64), np.asarray(n, dtype=np.int64)
+
+    def _fit_footprint(self, scene: SceneModel, frame: DepthFrame, tm: NDArray[np.float32], batch: Arrays) -> None:
+        """Read each grasp's task value over its pads' footprint (in place of its two contacts where enough of it is
+        seen), and back off along the approach a compatible seed whose pads also reach an incompatible part, to the first
+        back-off in ``task_backoff_m`` that leaves them on compatible parts only (a cap, a lid or a can's top taken with
+        the fingertips)."""
+        cfg = self.config
+        contact_ok = batch["task"] >= cfg.task_threshold
+        mean, n = self._footprint(scene, frame, tm, batch["T"], batch["width"])
+        have = n >= cfg.footprint_min_points
+        batch["task"] = np.where(have, mean, batch["task"])
+        # only a seed on a compatible part is worth moving: its fingers reach an incompatible one too
+        todo = np.flatnonzero(contact_ok & have & (mean < 0.99))
+        for back in cfg.task_backoff_m:
+            if len(todo) == 0:
+                break
+            T = batch["T"][todo].copy()
+            shift = -back * batch["approach"][todo]
+            T[:, :3, 3] += shift
+            mb, nb = self._footprint(scene, frame, tm, T, batch["width"][todo])
+            good = (nb >= cfg.footprint_min_points) & (mb >= 0.99)
+            moved = todo[good]
+            batch["T"][moved] = T[good]
+            for key in ("p_a", "p_bc", "center"):
+                batch[key][moved] += shift[good]
+            batch["task"][moved] = mb[good]
+            todo = todo[~good]
 
     def _inside(self, scene: SceneModel, frame: DepthFrame, x: NDArray[np.float64], T_cw: NDArray[np.float64]) -> NDArray[np.bool_]:
         """(..., 3) world points: under the height map's column *and* at or behind the observed surface."""

@@ -16,8 +16,10 @@ Strategies: ``"touch"`` (the above) and ``"vision"`` (the baseline: commit the t
 model; the model, when there is one, still scores it so the log has its prediction).
 
 Planning and ranking: the planner is given the task heat map when there is one (task-conditioned sampling: contacts are
-drawn from the task's compatible regions first); the ranking is the planner's geometric score blended with the map
-(``task_weight``): the map's value at the two contact points, projected into the frame. When the planner offers nothing,
+drawn from the task's compatible regions first); the ranking is the planner's geometric score (or a ranking model's
+P(success)) blended with the map (``task_weight``): the planner's own reading of the map over what the closed fingers
+would touch where it gives one (``quality["task"]``, the pinch planner's footprint), else the map's value at the two
+contact points, projected into the frame. When the planner offers nothing,
 the result's reason and ``planner_rejections`` say why (the planner's counts of grasps thrown away per test). Candidates
 within ``retry_separation_m`` of a rejected one are skipped (the model has just said no to that grasp).
 
@@ -302,10 +304,14 @@ class SelectionAborted(Exception):
 
 def task_scores(candidates: list[GraspCandidate], frame: DepthFrame, task_map: NDArray[np.float32], *,
                 window_px: int = 4) -> NDArray[np.float64]:
-    """The task map's maximum within ``window_px`` of both projected contacts, averaged over the two, per candidate.
-    A contact outside the image scores 0."""
+    """Per candidate, how well the grasp suits the task on ``task_map``: the planner's own reading of this map where it
+    gives one (``quality["task"]``: the pinch planner reads the map over everything the closed pads would touch), else
+    the map's maximum within ``window_px`` of both projected contacts, averaged over the two (a contact outside the
+    image scores 0)."""
     if not candidates:
         return np.zeros(0)
+    if all("task" in c.quality for c in candidates):
+        return np.clip(np.array([c.quality["task"] for c in candidates], dtype=np.float64), 0.0, 1.0)
     tm = np.asarray(task_map, dtype=np.float32)
     h, w = tm.shape
     T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))

@@ -52,3 +52,19 @@ def test_encoder_crop_centre_default_is_the_pinch_contact(geo):
     y = DEFAULT_GRASP_CENTER_IN_WRIST_M[1]
     assert geo.contact_y_m.min() <= y <= geo.contact_y_m.max()
     assert abs(y - float(geo.contact_y_for_width(0.06))) < 0.003
+
+
+def test_finger_points_fill_the_distal_and_medial_phalanges_at_the_touching_count():
+    geo = pinch_geometry()
+    pts, is_a = geo.finger_points_at(np.array([0.03, 0.07]), per_axis=3)
+    assert pts.shape == (2, 6 * 27, 3) and int(is_a.sum()) == 2 * 27  # A's distal and medial boxes; B's and C's
+    distal, is_a_d = geo.finger_points_at(0.05, distal_only=True)
+    assert distal.shape == (3 * 64, 3) and int(is_a_d.sum()) == 64
+    for k, w in enumerate((0.03, 0.07)):
+        mid = np.interp(w, geo.widths_m[::-1], 0.5 * (geo.contact_a_wrist_m[::-1, 0] + geo.contact_bc_wrist_m[::-1, 0]))
+        x = pts[k, :, 0] - mid
+        assert np.all(x[is_a] > 0) and np.all(x[~is_a] < 0)  # A on +x: the closing axis points from B/C to A
+        # the pads' centres are where the profile says they touch
+        a_c = np.interp(w, geo.widths_m[::-1], geo.contact_a_wrist_m[::-1, 0])
+        assert pts[k, is_a, 0].min() < a_c < pts[k, is_a, 0].max()
+    assert np.abs(pts[1, :, 0]).mean() > np.abs(pts[0, :, 0]).mean()  # a wider grasp: fingers farther from the centre
