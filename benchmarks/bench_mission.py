@@ -94,6 +94,7 @@ def main() -> int:
                     help="a depth-only model that ranks the candidates before closing in every strategy (the daemon's ranker; "
                          "e.g. models/vtgrasp-ranker.onnx); default: the planner's order")
     ap.add_argument("--regime", default="nominal", help="simulation regime (hal.sim.regime; docs/regime.md): nominal or realistic")
+    ap.add_argument("--rows-out", default=None, metavar="FILE.jsonl", help="also write every scene's row as JSON lines")
     ap.add_argument("--objects-dir", default=None, metavar="DIR",
                     help="scenes from this folder of URDF / OBJ / STL / GLB files, every file of it (docs/objects.md)")
     args = ap.parse_args()
@@ -145,6 +146,8 @@ def main() -> int:
                   + ", ".join(f"{s} {sum(r[s]['task'] for r in ok)}" for s in strategies) + f" of {len(ok)} possible",
                   flush=True)
     rig.close()
+    if args.rows_out:
+        Path(args.rows_out).write_text("".join(json.dumps(r) + "\n" for r in rows))
     valid = [r for r in rows if "invalid" not in r]
     possible = [r for r in valid if r["possible"]]
     doc: dict[str, Any] = {"trials": len(valid), "invalid_trials": len(rows) - len(valid), "task_possible_trials": len(possible),

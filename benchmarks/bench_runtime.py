@@ -325,6 +325,8 @@ def main() -> int:
     ap.add_argument("--ranker-model", default=None, metavar="MODEL.onnx",
                     help="a depth-only model (vtgrasp train --representation none) that ranks the candidates before closing: "
                          "one more run per scene, the stronger vision baseline (vision_learned_success_rate)")
+    ap.add_argument("--rows-out", default=None, metavar="FILE.jsonl",
+                    help="also write every trial scene's row (seed, task, each strategy's held and task result) as JSON lines")
     ap.add_argument("--no-touch-retry", action="store_true",
                     help="skip the third run per scene (touch verification with the touch-guided retry, policy.touch_retry)")
     args = ap.parse_args()
@@ -375,6 +377,8 @@ def main() -> int:
     t0 = time.perf_counter()
     trials = run_trials(trig, scorer, list(range(args.seed0, args.seed0 + args.trials)), [chosen], args.max_attempts, "trials",
                         args.on_exhausted, touch_retry=not args.no_touch_retry, ranker=ranker)
+    if args.rows_out:
+        Path(args.rows_out).write_text("".join(json.dumps(r) + "\n" for r in trials["rows"]))
     trig.close()
     trials_wall = time.perf_counter() - t0
     ok = [r for r in trials["rows"] if "invalid" not in r]
