@@ -34,8 +34,9 @@ adds the grasps a 2.5D height map cannot represent:
    box's wider lid touches two parts. A grasp seeded on a compatible part whose fingers also reach an incompatible one is
    backed off along its approach (``task_backoff_m``) to the first pose whose footprint is compatible: a cap, a lid or a
    can's top taken with the fingertips. The value is the candidate's ``quality["task"]``, which the selection's ranking
-   blends in. The returned set is filled with compatible grasps first, then the others; the list stays ordered by the
-   geometric score. Without a map the planner is task-blind (no ``quality["task"]``).
+   blends in (with ``task_footprint`` off there is none, and the ranking reads the map at the two contacts itself). The
+   returned set is filled with compatible grasps first, then the others; the list stays ordered by the geometric score.
+   Without a map the planner is task-blind (no ``quality["task"]``).
 """
 
 from __future__ import annotations
@@ -217,7 +218,7 @@ class PinchPlanner(AntipodalPlanner):
                 batch["task"] = self._task_values(frame, maps, batch)
                 if cfg.task_footprint:
                     self._fit_footprint(scene, frame, tm, batch)
-                batch["q_task"] = batch["task"].copy()  # the candidate's quality["task"]: what the ranking blends in
+                    batch["q_task"] = batch["task"].copy()  # the candidate's quality["task"]: what the ranking blends in
             batch["free"] = np.zeros(m)  # collision-free (once checked)
             batch["checked"] = np.zeros(m)
             pools.append(batch)

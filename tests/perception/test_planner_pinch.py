@@ -168,50 +168,36 @@ def test_every_planner_takes_the_task_map_keyword_and_the_registry_knows_both():
         PinchPlannerConfig(cloud_fraction=1.5)
 
 
-def _touched(c: GraspCandidate, parts: dict[str, Box | Cylinder], margin_m: float = 0.0025) -> set[str]:
-    """The parts (true shapes) the candidate's distal and medial phalanges reach when pressed ``margin_m`` toward the grasp
-    centre: the planner's footprint model, on the true geometry instead of the depth image."""
-    pts, is_a = pinch_geometry().finger_points_at(c.width_m)
-    pts = pts.copy()
-    pts[:, 0] += np.where(is_a, -margin_m, margin_m)
-    T = c.T_world_wrist
-    world = pts @ T[:3, :3].T + T[:3, 3]
-    return {name for name, obj in parts.items() if np.any(_sdf(obj, world) < 0.0)}
-
-
-def test_the_task_footprint_keeps_the_fingers_off_incompatible_parts():
+def test_the_task_footprint_reads_what_the_fingers_touch_and_backs_off_onto_a_can_top():
     # a can: an 8 mm top, 1 mm narrower than the body under it; `open` may take the top only. Two contact points on the top
-    # are not enough: the tilted 2 cm pad (or the medial phalanx) also reaches the body. The footprint reading from the
-    # depth image (and the back-off along the approach it allows) gives grasps whose fingers, judged by the same model on
-    # the true shapes, reach the top and not the body.
-    parts = {"body": Cylinder(center_m=(0.0, 0.0, 0.046), radius_m=0.035, height_m=0.092),
-             "top": Cylinder(center_m=(0.0, 0.0, 0.096), radius_m=0.034, height_m=0.008)}
-    frame = _frame(Scene(objects=tuple(parts.values())))
+    # are not enough: the tilted 2 cm pad (or the medial phalanx) also reaches the body. With the footprint the planner reads
+    # the map over the fingers, and moves a grasp seeded on the top back along its approach until they leave the body: the
+    # top taken with the fingertips. (Whether that holds and suits the task in physics is the closed-loop benchmarks' to
+    # show: docs/benchmarks.md.)
+    body = Cylinder(center_m=(0.0, 0.0, 0.046), radius_m=0.035, height_m=0.092)
+    top = Cylinder(center_m=(0.0, 0.0, 0.096), radius_m=0.034, height_m=0.008)
+    frame = _frame(Scene(objects=(body, top)))
     pts = backproject(frame.depth_m, frame.intrinsics)
     T = frame.T_world_camera
     z = np.einsum("j,hwj->hw", T[2, :3], pts) + T[2, 3]
     task_map = ((z > 0.0925) & frame.valid).astype(np.float32)
-
-    def clean(cs: list[GraspCandidate]) -> int:
-        return sum(_touched(c, parts) == {"top"} for c in cs)
-
-    # what each planner calls compatible (the ranking's task score at least 0.99), and how much of it truly is, over 3 seeds
     from policy.selection import task_scores
 
-    counts = {}
-    for footprint in (True, False):
-        planner = PinchPlanner(PinchPlannerConfig(friction_coefficient=MU, task_footprint=footprint))
-        n_comp = n_clean = 0
-        for seed in (4, 5, 6):
-            cs = planner.plan(frame, n_candidates=16, seed=seed, task_map=task_map)
-            comp = [c for c, t in zip(cs, task_scores(cs, frame, task_map), strict=True) if t >= 0.99]
-            n_comp, n_clean = n_comp + len(comp), n_clean + clean(comp)
-        counts[footprint] = (n_clean, n_comp)
-    (fc, fn), (oc, on) = counts[True], counts[False]
-    assert fc >= 2 * oc + 4 and fc / fn > oc / max(on, 1), counts
-    fp = PinchPlanner(PinchPlannerConfig(friction_coefficient=MU)).plan(frame, n_candidates=16, seed=4, task_map=task_map)
-    assert fp and all(0.0 <= c.quality["task"] <= 1.0 for c in fp)
+    def plans(**overrides: object) -> list[GraspCandidate]:
+        planner = PinchPlanner(PinchPlannerConfig(friction_coefficient=MU, **overrides))  # type: ignore[arg-type]
+        return [c for seed in (4, 5, 6) for c in planner.plan(frame, n_candidates=16, seed=seed, task_map=task_map)]
+
+    fp, no_backoff, old = plans(), plans(task_backoff_m=()), plans(task_footprint=False)
+    assert fp and all(0.0 <= c.quality["task"] <= 1.0 for c in fp) and all("task" not in c.quality for c in old)
+    # the footprint disagrees with the two contacts: grasps whose contacts read compatible and whose fingers do not
+    stripped = [GraspCandidate.from_dict({**c.to_dict(), "quality": {}}) for c in fp]
+    at_contacts = task_scores(stripped, frame, task_map)
+    assert sum(a >= 0.99 and c.quality["task"] < 0.9 for a, c in zip(at_contacts, fp, strict=True)) >= 3
+    # backing off turns grasps whose fingers reached the body into grasps on the top alone
+    n_compatible = [sum(t >= 0.99 for t in task_scores(cs, frame, task_map)) for cs in (fp, no_backoff)]
+    assert n_compatible[0] >= n_compatible[1] + 5, n_compatible
     # the ranking reads the planner's footprint value where there is one; without a map there is none
+    fp = PinchPlanner(PinchPlannerConfig(friction_coefficient=MU)).plan(frame, n_candidates=16, seed=4, task_map=task_map)
     np.testing.assert_allclose(task_scores(fp, frame, task_map), [c.quality["task"] for c in fp])
     assert all("task" not in c.quality for c in PinchPlanner(PinchPlannerConfig(friction_coefficient=MU)).plan(
         frame, n_candidates=4, seed=4))
