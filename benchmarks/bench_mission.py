@@ -37,7 +37,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks.bench_runtime import TrialRig  # noqa: E402  (the trial rig, owned there)
+from benchmarks.bench_runtime import TrialRig, planner_options  # noqa: E402  (the trial rig, owned there)
 from hal.tasks import TASKS  # noqa: E402
 from runtime.daemon.config import DEFAULT_MODEL_PATH, DEFAULT_TASKMAP_PATH  # noqa: E402
 
@@ -48,8 +48,8 @@ class MissionRig(TrialRig):
     """TrialRig with the task heat map chosen per run (``"none"``, ``"predicted"`` or ``"ground_truth"``)."""
 
     def __init__(self, n_objects: tuple[int, int], taskmap: Any, *, objects_dir: str | None = None,
-                 regime: str = "nominal") -> None:
-        super().__init__(n_objects, objects_dir=objects_dir, regime=regime)
+                 regime: str = "nominal", planner_options: dict[str, Any] | None = None) -> None:
+        super().__init__(n_objects, objects_dir=objects_dir, regime=regime, planner_options=planner_options)
         self.taskmap = taskmap
 
     def run_with(self, seed: int, task: str, selection: dict[str, Any], scorer: Any, maps: str, ranker: Any = None) -> Any:
@@ -94,6 +94,8 @@ def main() -> int:
                     help="a depth-only model that ranks the candidates before closing in every strategy (the daemon's ranker; "
                          "e.g. models/vtgrasp-ranker.onnx); default: the planner's order")
     ap.add_argument("--regime", default="nominal", help="simulation regime (hal.sim.regime; docs/regime.md): nominal or realistic")
+    ap.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="a planner config field (VALUE read as JSON), e.g. task_footprint=false; repeatable")
     ap.add_argument("--rows-out", default=None, metavar="FILE.jsonl", help="also write every scene's row as JSON lines")
     ap.add_argument("--objects-dir", default=None, metavar="DIR",
                     help="scenes from this folder of URDF / OBJ / STL / GLB files, every file of it (docs/objects.md)")
@@ -115,7 +117,7 @@ def main() -> int:
     from hal.sim.mesh_objects import objects_report
 
     rig = MissionRig((lo, hi), taskmap, objects_dir=None if args.objects_dir is None else str(Path(args.objects_dir).resolve()),
-                     regime=args.regime)
+                     regime=args.regime, planner_options=planner_options(args.planner_option))
     objects = objects_report(rig.world.library)  # {} on the library; with --objects-dir what loaded and what was rejected
     w = args.task_weight
     plans: dict[str, tuple[dict[str, Any], str]] = {
@@ -153,7 +155,7 @@ def main() -> int:
     doc: dict[str, Any] = {"trials": len(valid), "invalid_trials": len(rows) - len(valid), "task_possible_trials": len(possible),
                            "seed_base": args.seed_base, "objects": [lo, hi], "task_weight": w, "taskmap": args.taskmap,
                            "model": args.model, "ranker_model": args.ranker_model, "planner": type(rig.planner).__name__,
-                           "regime": args.regime,
+                           "regime": args.regime, "planner_options": planner_options(args.planner_option),
                            "wall_s": round(time.perf_counter() - t0, 1), "strategies": {},
                            **{k: objects[k] for k in ("objects_dir", "objects_loaded", "objects_rejected") if k in objects}}
     print(f"\nclosed-loop sim, {len(valid)} held-out scenes (seeds {args.seed_base}..{args.seed_base + args.trials - 1}; "

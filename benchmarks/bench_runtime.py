@@ -101,7 +101,8 @@ class TrialRig:
     and the same ranking: they can only differ where the model's decision differs (or where the physics is chaotic)."""
 
     def __init__(self, n_objects: tuple[int, int], *, extrinsics_error_m: float = 0.0, extrinsics_error_rad: float = 0.0,
-                 planner: str = "pinch", regime: str = "nominal", objects_dir: str | None = None) -> None:
+                 planner: str = "pinch", regime: str = "nominal", objects_dir: str | None = None,
+                 planner_options: dict[str, Any] | None = None) -> None:
         from hal.sim.config import SimWorldConfig
         from hal.sim.oracle import Oracle
         from hal.sim.world import SimWorld
@@ -111,7 +112,7 @@ class TrialRig:
         self.world = SimWorld(SimWorldConfig(split="test", n_objects=n_objects, regime=regime,  # hal.sim.regime
                                              objects_dir=objects_dir, objects_split=None if objects_dir is None else "all"))
         self.oracle = Oracle(self.world)
-        self.planner = create_planner({"type": planner})
+        self.planner = create_planner({"type": planner, **(planner_options or {})})
         self.extrinsics_error_m = extrinsics_error_m
         self.extrinsics_error_rad = extrinsics_error_rad
 
@@ -217,6 +218,20 @@ def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[f
     return {"rows": rows, "decisions_s": decisions}
 
 
+def planner_options(pairs: list[str]) -> dict[str, Any]:
+    """``["task_footprint=false", ...]`` as planner config fields (each value read as JSON, else kept as text)."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--planner-option wants KEY=VALUE, got {pair!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
 def paired_bootstrap_ci95(rows: list[dict[str, Any]], key_a: str, key_b: str, *, n_boot: int = 10000,
                           seed: int = 0) -> tuple[float, float]:
     """95 % interval of mean(a) - mean(b) over the valid scenes, resampling scenes (the pairs stay together)."""
@@ -298,6 +313,8 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=100)
     ap.add_argument("--seed-base", "--seed0", dest="seed0", type=int, default=50000, help="first scene seed of the trials")
     ap.add_argument("--planner", default="pinch", help="planner type string (perception.planner.PLANNERS), e.g. antipodal")
+    ap.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="a planner config field (VALUE read as JSON), e.g. task_footprint=false; repeatable")
     ap.add_argument("--model", default=None)
     ap.add_argument("--train-from", default=None, help="train the model on this dataset")
     ap.add_argument("--collect-scenes", type=int, default=60, help="without a model or dataset: collect this many scenes")
@@ -354,7 +371,7 @@ def main() -> int:
     objects_dir = None if args.objects_dir is None else str(Path(args.objects_dir).resolve())  # the daemon's worker reads it too
     trig = TrialRig((lo, hi), extrinsics_error_m=args.extrinsics_error_mm / 1e3,
                     extrinsics_error_rad=np.deg2rad(args.extrinsics_error_deg), planner=args.planner, regime=args.regime,
-                    objects_dir=objects_dir)
+                    objects_dir=objects_dir, planner_options=planner_options(args.planner_option))
     from hal.sim.mesh_objects import objects_report
 
     objects = objects_report(trig.world.library)  # {} on the library; with --objects-dir what loaded and what was rejected
@@ -482,7 +499,7 @@ def main() -> int:
         "extrinsics_error_deg": args.extrinsics_error_deg,
         "scenes_with_candidate": len(with_cand), "success_ceiling": round(ceiling, 4),
         "vision_success_rate_with_candidate": round(vision_c, 4), "touch_success_rate_with_candidate": round(touch_c, 4),
-        "planner": args.planner, "seed_base": args.seed0,
+        "planner": args.planner, "planner_options": planner_options(args.planner_option), "seed_base": args.seed0,
         "task_success_rate_vision": round(task_vision, 4), "task_success_rate_touch": round(task_touch, 4),
         "task_possible_scenes": len(possible),
         "task_success_rate_vision_all_scenes": round(task_rate(ok, "vision_task"), 4),

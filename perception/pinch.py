@@ -92,6 +92,7 @@ class PinchPlannerConfig(AntipodalPlannerConfig):
     footprint_margin_m: float = 0.0025  # a pad point this close to the seen occupancy (toward the grasp centre) touches
     footprint_seen_tol_m: float = 0.01  # ... and is read on the map where it lies this close to the observed surface
     footprint_min_points: int = 3  # fewer seen touching points than this: the two contacts' reading stands
+    footprint_mirror: bool = False  # read a finger the camera does not see touch at its mirror image on the seen side
     task_backoff_m: tuple[float, ...] = (0.004, 0.008, 0.012, 0.016)  # wrist back-offs along the approach tried when a
     # compatible seed's pads also touch an incompatible part (a pad 2 cm long on an 8 mm can top or lid reaches the body)
 
@@ -323,8 +324,30 @@ class PinchPlanner(AntipodalPlanner):
             return np.zeros(0), np.zeros(0, dtype=np.int64)
         pts, is_a = self.geometry.finger_points_at(width, per_axis=4)  # (m, P, 3) wrist frame, distal and medial
         pts[..., 0] += np.where(is_a, -cfg.footprint_margin_m, cfg.footprint_margin_m)  # toward the grasp centre
-        X = np.einsum("mij,mpj->mpi", T[:, :3, :3], pts) + T[:, None, :3, 3]
         T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
+        val, read = self._read_touching(scene, frame, tm, T, pts, T_cw)
+        if cfg.footprint_mirror:
+            # one side of a pinch is usually behind the object, where the camera sees nothing: a finger with fewer seen
+            # touching points than its mirror image across the grasp's mid-plane is read there, on the seen side (the parts
+            # of upright objects are stacked in height, so the far finger meets what the near side shows at that height)
+            mid = self.geometry._interp(width, 0.5 * (self.geometry.contact_a_wrist_m[:, 0] + self.geometry.contact_bc_wrist_m[:, 0]))
+            mirrored = pts.copy()
+            mirrored[..., 0] = 2.0 * mid[:, None] - mirrored[..., 0]
+            val_m, read_m = self._read_touching(scene, frame, tm, T, mirrored, T_cw)
+            for group in (is_a, ~is_a):
+                swap = read_m[:, group].sum(axis=1) > read[:, group].sum(axis=1)  # (m,)
+                rows, cols = np.ix_(np.flatnonzero(swap), np.flatnonzero(group))
+                val[rows, cols] = val_m[rows, cols]
+                read[rows, cols] = read_m[rows, cols]
+        n = read.sum(axis=1)
+        mean = np.where(n > 0, np.where(read, val, 0.0).sum(axis=1) / np.maximum(n, 1), 0.0)
+        return np.asarray(mean, dtype=np.float64), np.asarray(n, dtype=np.int64)
+
+    def _read_touching(self, scene: SceneModel, frame: DepthFrame, tm: NDArray[np.float32], T: NDArray[np.float64],
+                       pts: NDArray[np.float64], T_cw: NDArray[np.float64]) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+        """For (m, P, 3) wrist-frame finger points of the m grasps: the map at each point's pixel, and whether the point is
+        in the seen occupancy *and* on the observed surface (within ``footprint_seen_tol_m`` of the depth there)."""
+        X = np.einsum("mij,mpj->mpi", T[:, :3, :3], pts) + T[:, None, :3, 3]
         touching = self._inside(scene, frame, X, T_cw)
         pc = np.einsum("ij,mpj->mpi", T_cw[:3, :3], X) + T_cw[:3, 3]
         K = frame.intrinsics.K
@@ -334,10 +357,8 @@ class PinchPlanner(AntipodalPlanner):
         h, w = tm.shape
         inimg = (u >= 0) & (u < w) & (v >= 0) & (v < h)
         u, v = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
-        seen = touching & inimg & (np.abs(pc[..., 2] - scene.depth_filled[v, u]) < cfg.footprint_seen_tol_m)
-        n = seen.sum(axis=1)
-        mean = np.where(n > 0, np.where(seen, tm[v, u], 0.0).sum(axis=1) / np.maximum(n, 1), 0.0)
-        return np.asarray(mean, dtype=np.float64), np.asarray(n, dtype=np.int64)
+        seen = touching & inimg & (np.abs(pc[..., 2] - scene.depth_filled[v, u]) < self.config.footprint_seen_tol_m)
+        return tm[v, u], np.asarray(seen)
 
     def _fit_footprint(self, scene: SceneModel, frame: DepthFrame, tm: NDArray[np.float32], batch: Arrays) -> None:
         """Read each grasp's task value over its pads' footprint (in place of its two contacts where enough of it is
