@@ -37,7 +37,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks.bench_runtime import TrialRig, planner_options  # noqa: E402  (the trial rig, owned there)
+from benchmarks.bench_runtime import DEVICE_ERRORS, TrialRig, planner_options, run_counting_device_errors  # noqa: E402  (the trial rig, owned there)
 from hal.tasks import TASKS  # noqa: E402
 from runtime.daemon.config import DEFAULT_MODEL_PATH, DEFAULT_TASKMAP_PATH  # noqa: E402
 
@@ -67,7 +67,7 @@ class MissionRig(TrialRig):
             executor = AttemptExecutor(HalBundle(devices["gripper"], devices["tactile"], devices["camera"], devices["arm"]))
             sel = GraspSelector(executor, self.planner, scorer, SelectionConfig(**selection), task_maps=source, ground_truth=gt,
                                 ranker=ranker)
-            result = sel.run(task, seed=seed)
+            result = run_counting_device_errors(sel, task, seed)
             possible = any(o.spec.supports(task) for o in self.world.objects)
             return result, possible
         finally:
@@ -156,6 +156,7 @@ def main() -> int:
                            "seed_base": args.seed_base, "objects": [lo, hi], "task_weight": w, "taskmap": args.taskmap,
                            "model": args.model, "ranker_model": args.ranker_model, "planner": type(rig.planner).__name__,
                            "regime": args.regime, "planner_options": planner_options(args.planner_option),
+                           "device_error_runs": len(DEVICE_ERRORS),
                            "wall_s": round(time.perf_counter() - t0, 1), "strategies": {},
                            **{k: objects[k] for k in ("objects_dir", "objects_loaded", "objects_rejected") if k in objects}}
     print(f"\nclosed-loop sim, {len(valid)} held-out scenes (seeds {args.seed_base}..{args.seed_base + args.trials - 1}; "

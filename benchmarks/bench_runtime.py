@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+log = logging.getLogger("bench_runtime")
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
@@ -93,6 +94,23 @@ def collect(out: Path, scenes: int, seed: int) -> Path:
 
 
 # ------------------------------------------------------------------------------------------------------------------ trials
+
+
+DEVICE_ERRORS: list[str] = []  # one entry per run ended by a device error (reported as device_error_runs)
+
+
+def run_counting_device_errors(selector: Any, task: str, seed: int) -> Any:
+    """``selector.run(task, seed=seed)``; a device error (a simulated arm blocked beyond its tolerance, say) is that run's
+    failure, as the daemon reports it (outcome "error"), not the end of the benchmark."""
+    from hal.errors import HalError
+    from policy.selection import SelectionResult
+
+    try:
+        return selector.run(task, seed=seed)
+    except HalError as exc:
+        log.warning("seed %d, task %s: device error, counted as a failed run: %s", seed, task, exc)
+        DEVICE_ERRORS.append(f"seed {seed} {task}: {exc}")
+        return SelectionResult(task=task, strategy=selector.config.strategy, outcome="error", reason=str(exc))
 
 
 class TrialRig:
@@ -150,7 +168,7 @@ class TrialRig:
             executor = AttemptExecutor(HalBundle(devices["gripper"], devices["tactile"], seen, devices["arm"]))
             sel = GraspSelector(executor, self.planner, scorer, SelectionConfig(**selection), task_maps=gt, ground_truth=gt,
                                 ranker=ranker)
-            return sel.run(task, seed=seed)
+            return run_counting_device_errors(sel, task, seed)
         finally:
             for d in devices.values():
                 d.close()
@@ -500,6 +518,7 @@ def main() -> int:
         "scenes_with_candidate": len(with_cand), "success_ceiling": round(ceiling, 4),
         "vision_success_rate_with_candidate": round(vision_c, 4), "touch_success_rate_with_candidate": round(touch_c, 4),
         "planner": args.planner, "planner_options": planner_options(args.planner_option), "seed_base": args.seed0,
+        "device_error_runs": len(DEVICE_ERRORS),
         "task_success_rate_vision": round(task_vision, 4), "task_success_rate_touch": round(task_touch, 4),
         "task_possible_scenes": len(possible),
         "task_success_rate_vision_all_scenes": round(task_rate(ok, "vision_task"), 4),

@@ -277,8 +277,15 @@ class AttemptExecutor:
         refused before the arm moved)."""
         cfg = self.config
         t0 = time.perf_counter()
+        times = timings if timings is not None else {}
         self.hal.gripper.open(speed=cfg.close_speed, force=cfg.close_force, timeout_s=cfg.gripper_timeout_s)
         if retreat and cfg.retreat_height_m > 0:
-            self.hal.arm.lift(cfg.retreat_height_m, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s)
-        if timings is not None:
-            timings["release_s"] = time.perf_counter() - t0
+            arm = self.hal.arm
+            goal = as_pose(arm.wrist_pose(), name="wrist_pose").copy()
+            goal[2, 3] += cfg.retreat_height_m
+            # an open finger dragging along the object can twist the wrist a degree or two or stop it a little short:
+            # clear of the object is all the retreat is for (the next approach starts from where the wrist is)
+            self._move_tolerating_a_short_stop(
+                lambda: arm.lift(cfg.retreat_height_m, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s), goal,
+                cfg.blocked_lift_tolerance_m, "retreat", "contact while backing off", times)
+        times["release_s"] = time.perf_counter() - t0
