@@ -250,6 +250,26 @@ def test_a_lift_that_stops_just_short_is_judged_and_one_that_stops_far_short_rai
     rig.gripper.open(timeout_s=5.0)
 
 
+def test_a_retreat_twisted_by_contact_after_a_rejection_carries_on(
+        rig: Any, models: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    from hal.errors import DeviceTimeoutError
+
+    sel = _selector(rig, models["plain"], threshold=1.0, max_attempts=1, on_exhausted="fail")
+    real_lift = rig.arm.lift
+
+    def dragged_lift(height_m: float, **kw: Any) -> Any:
+        real_lift(height_m, **kw)  # arrived in position, but an open finger dragging on the object twisted the wrist
+        raise DeviceTimeoutError("the wrist stopped 0.2 mm and 1.74 deg from the goal (blocked by contact?)", device="sim-arm")
+
+    monkeypatch.setattr(rig.arm, "lift", dragged_lift)
+    rig.world.reset(SEEDS[1])
+    result = sel.run("carry", seed=SEEDS[1])
+    rejected = [a for a in result.attempts if a.outcome is not None]
+    assert rejected and not result.committed and result.outcome == "failure"
+    assert rejected[0].timings_s["retreat_blocked_m"] < 0.001 and "release_s" in rejected[0].timings_s
+    rig.gripper.open(timeout_s=5.0)
+
+
 def test_touch_retry_tries_the_rejected_grasp_corrected_by_its_contacts_first(rig: Any, models: dict[str, Path]) -> None:
     from policy.touch_retry import TouchRetryConfig
 
