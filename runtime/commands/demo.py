@@ -21,14 +21,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=None, help="ONNX model (default: models/vtgrasp-default.onnx)")
     p.add_argument("--out", default="runs/demo", help="where the grasp log and the pictures go (default runs/demo)")
     p.add_argument("--no-pictures", action="store_true", help="no PNG files (the report is still written)")
+    p.add_argument("--no-ranker", action="store_true",
+                   help="rank by the planner's score, not the shipped depth-only ranker (models/vtgrasp-ranker.onnx)")
     p.set_defaults(func=demo)
 
 
 def demo(args: argparse.Namespace) -> int:
+    from runtime.daemon.config import DEFAULT_RANKER_PATH
     from runtime.daemon.demo import run_sim_demo
 
     summary = run_sim_demo(scenes=args.scenes, seed=args.seed, model_path=args.model, out_dir=args.out,
-                           pictures=not args.no_pictures)
+                           pictures=not args.no_pictures, ranker_path=None if args.no_ranker else DEFAULT_RANKER_PATH)
     for row in summary["grasps"]:
         print(f"scene seed {row['seed']:>3} task {row['task']:<8} {row['outcome']:<8} attempts {row['attempts']} "
               f"oracle success {row['success']} task success {row['task_success']} "

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from policy.selection import TASKS, SelectionResult
-from runtime.daemon.config import DEFAULT_MODEL_PATH, sim_config
+from runtime.daemon.config import DEFAULT_MODEL_PATH, DEFAULT_RANKER_PATH, sim_config
 from runtime.daemon.live import report_picture_uri
 from runtime.daemon.service import DaemonService, Job
 
@@ -86,15 +86,17 @@ class PictureWriter:
 
 def run_sim_demo(*, scenes: int = 8, seed: int = 0, model_path: str | Path | None = None, out_dir: str | Path = "runs/demo",
                  tasks: tuple[str, ...] = TASKS, timeout_s: float = 600.0, pictures: bool = True,
-                 report: bool = True) -> dict[str, Any]:
+                 report: bool = True, ranker_path: str | Path | None = DEFAULT_RANKER_PATH) -> dict[str, Any]:
     """Run ``scenes`` seeded sim grasps (scene seeds ``seed``, ``seed + 1``, ...; tasks in turn) through the daemon's service.
     Returns the summary (per grasp: outcome, attempts, success, task success, latencies; totals), pictures under
     ``out_dir/pictures`` and (``report``) the HTML report ``out_dir/report.html`` (``summary["report"]``). Raises
     ConfigError when the model is missing or invalid (the shipped default needs collected data)."""
     out = Path(out_dir)
     model = Path(model_path) if model_path is not None else DEFAULT_MODEL_PATH
+    # the depth-only ranker orders the candidates before any close, as a lab would run it (the largest closed-loop gain
+    # measured: docs/benchmarks.md); ranker_path=None: the planner's order, as the daemon's default config
     cfg = sim_config({"model": {"path": str(model)}, "log": {"dir": str(out / "grasps")}, "sim": {"seed": int(seed)},
-                      "api": {"bind": "127.0.0.1:0"}})
+                      "api": {"bind": "127.0.0.1:0"}, "ranker": {"path": None if ranker_path is None else str(ranker_path)}})
     service = DaemonService(cfg)
     writer = PictureWriter(service, out / "pictures")
     if pictures:
@@ -128,6 +130,7 @@ def run_sim_demo(*, scenes: int = 8, seed: int = 0, model_path: str | Path | Non
     finished = [r for r in rows if r["outcome"] in ("success", "failure")]
     summary = {
         "demo": "task-aware tactile-visual grasping, sim daemon", "model": service.model.version, "scenes": len(rows),
+        "ranker": None if ranker_path is None else Path(ranker_path).name,
         "grasps": rows,
         "success_rate": (sum(bool(r["success"]) for r in finished) / len(finished)) if finished else None,
         "task_success_rate": (sum(bool(r["task_success"]) for r in finished) / len(finished)) if finished else None,
