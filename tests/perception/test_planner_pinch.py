@@ -196,6 +196,10 @@ def test_the_task_footprint_reads_what_the_fingers_touch_and_backs_off_onto_a_ca
     # backing off turns grasps whose fingers reached the body into grasps on the top alone
     n_compatible = [sum(t >= 0.99 for t in task_scores(cs, frame, task_map)) for cs in (fp, no_backoff)]
     assert n_compatible[0] >= n_compatible[1] + 5, n_compatible
+    # mirrored reading (the hidden finger read on the seen side): another reading of the same grasps, still in [0, 1]
+    mirrored = plans(footprint_mirror=True)
+    assert all(0.0 <= c.quality["task"] <= 1.0 for c in mirrored)
+    assert [round(c.quality["task"], 3) for c in mirrored] != [round(c.quality["task"], 3) for c in fp]
     # the ranking reads the planner's footprint value where there is one; without a map there is none
     fp = PinchPlanner(PinchPlannerConfig(friction_coefficient=MU)).plan(frame, n_candidates=16, seed=4, task_map=task_map)
     np.testing.assert_allclose(task_scores(fp, frame, task_map), [c.quality["task"] for c in fp])
