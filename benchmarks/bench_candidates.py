@@ -51,15 +51,6 @@ class OneCandidate(GraspPlanner):
         return [self.candidate]
 
 
-def devices(rig: TrialRig) -> dict[str, Any]:
-    from hal.registry import create
-
-    out = {c: create(c, {"type": "sim"}, world=rig.world) for c in ("gripper", "tactile", "camera", "arm")}
-    for d in out.values():
-        d.connect()
-    return out
-
-
 def scene_row(rig: TrialRig, seed: int, task: str, n_candidates: int, taskmap: Any, scorer: Any, ranker: Any,
               task_weight: float) -> dict[str, Any]:
     from benchmarks.bench_runtime import run_counting_device_errors
@@ -67,7 +58,7 @@ def scene_row(rig: TrialRig, seed: int, task: str, n_candidates: int, taskmap: A
     from policy.selection import GraspSelector, SelectionConfig, SimGroundTruth, rank_candidates
 
     rig.world.reset(seed)
-    dev = devices(rig)
+    dev = rig.devices()
     try:
         frame = dev["camera"].capture()
         gt = SimGroundTruth(rig.world, dev["camera"], rig.oracle)
@@ -79,7 +70,7 @@ def scene_row(rig: TrialRig, seed: int, task: str, n_candidates: int, taskmap: A
     outcomes = []
     for c in candidates:
         rig.world.reset(seed)
-        dev = devices(rig)
+        dev = rig.devices()
         try:
             g = SimGroundTruth(rig.world, dev["camera"], rig.oracle)
             ex = AttemptExecutor(HalBundle(dev["gripper"], dev["tactile"], dev["camera"], dev["arm"]))

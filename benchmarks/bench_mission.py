@@ -53,14 +53,11 @@ class MissionRig(TrialRig):
         self.taskmap = taskmap
 
     def run_with(self, seed: int, task: str, selection: dict[str, Any], scorer: Any, maps: str, ranker: Any = None) -> Any:
-        from hal.registry import create
         from policy.executor import AttemptExecutor, HalBundle
         from policy.selection import GraspSelector, SelectionConfig, SimGroundTruth
 
         self.world.reset(seed)
-        devices = {c: create(c, {"type": "sim"}, world=self.world) for c in ("gripper", "tactile", "camera", "arm")}
-        for d in devices.values():
-            d.connect()
+        devices = self.devices()
         try:
             gt = SimGroundTruth(self.world, devices["camera"], self.oracle)
             source = {"none": None, "predicted": self.taskmap, "ground_truth": gt}[maps]

@@ -22,6 +22,7 @@ objects_dir, objects_loaded and objects_rejected (with reasons).
 Prints per-family and overall comparisons, then one JSON line: scenes, scenes_with_candidate_rate, oracle_holdable_rate,
 coverage_vs_oracle (of the scenes the oracle can hold, the share where the planner gives a candidate),
 median_candidates, task_compatible_top_rate (per task), old_scenes_with_candidate_rate, plan_ms_median, old_plan_ms_median,
+task_plan_ms_median and task_plan_no_footprint_ms_median (a task-conditioned plan with and without the task footprint),
 and the old planner's figures beside the new ones (old_*).
 """
 
@@ -104,7 +105,7 @@ def main() -> int:
     from hal.sim.world import SimulationDivergedError
     from perception.antipodal import AntipodalPlanner
     from perception.gripper_model import oracle_geometry
-    from perception.pinch import PinchPlanner
+    from perception.pinch import PinchPlanner, PinchPlannerConfig
 
     # --objects-dir: a lab's files (family "file"), every one of them (no model is trained here, so no file is a training one)
     rig = SimRig(SimWorldConfig(split=args.split, n_objects=(lo, hi), objects_dir=args.objects_dir,
@@ -114,6 +115,7 @@ def main() -> int:
     assert rig.camera is not None
     oracle = GraspOracle(rig, oracle_geometry(), GraspOracleConfig(max_trials=max(1, args.oracle_trials)))
     old, new = AntipodalPlanner(), PinchPlanner()
+    no_footprint = PinchPlanner(PinchPlannerConfig(task_footprint=False))  # the cost of the task footprint, same map
     sep_m, sep_rad = new.config.separation_m, new.config.separation_rad
     rows: list[dict[str, Any]] = []
     pictured: set[str] = set()
@@ -140,7 +142,12 @@ def main() -> int:
             if not any(o.spec.supports(task) for o in world.objects):
                 continue
             tm = rig.camera.task_map(task)
+            t0 = time.perf_counter()
+            no_footprint.plan(frame, n_candidates=args.candidates, seed=seed, task_map=tm)
+            t1 = time.perf_counter()
             c_task = new.plan(frame, n_candidates=args.candidates, seed=seed, task_map=tm)
+            t2 = time.perf_counter()
+            row.setdefault("task_plan_ms", []).append((1e3 * (t2 - t1), 1e3 * (t1 - t0)))
             tasks[task] = {"new": top_compatible(world, c_task, frame, tm, task),
                            "old": top_compatible(world, c_old, frame, tm, task)}
         row["tasks"] = tasks
@@ -202,6 +209,11 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> int:
     doc["plan_ms_median"] = round(median([r["new_ms"] for r in rows]), 2)
     doc["old_plan_ms_median"] = round(median([r["old_ms"] for r in rows]), 2)
     doc["plan_ms_ratio_new_over_old"] = round(median([r["new_ms"] / max(r["old_ms"], 1e-6) for r in rows]), 3)
+    task_ms = [pair for r in rows for pair in r.get("task_plan_ms", [])]  # (footprint on, off) per task-conditioned plan
+    if task_ms:
+        doc["task_plan_ms_median"] = round(median([a for a, _ in task_ms]), 2)
+        doc["task_plan_no_footprint_ms_median"] = round(median([b for _, b in task_ms]), 2)
+        doc["task_plan_footprint_ratio"] = round(median([a / max(b, 1e-6) for a, b in task_ms]), 3)
     doc["timing_candidates"] = args.timing_candidates
     doc["timing_candidates_median_returned"] = median([float(r["new_n_timing"]) for r in rows])
     doc["duplicate_pairs"] = sum(r["duplicates"] for r in rows)
@@ -233,6 +245,9 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> int:
           f"antipodal {doc['old_task_compatible_top_rate']} (possible scenes {doc['task_possible_scenes']})")
     print(f"  {args.timing_candidates} candidates, one core, median: pinch {doc['plan_ms_median']} ms, antipodal "
           f"{doc['old_plan_ms_median']} ms (ratio {doc['plan_ms_ratio_new_over_old']})")
+    if task_ms:
+        print(f"  {args.candidates} candidates with a ground-truth task map, median: pinch {doc['task_plan_ms_median']} ms, "
+              f"without the task footprint {doc['task_plan_no_footprint_ms_median']} ms (ratio {doc['task_plan_footprint_ratio']})")
     print(f"  rejections in scenes short of {args.candidates}: {doc['rejections_in_short_scenes']}")
     print(json.dumps(doc))
     return 0

@@ -149,14 +149,11 @@ class TrialRig:
         return np.asarray(T_world_camera) @ make_pose(R, self.extrinsics_error_m * d / np.linalg.norm(d))
 
     def run(self, seed: int, task: str, selection: dict[str, Any], scorer: Any, ranker: Any = None) -> Any:
-        from hal.registry import create
         from policy.executor import AttemptExecutor, HalBundle
         from policy.selection import GraspSelector, SelectionConfig, SimGroundTruth
 
         self.world.reset(seed)
-        devices = {c: create(c, {"type": "sim"}, world=self.world) for c in ("gripper", "tactile", "camera", "arm")}
-        for d in devices.values():
-            d.connect()
+        devices = self.devices()
         try:
             camera = devices["camera"]
             seen = camera
@@ -172,6 +169,15 @@ class TrialRig:
         finally:
             for d in devices.values():
                 d.close()
+
+    def devices(self) -> dict[str, Any]:
+        """Fresh simulated devices on the world as it is now (gripper, tactile, camera, arm), connected."""
+        from hal.registry import create
+
+        devices = {c: create(c, {"type": "sim"}, world=self.world) for c in ("gripper", "tactile", "camera", "arm")}
+        for d in devices.values():
+            d.connect()
+        return devices
 
     def task_possible(self, task: str) -> bool:
         """The scene now loaded has an object with a part compatible with ``task``."""

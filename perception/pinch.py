@@ -92,7 +92,6 @@ class PinchPlannerConfig(AntipodalPlannerConfig):
     footprint_margin_m: float = 0.0025  # a pad point this close to the seen occupancy (toward the grasp centre) touches
     footprint_seen_tol_m: float = 0.01  # ... and is read on the map where it lies this close to the observed surface
     footprint_min_points: int = 3  # fewer seen touching points than this: the two contacts' reading stands
-    footprint_mirror: bool = False  # read a finger the camera does not see touch at its mirror image on the seen side
     task_backoff_m: tuple[float, ...] = (0.004, 0.008, 0.012, 0.016)  # wrist back-offs along the approach tried when a
     # compatible seed's pads also touch an incompatible part (a pad 2 cm long on an 8 mm can top or lid reaches the body)
 
@@ -324,41 +323,12 @@ class PinchPlanner(AntipodalPlanner):
             return np.zeros(0), np.zeros(0, dtype=np.int64)
         pts, is_a = self.geometry.finger_points_at(width, per_axis=4)  # (m, P, 3) wrist frame, distal and medial
         pts[..., 0] += np.where(is_a, -cfg.footprint_margin_m, cfg.footprint_margin_m)  # toward the grasp centre
-        T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
-        val, read = self._read_touching(scene, frame, tm, T, pts, T_cw)
-        if cfg.footprint_mirror:
-            # one side of a pinch is usually behind the object, where the camera sees nothing: a finger with fewer seen
-            # touching points than its mirror image across the grasp's mid-plane is read there, on the seen side (the parts
-            # of upright objects are stacked in height, so the far finger meets what the near side shows at that height)
-            mid = self.geometry._interp(width, 0.5 * (self.geometry.contact_a_wrist_m[:, 0] + self.geometry.contact_bc_wrist_m[:, 0]))
-            mirrored = pts.copy()
-            mirrored[..., 0] = 2.0 * mid[:, None] - mirrored[..., 0]
-            val_m, read_m = self._read_touching(scene, frame, tm, T, mirrored, T_cw)
-            for group in (is_a, ~is_a):
-                swap = read_m[:, group].sum(axis=1) > read[:, group].sum(axis=1)  # (m,)
-                rows, cols = np.ix_(np.flatnonzero(swap), np.flatnonzero(group))
-                val[rows, cols] = val_m[rows, cols]
-                read[rows, cols] = read_m[rows, cols]
-        n = read.sum(axis=1)
-        mean = np.where(n > 0, np.where(read, val, 0.0).sum(axis=1) / np.maximum(n, 1), 0.0)
-        return np.asarray(mean, dtype=np.float64), np.asarray(n, dtype=np.int64)
-
-    def _read_touching(self, scene: SceneModel, frame: DepthFrame, tm: NDArray[np.float32], T: NDArray[np.float64],
-                       pts: NDArray[np.float64], T_cw: NDArray[np.float64]) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
-        """For (m, P, 3) wrist-frame finger points of the m grasps: the map at each point's pixel, and whether the point is
-        in the seen occupancy *and* on the observed surface (within ``footprint_seen_tol_m`` of the depth there)."""
         X = np.einsum("mij,mpj->mpi", T[:, :3, :3], pts) + T[:, None, :3, 3]
-        touching = self._inside(scene, frame, X, T_cw)
-        pc = np.einsum("ij,mpj->mpi", T_cw[:3, :3], X) + T_cw[:3, 3]
-        K = frame.intrinsics.K
-        z = np.maximum(pc[..., 2], 1e-6)
-        u = np.floor(K[0, 0] * pc[..., 0] / z + K[0, 1] * pc[..., 1] / z + K[0, 2]).astype(np.int64)
-        v = np.floor(K[1, 1] * pc[..., 1] / z + K[1, 2]).astype(np.int64)
-        h, w = tm.shape
-        inimg = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        u, v = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
-        seen = touching & inimg & (np.abs(pc[..., 2] - scene.depth_filled[v, u]) < self.config.footprint_seen_tol_m)
-        return tm[v, u], np.asarray(seen)
+        touching, on_surface, u, v = self._inside_seen(scene, frame, X, invert(np.asarray(frame.T_world_camera, dtype=np.float64)))
+        read = touching & on_surface
+        n = read.sum(axis=1)
+        mean = np.where(n > 0, np.where(read, tm[v, u], 0.0).sum(axis=1) / np.maximum(n, 1), 0.0)
+        return np.asarray(mean, dtype=np.float64), np.asarray(n, dtype=np.int64)
 
     def _fit_footprint(self, scene: SceneModel, frame: DepthFrame, tm: NDArray[np.float32], batch: Arrays) -> None:
         """Read each grasp's task value over its pads' footprint (in place of its two contacts where enough of it is
@@ -389,6 +359,12 @@ class PinchPlanner(AntipodalPlanner):
 
     def _inside(self, scene: SceneModel, frame: DepthFrame, x: NDArray[np.float64], T_cw: NDArray[np.float64]) -> NDArray[np.bool_]:
         """(..., 3) world points: under the height map's column *and* at or behind the observed surface."""
+        return self._inside_seen(scene, frame, x, T_cw)[0]
+
+    def _inside_seen(self, scene: SceneModel, frame: DepthFrame, x: NDArray[np.float64], T_cw: NDArray[np.float64]
+                     ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int64], NDArray[np.int64]]:
+        """(..., 3) world points: whether each is inside (see :meth:`_inside`), whether it lies on the observed surface
+        (within ``footprint_seen_tol_m`` of the depth at its pixel), and its pixel (u, v), clipped to the image."""
         cfg = self.config
         under = x[..., 2] <= self._height_at(scene, x[..., :2]) + cfg.column_margin_m
         pc = np.einsum("ij,...j->...i", T_cw[:3, :3], x) + T_cw[:3, 3]
@@ -399,9 +375,11 @@ class PinchPlanner(AntipodalPlanner):
         depth = scene.depth_filled
         h, w = depth.shape
         inimg = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        obs = depth[np.clip(v, 0, h - 1), np.clip(u, 0, w - 1)]
+        u, v = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
+        obs = depth[v, u]
         behind = inimg & (obs > 0) & (pc[..., 2] >= obs - cfg.surface_margin_m)
-        return np.asarray(under & behind)
+        on_surface = inimg & (np.abs(pc[..., 2] - obs) < cfg.footprint_seen_tol_m)
+        return np.asarray(under & behind), np.asarray(on_surface), u, v
 
     def _sample_cloud(self, scene: SceneModel, frame: DepthFrame, cloud: CloudModel, rng: np.random.Generator, n: int,
                       tmd: NDArray[np.float32] | None) -> Arrays | None:

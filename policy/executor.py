@@ -241,6 +241,17 @@ class AttemptExecutor:
         reached = self.approach(T_world_wrist_goal, timings)
         return self.close_and_sense(frame, T_world_wrist_goal, reached, timings)
 
+    def _lift_tolerating_a_short_stop(self, height_m: float, speed_m_s: float, what: str, why: str,
+                                      timings: dict[str, float]) -> Pose:
+        """Lift the wrist ``height_m`` straight up, tolerating a stop within ``blocked_lift_tolerance_m`` of the goal."""
+        cfg = self.config
+        arm = self.hal.arm
+        goal = as_pose(arm.wrist_pose(), name="wrist_pose").copy()
+        goal[2, 3] += height_m
+        return self._move_tolerating_a_short_stop(
+            lambda: arm.lift(height_m, speed_m_s=speed_m_s, timeout_s=cfg.move_timeout_s), goal,
+            cfg.blocked_lift_tolerance_m, what, why, timings)
+
     def _move_tolerating_a_short_stop(self, move: Callable[[], Pose], goal: Pose, tolerance_m: float, what: str, why: str,
                                       timings: dict[str, float]) -> Pose:
         """Run ``move``; if it times out within ``tolerance_m`` of ``goal``, carry on from where the wrist stopped (recorded
@@ -260,12 +271,8 @@ class AttemptExecutor:
         """Lift ``lift_height_m`` (a short stop under the load is tolerated) and judge the hold by ``held_rule``."""
         cfg = self.config
         t0 = time.perf_counter()
-        arm = self.hal.arm
-        goal = as_pose(arm.wrist_pose(), name="wrist_pose").copy()
-        goal[2, 3] += cfg.lift_height_m
-        self._move_tolerating_a_short_stop(
-            lambda: arm.lift(cfg.lift_height_m, speed_m_s=cfg.lift_speed_m_s, timeout_s=cfg.move_timeout_s), goal,
-            cfg.blocked_lift_tolerance_m, "lift", "the load; judging the hold there", timings)
+        self._lift_tolerating_a_short_stop(cfg.lift_height_m, cfg.lift_speed_m_s, "lift", "the load; judging the hold there",
+                                           timings)
         timings["lift_s"] = time.perf_counter() - t0
         status = self.hal.gripper.status()
         tactile = self._read_settled()
@@ -280,12 +287,8 @@ class AttemptExecutor:
         times = timings if timings is not None else {}
         self.hal.gripper.open(speed=cfg.close_speed, force=cfg.close_force, timeout_s=cfg.gripper_timeout_s)
         if retreat and cfg.retreat_height_m > 0:
-            arm = self.hal.arm
-            goal = as_pose(arm.wrist_pose(), name="wrist_pose").copy()
-            goal[2, 3] += cfg.retreat_height_m
             # an open finger dragging along the object can twist the wrist a degree or two or stop it a little short:
             # clear of the object is all the retreat is for (the next approach starts from where the wrist is)
-            self._move_tolerating_a_short_stop(
-                lambda: arm.lift(cfg.retreat_height_m, speed_m_s=cfg.approach_speed_m_s, timeout_s=cfg.move_timeout_s), goal,
-                cfg.blocked_lift_tolerance_m, "retreat", "contact while backing off", times)
+            self._lift_tolerating_a_short_stop(cfg.retreat_height_m, cfg.approach_speed_m_s, "retreat",
+                                               "contact while backing off", times)
         times["release_s"] = time.perf_counter() - t0

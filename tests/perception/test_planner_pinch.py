@@ -118,11 +118,15 @@ def _cap_scene_and_map() -> tuple[DepthFrame, np.ndarray]:
     body = Cylinder(center_m=(0.0, 0.0, 0.06), radius_m=0.035, height_m=0.12)
     cap = Cylinder(center_m=(0.0, 0.0, 0.135), radius_m=0.016, height_m=0.03)
     frame = _frame(Scene(objects=(body, cap)))
+    return frame, _map_above(frame, 0.122)  # the cap's pixels: what `open` may take
+
+
+def _map_above(frame: DepthFrame, z_m: float) -> np.ndarray:
+    """1 on the seen pixels higher than ``z_m`` above the table (a top part), 0 elsewhere."""
     pts = backproject(frame.depth_m, frame.intrinsics)
     T = frame.T_world_camera
     z = np.einsum("j,hwj->hw", T[2, :3], pts) + T[2, 3]
-    task_map = ((z > 0.122) & frame.valid).astype(np.float32)  # the cap's pixels: what `open` may take
-    return frame, task_map
+    return ((z > z_m) & frame.valid).astype(np.float32)
 
 
 def test_a_task_map_draws_the_grasps_to_its_regions(planner):
@@ -177,10 +181,7 @@ def test_the_task_footprint_reads_what_the_fingers_touch_and_backs_off_onto_a_ca
     body = Cylinder(center_m=(0.0, 0.0, 0.046), radius_m=0.035, height_m=0.092)
     top = Cylinder(center_m=(0.0, 0.0, 0.096), radius_m=0.034, height_m=0.008)
     frame = _frame(Scene(objects=(body, top)))
-    pts = backproject(frame.depth_m, frame.intrinsics)
-    T = frame.T_world_camera
-    z = np.einsum("j,hwj->hw", T[2, :3], pts) + T[2, 3]
-    task_map = ((z > 0.0925) & frame.valid).astype(np.float32)
+    task_map = _map_above(frame, 0.0925)
     from policy.selection import task_scores
 
     def plans(**overrides: object) -> list[GraspCandidate]:
@@ -196,10 +197,6 @@ def test_the_task_footprint_reads_what_the_fingers_touch_and_backs_off_onto_a_ca
     # backing off turns grasps whose fingers reached the body into grasps on the top alone
     n_compatible = [sum(t >= 0.99 for t in task_scores(cs, frame, task_map)) for cs in (fp, no_backoff)]
     assert n_compatible[0] >= n_compatible[1] + 5, n_compatible
-    # mirrored reading (the hidden finger read on the seen side): another reading of the same grasps, still in [0, 1]
-    mirrored = plans(footprint_mirror=True)
-    assert all(0.0 <= c.quality["task"] <= 1.0 for c in mirrored)
-    assert [round(c.quality["task"], 3) for c in mirrored] != [round(c.quality["task"], 3) for c in fp]
     # the ranking reads the planner's footprint value where there is one; without a map there is none
     fp = PinchPlanner(PinchPlannerConfig(friction_coefficient=MU)).plan(frame, n_candidates=16, seed=4, task_map=task_map)
     np.testing.assert_allclose(task_scores(fp, frame, task_map), [c.quality["task"] for c in fp])
