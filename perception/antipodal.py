@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import cv2
@@ -139,6 +139,9 @@ class SceneModel:
     radii_m: NDArray[np.float64]  # (L + 1,) equivalent radius of each footprint
     depth_filled: NDArray[np.float32]  # the inpainted depth image
     depth_lookup: NDArray[np.float32]  # its 2x2 minimum (half size): the collision lookups, conservative and cache-friendly
+    # (L, h, w) level k: the minimum of depth_lookup over the 2^k x 2^k window from each pixel (clipped to the image), so the
+    # nearest observed surface over any rectangle is four lookups (the collision test's box bound)
+    depth_min_levels: NDArray[np.float32] = field(default_factory=lambda: np.zeros((0, 0, 0), dtype=np.float32))
 
 
 class AntipodalPlanner(GraspPlanner):
@@ -154,6 +157,16 @@ class AntipodalPlanner(GraspPlanner):
         sp = self.config.gripper_point_spacing_m
         self.geometry: PinchGeometry = pinch_geometry(self.config.urdf_path, palm_spacing_m=3 * sp, finger_spacing_m=sp)
         self.max_width_m = self.geometry.max_opening_m - 2.0 * self.config.finger_clearance_m
+        self._boxes = _PointBoxes.of(self.geometry)
+        self._sweep_blocks = _SweepBlocks.of(self.geometry)
+        # the corners of the distal boxes farthest out along the approach (wrist +y): the lowest of the sweep in most poses
+        geo = self.geometry
+        distal = [b for b, link in enumerate(geo.sweep_box_links) if link.endswith("_link_3")] or list(range(len(geo.sweep_box_links)))
+        tips = sorted(8 * b + int(j) for b in distal for j in np.argsort(-geo.sweep_corners_m[0, 8 * b: 8 * b + 8, 1])[:4])
+        # the sweep's corners as (3, S, n): a prefix of counts is then a (3, N) view for the products below
+        self._sweep_t = np.ascontiguousarray(geo.sweep_corners_m.transpose(2, 0, 1))
+        self._sweep_tips_t = np.ascontiguousarray(geo.sweep_corners_m[:, tips].transpose(2, 0, 1))
+        self._open_corners_t = np.ascontiguousarray(geo.open_corners_m.T)
         if self.max_width_m <= self.config.min_width_m:
             raise ConfigError("finger_clearance_m", f"leaves no usable opening (max opening {self.geometry.max_opening_m:.3f} m)")
 
@@ -212,7 +225,7 @@ class AntipodalPlanner(GraspPlanner):
         return SceneModel(
             table_z_m=float(table_z), object_points_world=obj, origin_xy=lo, resolution_m=res, height=height,
             grad=np.stack([gx, gy], axis=-1), labels=labels.astype(np.int32), centroids_xy=centroids, radii_m=radii,
-            depth_filled=filled, depth_lookup=np.ascontiguousarray(lookup),
+            depth_filled=filled, depth_lookup=np.ascontiguousarray(lookup), depth_min_levels=_min_levels(lookup),
         )
 
     @staticmethod
@@ -442,6 +455,25 @@ class AntipodalPlanner(GraspPlanner):
             "center": center, "count": count, "q_friction": q_f, "q_centering": q_c, "q_width": q_w, "q_approach": q_a,
         }
 
+    def _sweep_low(self, R2: NDArray[np.float64], oz: NDArray[np.float64], reach_n: NDArray[np.int64],
+                   table_min: float) -> NDArray[np.bool_]:
+        """(m,) True where a corner of the distal or medial boxes at one of the first ``reach_n`` profile counts is lower
+        than ``table_min`` (the wrist's z axis row ``R2`` and height ``oz``). The distal boxes' tip corners, the lowest in
+        most poses, are tested first; every corner only where they are all above the table."""
+        low = np.zeros(len(R2), dtype=bool)
+        rest = np.arange(len(R2))
+        for corners in (self._sweep_tips_t, self._sweep_t):  # (3, S, n) each
+            n_s = int(reach_n[rest].max())
+            c = corners[:, :n_s].reshape(3, -1)
+            # einsum over a (3, N) operand, not @ (BLAS threads) nor over an (N, 3) one (10x slower: no SIMD inner loop)
+            zs = np.einsum("mj,jk->mk", R2[rest], c).reshape(len(rest), n_s, -1).min(axis=2) + oz[rest, None]  # (m', S)
+            reach = np.arange(n_s)[None, :] < reach_n[rest, None]
+            low[rest] = np.any(reach & (zs < table_min), axis=1)
+            rest = rest[~low[rest]]
+            if len(rest) == 0:
+                break
+        return low
+
     def _collision_free(
         self, scene: SceneModel, frame: DepthFrame, T: NDArray[np.float64], count: NDArray[np.float64]
     ) -> NDArray[np.bool_]:
@@ -453,46 +485,162 @@ class AntipodalPlanner(GraspPlanner):
         ok = np.ones(m, dtype=bool)
         table_min = scene.table_z_m + cfg.table_clearance_m
         # closing sweep of the distal/medial phalanges, up to the touching count: above the table (box corners suffice)
-        n_prof = len(geo.counts)
         upto = np.searchsorted(geo.counts, count, side="right")  # profile samples with count <= the touching count
+        reach_n = np.maximum(upto, 1)
         R, o = T[:, :3, :3], T[:, :3, 3]
-        zs = np.einsum("mj,skj->msk", R[:, 2, :], geo.sweep_corners_m).min(axis=2) + o[:, 2:3]  # (m, S) lowest z per count
-        reach = np.arange(n_prof)[None, :] < np.maximum(upto, 1)[:, None]
-        ok &= ~np.any(reach & (zs < table_min), axis=1)
-        for back in cfg.approach_check_m:  # the open gripper's boxes above the table, at the goal and backed off
-            zo = np.einsum("mj,kj->mk", R[:, 2, :], geo.open_corners_m).min(axis=1) + o[:, 2] - back * R[:, 2, 1]
-            ok &= zo >= table_min
+        R2 = np.ascontiguousarray(R[:, 2, :])  # the world z of the wrist axes: z of a wrist-frame point p is R2 p + o_z
+        # the exact test (every corner at every reached count) only where a cheap lower bound does not clear the sweep: the
+        # lowest corner of each block of counts' bounding box (wrist frame) is at most the lowest of the block's corners
+        blocks = self._sweep_blocks
+        lb = np.einsum("mj,jk->mk", R2, blocks.corners_t).reshape(m, -1, 8).min(axis=2) + o[:, 2:3]  # (m, blocks)
+        maybe_low = np.flatnonzero(np.any((blocks.start[None, :] < reach_n[:, None]) & (lb < table_min + 1e-9), axis=1))
+        if len(maybe_low):
+            ok[maybe_low] &= ~self._sweep_low(R2[maybe_low], o[maybe_low, 2], reach_n[maybe_low], table_min)
+        # the open gripper's boxes above the table, at the goal and backed off
+        zo_min = np.einsum("mj,jk->mk", R2, self._open_corners_t).min(axis=1)
+        for back in cfg.approach_check_m:
+            ok &= zo_min + o[:, 2] - back * R[:, 2, 1] >= table_min
         self._reject("table", m - int(np.sum(ok)))
         T_cw = invert(frame.T_world_camera)
         # lookups in the half-size minimum image: pixel (u, v) of the full image is (u // 2, v // 2) there
         K = np.diag([0.5, 0.5, 1.0]) @ frame.intrinsics.K + np.array([[0.0, 0.0, 0.25], [0.0, 0.0, 0.25], [0.0, 0.0, 0.0]])
-        h, w = scene.depth_lookup.shape
         depth_flat = scene.depth_lookup.reshape(-1)
-        pts = geo.open_points_m.astype(np.float32)
+        levels = scene.depth_min_levels if len(scene.depth_min_levels) else _min_levels(scene.depth_lookup)
+        boxes = self._boxes
+        # pixel-homogeneous coordinates of a wrist-frame point p in pose i: hom = M_i p + t_i, with M_i = K R_cw R_wi and
+        # t_i = K (R_cw o_i + t_cw); its z is the camera depth. M_i does not depend on the back-off
+        M_all = np.matmul(K @ T_cw[:3, :3], R)  # (m, 3, 3)
         for back in cfg.approach_check_m:
             idx = np.flatnonzero(ok)
             if len(idx) == 0:
                 break
             Ti = T[idx]
             oi = Ti[:, :3, 3] - back * Ti[:, :3, 1]
-            # pixel-homogeneous coordinates of every point in every pose with one matrix product (float32: pixel accuracy is
-            # all that is needed): hom = K (R_cw R_wi p + R_cw o_i + t_cw); its z is the camera depth
-            M = np.einsum("ij,jk,mkl->mil", K, T_cw[:3, :3], Ti[:, :3, :3])  # (mi, 3, 3)
+            M = M_all[idx]
             t = np.einsum("ij,mj->mi", K, np.einsum("ij,mj->mi", T_cw[:3, :3], oi) + T_cw[:3, 3]).astype(np.float32)  # (mi, 3)
-            X = M.transpose(2, 1, 0).reshape(3, -1).astype(np.float32)
-            hom = np.einsum("kj,jn->kn", pts, X).reshape(len(pts), 3, len(idx))  # einsum, not @: no BLAS threads
-            hom += t.T[None]
-            z = hom[:, 2]
-            zr = 1.0 / np.maximum(z, 1e-3)
-            u = hom[:, 0] * zr
-            v = hom[:, 1] * zr
-            inimg = (z > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-            flat = v.astype(np.int32) * w + u.astype(np.int32)  # garbage where not inimg: clipped, then masked
-            obs = np.take(depth_flat, np.clip(flat, 0, h * w - 1, out=flat))  # (take's own mode="clip" is ~6x slower)
-            bad = np.any(inimg & (z > obs + cfg.collision_margin_m), axis=0)
+            # a box whose corners' image footprint lies in front of the nearest observed surface there is clear as a whole;
+            # only the other boxes' points are looked up (the same verdict as testing every point: the bound is conservative)
+            unclear = ~_boxes_clear(boxes.corners, M, t, levels, cfg.collision_margin_m)  # (B, mi)
+            bad = np.zeros(len(idx), dtype=bool)
+            for b in np.argsort(-unclear.sum(axis=1), kind="stable"):  # the boxes most often unclear first
+                sub = np.flatnonzero(unclear[b] & ~bad)
+                if len(sub) == 0:
+                    continue
+                bad[sub] = _points_occluded(boxes.points[b], M[sub], t[sub], depth_flat, scene.depth_lookup.shape,
+                                            cfg.collision_margin_m)
             self._reject("collision", np.sum(bad))
             ok[idx[bad]] = False
         return ok
+
+
+@dataclass(frozen=True, eq=False)
+class _PointBoxes:
+    """The open gripper's collision points split by the box they lie on (float32, as the lookups use them)."""
+
+    points: tuple[NDArray[np.float32], ...]  # (B,) (K_b, 3) wrist frame
+    corners: NDArray[np.float32]  # (8 B, 3) the boxes' corners, in the same order
+
+    @classmethod
+    def of(cls, geo: PinchGeometry) -> _PointBoxes:
+        pts = geo.open_points_m.astype(np.float32)
+        n_box = len(geo.open_corners_m) // 8
+        if len(geo.open_point_box) != len(pts) or n_box == 0:  # no box index: one box around all the points
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+            return cls(points=(pts,), corners=corners.astype(np.float32))
+        return cls(points=tuple(pts[geo.open_point_box == b] for b in range(n_box)),
+                   corners=geo.open_corners_m.astype(np.float32))
+
+
+@dataclass(frozen=True, eq=False)
+class _SweepBlocks:
+    """The closing sweep's corners in blocks of consecutive profile counts, each block bounded by a wrist-frame box."""
+
+    start: NDArray[np.int64]  # (J,) the first profile sample of each block
+    corners_t: NDArray[np.float64]  # (3, 8 J) the corners of each block's bounding box
+
+    @classmethod
+    def of(cls, geo: PinchGeometry, size: int = 6) -> _SweepBlocks:
+        n = len(geo.sweep_corners_m)
+        start = np.arange(0, n, size)
+        corners = []
+        for s in start:
+            c = geo.sweep_corners_m[s: s + size].reshape(-1, 3)
+            lo, hi = c.min(axis=0), c.max(axis=0)
+            corners.append([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        return cls(start=start.astype(np.int64), corners_t=np.ascontiguousarray(np.asarray(corners, dtype=np.float64).reshape(-1, 3).T))
+
+
+def _min_levels(img: NDArray[np.float32]) -> NDArray[np.float32]:
+    """(L, h, w): level k holds the minimum of ``img`` over the 2^k x 2^k window from each pixel, clipped to the image;
+    L = floor(log2(max(h, w))) + 1, so that four windows of one level cover any rectangle in the image."""
+    h, w = img.shape
+    n = max(h, w).bit_length()
+    out = np.empty((n, h, w), dtype=np.float32)
+    out[0] = img
+    for k in range(1, n):
+        s = 1 << (k - 1)
+        prev, cur = out[k - 1], out[k]
+        cur[...] = prev
+        if s < w:
+            np.minimum(prev[:, :-s], prev[:, s:], out=cur[:, :-s])
+        if s < h:
+            np.minimum(cur[:-s], cur[s:], out=cur[:-s])  # overlapping operands: numpy buffers them
+    return out
+
+
+def _boxes_clear(corners: NDArray[np.float32], M: NDArray[np.float64], t: NDArray[np.float32], levels: NDArray[np.float32],
+                 margin_m: float) -> NDArray[np.bool_]:
+    """(B, m) True where every point of box b in pose i is certainly clear: the box in front of the camera and its farthest
+    corner no deeper than the nearest observed surface over the pixel rectangle its corners span (plus one pixel and 10 um
+    of slack for the float32 rounding of the per-point test), or that rectangle wholly outside the image. A point inside a
+    box projects inside its corners' projections, no deeper than the deepest, so a clear box holds no point the per-point
+    test (:func:`_points_occluded`) would find behind the surface."""
+    m = len(M)
+    n_lev, h, w = levels.shape
+    X = M.transpose(2, 1, 0).reshape(3, -1).astype(np.float32)
+    hom = np.einsum("kj,jn->kn", corners, X).reshape(-1, 8, 3, m)
+    hom += t.T[None, None]
+    z = hom[:, :, 2]
+    zr = 1.0 / np.maximum(z, 1e-3)
+    u = hom[:, :, 0] * zr
+    v = hom[:, :, 1] * zr
+    in_front = z.min(axis=1) > 2e-3
+    u0, u1 = np.floor(u.min(axis=1)) - 1.0, np.floor(u.max(axis=1)) + 1.0
+    v0, v1 = np.floor(v.min(axis=1)) - 1.0, np.floor(v.max(axis=1)) + 1.0
+    off_image = (u1 < 0) | (v1 < 0) | (u0 >= w) | (v0 >= h)
+    iu0, iu1 = np.clip(u0, 0, w - 1).astype(np.int64), np.clip(u1, 0, w - 1).astype(np.int64)
+    iv0, iv1 = np.clip(v0, 0, h - 1).astype(np.int64), np.clip(v1, 0, h - 1).astype(np.int64)
+    size = np.maximum(iu1 - iu0, iv1 - iv0) + 1
+    k = np.minimum(np.frexp(size.astype(np.float64))[1] - 1, n_lev - 1)  # floor(log2(size)): 2^k <= size < 2^(k + 1)
+    s = np.left_shift(1, k)
+    ua, va = np.maximum(iu1 - s + 1, 0), np.maximum(iv1 - s + 1, 0)
+    flat = levels.reshape(-1)
+    base = k * (h * w)
+    near = np.minimum(np.minimum(flat[base + iv0 * w + iu0], flat[base + iv0 * w + ua]),
+                      np.minimum(flat[base + va * w + iu0], flat[base + va * w + ua]))
+    clear = z.max(axis=1) + 1e-5 <= near + margin_m
+    return np.asarray(in_front & (clear | off_image))
+
+
+def _points_occluded(pts: NDArray[np.float32], M: NDArray[np.float64], t: NDArray[np.float32], depth_flat: NDArray[np.float32],
+                     shape: tuple[int, ...], margin_m: float) -> NDArray[np.bool_]:
+    """(m,) True where any of ``pts`` (wrist frame) in pose i lies more than ``margin_m`` behind the observed surface
+    (``depth_flat``, the lookup image of ``shape``), seen from the camera; points outside the image are free."""
+    h, w = shape
+    m = len(M)
+    # every point in every pose with one matrix product (float32: pixel accuracy is all that is needed)
+    X = M.transpose(2, 1, 0).reshape(3, -1).astype(np.float32)
+    hom = np.einsum("kj,jn->kn", pts, X).reshape(len(pts), 3, m)  # einsum, not @: no BLAS threads
+    hom += t.T[None]
+    z = hom[:, 2]
+    zr = 1.0 / np.maximum(z, 1e-3)
+    u = hom[:, 0] * zr
+    v = hom[:, 1] * zr
+    inimg = (z > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    flat = v.astype(np.int32) * w + u.astype(np.int32)  # garbage where not inimg: clipped, then masked
+    obs = np.take(depth_flat, np.clip(flat, 0, h * w - 1, out=flat))  # (take's own mode="clip" is ~6x slower)
+    return np.asarray(np.any(inimg & (z > obs + margin_m), axis=0))
 
 
 __all__ = ["AntipodalPlanner", "AntipodalPlannerConfig", "SceneModel"]

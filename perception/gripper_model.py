@@ -18,7 +18,7 @@ from __future__ import annotations
 import functools
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +44,9 @@ class PinchGeometry:
     sweep_corners_m: NDArray[np.float64]  # (M, 8 Bd, 3) corners of the distal + medial boxes at each profile count
     link_names: tuple[str, ...]
     sweep_box_links: tuple[str, ...] = ()  # (Bd,) the link of each distal / medial box, in the order of sweep_corners_m
+    # (K,) the collision box (index into open_corners_m's groups of 8) each open point lies on: the planner's collision test
+    # clears a whole box at once when its corners' image footprint is certainly in front of the observed surface
+    open_point_box: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def finger_points_at(self, width_m: NDArray[np.float64] | float, *, per_axis: int = 4,
                          distal_only: bool = False) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
@@ -149,7 +152,10 @@ def pinch_geometry(urdf_path: str | None = None, *, palm_spacing_m: float = 0.01
     gap = np.maximum(gap, 0.0)
     boxes = _collision_boxes(kin.urdf_path)
     link_names = tuple(sorted(boxes))
-    open_pts, open_link, open_corners = [], [], []
+    open_pts: list[NDArray[np.float64]] = []
+    open_link: list[NDArray[np.int64]] = []
+    open_corners: list[NDArray[np.float64]] = []
+    open_box: list[NDArray[np.int64]] = []
     sweep_links = [n for n in link_names if n.endswith("_link_2") or n.endswith("_link_3")]
     for li, link in enumerate(link_names):
         T = kin.link_pose(link, q[0])[0]
@@ -160,6 +166,7 @@ def pinch_geometry(urdf_path: str | None = None, *, palm_spacing_m: float = 0.01
             Tb = T @ T_lb
             open_pts.append(p @ Tb[:3, :3].T + Tb[:3, 3])
             open_link.append(np.full(len(p), li))
+            open_box.append(np.full(len(p), len(open_corners)))
             open_corners.append(box_corners(size) @ Tb[:3, :3].T + Tb[:3, 3])
     sweep, sweep_box_links = [], []
     for link in sweep_links:
@@ -172,7 +179,7 @@ def pinch_geometry(urdf_path: str | None = None, *, palm_spacing_m: float = 0.01
         counts=counts, widths_m=gap, contact_y_m=0.5 * (a[:, 1] + bc[:, 1]), contact_a_wrist_m=a, contact_bc_wrist_m=bc,
         open_points_m=np.concatenate(open_pts), open_point_link=np.concatenate(open_link).astype(np.int64),
         open_corners_m=np.concatenate(open_corners), sweep_corners_m=np.concatenate(sweep, axis=1), link_names=link_names,
-        sweep_box_links=tuple(sweep_box_links),
+        sweep_box_links=tuple(sweep_box_links), open_point_box=np.concatenate(open_box).astype(np.int64),
     )
 
 

@@ -204,3 +204,97 @@ def test_the_task_footprint_reads_what_the_fingers_touch_and_backs_off_onto_a_ca
         frame, n_candidates=4, seed=4))
     with pytest.raises(ConfigError, match="footprint_min_points"):
         PinchPlannerConfig(footprint_min_points=0)
+
+
+def _reference_collision_free(planner: AntipodalPlanner, scene, frame: DepthFrame, T: np.ndarray,
+                              count: np.ndarray) -> tuple[np.ndarray, dict[str, int]]:
+    """The collision test the planner's fast one must agree with: every sweep corner at every reached count, every open
+    point in every pose and back-off (what the planner did before the box bounds)."""
+    cfg, geo = planner.config, planner.geometry
+    m = len(T)
+    rej = {"table": 0, "collision": 0}
+    table_min = scene.table_z_m + cfg.table_clearance_m
+    upto = np.searchsorted(geo.counts, count, side="right")
+    R, o = T[:, :3, :3], T[:, :3, 3]
+    zs = np.einsum("mj,skj->msk", R[:, 2, :], geo.sweep_corners_m).min(axis=2) + o[:, 2:3]
+    reach = np.arange(len(geo.counts))[None, :] < np.maximum(upto, 1)[:, None]
+    ok = ~np.any(reach & (zs < table_min), axis=1)
+    for back in cfg.approach_check_m:
+        ok &= np.einsum("mj,kj->mk", R[:, 2, :], geo.open_corners_m).min(axis=1) + o[:, 2] - back * R[:, 2, 1] >= table_min
+    rej["table"] = m - int(ok.sum())
+    T_cw = np.linalg.inv(frame.T_world_camera)
+    K = np.diag([0.5, 0.5, 1.0]) @ frame.intrinsics.K + np.array([[0.0, 0.0, 0.25], [0.0, 0.0, 0.25], [0.0, 0.0, 0.0]])
+    h, w = scene.depth_lookup.shape
+    depth = scene.depth_lookup.reshape(-1)
+    pts = geo.open_points_m.astype(np.float32)
+    for back in cfg.approach_check_m:
+        idx = np.flatnonzero(ok)
+        M = np.einsum("ij,jk,mkl->mil", K, T_cw[:3, :3], T[idx, :3, :3])
+        t = np.einsum("ij,mj->mi", K, (T[idx, :3, 3] - back * T[idx, :3, 1]) @ T_cw[:3, :3].T + T_cw[:3, 3]).astype(np.float32)
+        hom = np.einsum("kj,mij->kim", pts, M.astype(np.float32)) + t.T[None]
+        z = hom[:, 2]
+        u, v = hom[:, 0] / np.maximum(z, 1e-3), hom[:, 1] / np.maximum(z, 1e-3)
+        inimg = (z > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        obs = depth[np.clip(v.astype(np.int32) * w + u.astype(np.int32), 0, h * w - 1)]
+        bad = np.any(inimg & (z > obs + cfg.collision_margin_m), axis=0)
+        rej["collision"] += int(bad.sum())
+        ok[idx[bad]] = False
+    return ok, rej
+
+
+def test_the_fast_collision_test_gives_the_full_tests_verdict_on_random_poses(planner):
+    # the planner clears whole boxes by a bound (their corners' image footprint in front of the nearest observed surface)
+    # and tests the closing sweep's likely-lowest corners first: the verdict must be the point-by-point one's
+    from perception.antipodal import _boxes_clear, _points_occluded
+
+    box = Box(center_m=(0.01, -0.02, 0.05), size_m=(0.06, 0.08, 0.10), yaw_rad=0.3)
+    cyl = Cylinder(center_m=(0.09, 0.05, 0.04), radius_m=0.03, height_m=0.08)
+    frame = _frame(Scene(objects=(box, cyl)))
+    scene = planner.scene_model(frame)
+    rng = np.random.default_rng(0)
+    batch = planner._sample(scene, rng, 600)
+    T, count = batch["T"].copy(), batch["count"].copy()
+    n = len(T)
+    # perturbed poses too: rotated up to 0.6 rad about a random axis, moved up to 4 cm, any touching count
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    ang = rng.uniform(0.0, 0.6, n)
+    Kx = np.zeros((n, 3, 3))
+    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+    Kx -= Kx.transpose(0, 2, 1)
+    Rp = np.eye(3) + np.sin(ang)[:, None, None] * Kx + (1 - np.cos(ang))[:, None, None] * (Kx @ Kx)
+    T2 = T.copy()
+    T2[:, :3, :3] = Rp @ T[:, :3, :3]
+    T2[:, :3, 3] += rng.uniform(-0.04, 0.04, (n, 3))
+    T, count = np.concatenate([T, T2]), np.concatenate([count, rng.uniform(0.0, 140.0, n)])
+    planner.last_rejections = planner._new_rejections()
+    fast = planner._collision_free(scene, frame, T, count)
+    ref, rej = _reference_collision_free(planner, scene, frame, T, count)
+    np.testing.assert_array_equal(fast, ref)
+    assert {k: planner.last_rejections[k] for k in rej} == rej
+    assert 0.1 < fast.mean() < 0.9 and rej["table"] > 0 and rej["collision"] > 0  # both verdicts, both tests, exercised
+    # the box bound itself: no point of a box it clears is behind the observed surface
+    T_cw = np.linalg.inv(frame.T_world_camera)
+    K = np.diag([0.5, 0.5, 1.0]) @ frame.intrinsics.K + np.array([[0.0, 0.0, 0.25], [0.0, 0.0, 0.25], [0.0, 0.0, 0.0]])
+    M = np.matmul(K @ T_cw[:3, :3], T[:, :3, :3])
+    t = ((T[:, :3, 3] @ T_cw[:3, :3].T + T_cw[:3, 3]) @ K.T).astype(np.float32)
+    boxes = planner._boxes
+    margin = planner.config.collision_margin_m
+    clear = _boxes_clear(boxes.corners, M, t, scene.depth_min_levels, margin)
+    depth = scene.depth_lookup.reshape(-1)
+    assert 0.3 < clear.mean() < 1.0
+    for b, pts in enumerate(boxes.points):
+        sub = np.flatnonzero(clear[b])
+        assert not _points_occluded(pts, M[sub], t[sub], depth, scene.depth_lookup.shape, margin).any()
+
+
+def test_the_depth_minimum_levels_hold_each_windows_minimum():
+    from perception.antipodal import _min_levels
+
+    img = np.random.default_rng(1).uniform(0.3, 1.0, (37, 53)).astype(np.float32)
+    levels = _min_levels(img)
+    assert len(levels) == 6  # windows up to 32 px: four of them cover any rectangle of the image
+    for k in range(len(levels)):
+        s = 1 << k
+        for v, u in ((0, 0), (5, 17), (36, 52), (30, 40), (20, 50)):
+            assert levels[k, v, u] == img[v: v + s, u: u + s].min()
