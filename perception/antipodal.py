@@ -142,6 +142,9 @@ class SceneModel:
     # (L, h, w) level k: the minimum of depth_lookup over the 2^k x 2^k window from each pixel (clipped to the image), so the
     # nearest observed surface over any rectangle is four lookups (the collision test's box bound)
     depth_min_levels: NDArray[np.float32] = field(default_factory=lambda: np.zeros((0, 0, 0), dtype=np.float32))
+    # (rows + 2, cols + 2) the height map as float64 in a ring of the table's height (as float32, what the map holds where
+    # nothing stands): height lookups with the cell index clipped into the ring instead of a bounds mask
+    height_padded: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 class AntipodalPlanner(GraspPlanner):
@@ -226,6 +229,7 @@ class AntipodalPlanner(GraspPlanner):
             table_z_m=float(table_z), object_points_world=obj, origin_xy=lo, resolution_m=res, height=height,
             grad=np.stack([gx, gy], axis=-1), labels=labels.astype(np.int32), centroids_xy=centroids, radii_m=radii,
             depth_filled=filled, depth_lookup=np.ascontiguousarray(lookup), depth_min_levels=_min_levels(lookup),
+            height_padded=_padded(height, table_z),
         )
 
     @staticmethod
@@ -302,8 +306,23 @@ class AntipodalPlanner(GraspPlanner):
         return np.clip(row, 0, h - 1), np.clip(col, 0, w - 1), inside
 
     def _height_at(self, scene: SceneModel, xy: NDArray[np.float64]) -> NDArray[np.float64]:
-        r, c, inside = self._cells(scene, xy)
-        return np.where(inside, scene.height[r, c], scene.table_z_m).astype(np.float64)
+        return self._heights(scene, xy[..., 0], xy[..., 1])
+
+    def _heights(self, scene: SceneModel, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The height map at world (x, y) (any shape; nearest cell), the table's height off the map."""
+        hp = scene.height_padded if scene.height_padded.size else _padded(scene.height, scene.table_z_m)
+        h2, w2 = hp.shape
+        res = scene.resolution_m
+        col = np.floor((x - scene.origin_xy[0]) / res + 0.5)
+        row = np.floor((y - scene.origin_xy[1]) / res + 0.5)
+        np.clip(col, -1.0, w2 - 2.0, out=col)  # off the map: into the ring
+        np.clip(row, -1.0, h2 - 2.0, out=row)
+        row += 1.0
+        flat = row.astype(np.int64)
+        flat *= w2
+        flat += col.astype(np.int64)
+        flat += 1
+        return np.asarray(np.take(hp.reshape(-1), flat))
 
     def _grad_at(self, scene: SceneModel, xy: NDArray[np.float64]) -> NDArray[np.float64]:
         """Bilinear height gradient at world xy points (N, 2)."""
@@ -569,6 +588,12 @@ class _SweepBlocks:
             lo, hi = c.min(axis=0), c.max(axis=0)
             corners.append([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         return cls(start=start.astype(np.int64), corners_t=np.ascontiguousarray(np.asarray(corners, dtype=np.float64).reshape(-1, 3).T))
+
+
+def _padded(height: NDArray[np.float32], table_z: float) -> NDArray[np.float64]:
+    out = np.full((height.shape[0] + 2, height.shape[1] + 2), float(np.float32(table_z)), dtype=np.float64)
+    out[1:-1, 1:-1] = height
+    return out
 
 
 def _min_levels(img: NDArray[np.float32]) -> NDArray[np.float32]:

@@ -134,6 +134,7 @@ class PinchPlanner(AntipodalPlanner):
     name = "pinch"
 
     config: PinchPlannerConfig
+    _MARCH_BLOCKS = (16, 28, 40, 56)  # the closing line's samples are taken up to these steps, then to the full opening
 
     def __init__(self, config: PinchPlannerConfig | None = None) -> None:
         super().__init__(config if config is not None else PinchPlannerConfig())
@@ -245,8 +246,7 @@ class PinchPlanner(AntipodalPlanner):
         # the first of each (centre cell, axis bin) only: near-copies of a better grasp are never checked (cheap, exact
         # separation is enforced below on what survives)
         keys = self._keys(pool)[order]
-        _, first = np.unique(keys, axis=0, return_index=True)
-        order = order[np.sort(first)]
+        order = order[_first_of_each(keys)]
         free = pool["free"].astype(bool)
         done = pool["checked"].astype(bool)
         kept: list[int] = []
@@ -259,11 +259,19 @@ class PinchPlanner(AntipodalPlanner):
             if len(todo):
                 free[todo] = self._collision_free(scene, frame, pool["T"][todo], pool["count"][todo])
                 done[todo] = True
-            for i in chunk[free[chunk]]:
+            cand = chunk[free[chunk]]
+            if len(cand) == 0:
+                continue
+            # in order, each is kept unless one kept before it in this chunk is near it: those kept before the chunk are
+            # already apart from all of them (the filter above)
+            near = ~self._distinct_pairs(pool, cand, cand)  # (c, c) symmetric
+            blocked = np.zeros(len(cand), dtype=bool)
+            for j in range(len(cand)):
                 if len(kept) >= n_wanted:
                     break
-                if self._distinct_from(pool, np.array([i]), kept)[0]:
-                    kept.append(int(i))
+                if not blocked[j]:
+                    kept.append(int(cand[j]))
+                    blocked |= near[j]
         # the checked free ones stay for the next round (never checked twice)
         keep_idx = np.flatnonzero(free & done)
         remap = {int(old): new for new, old in enumerate(keep_idx)}
@@ -285,11 +293,16 @@ class PinchPlanner(AntipodalPlanner):
         """(len(idx),) True where the grasp is far enough (centre or axis) from every kept one."""
         if not kept:
             return np.ones(len(idx), dtype=bool)
-        k = np.asarray(kept)
-        dc = pool["center"][idx][:, None, :] - pool["center"][k][None, :, :]
+        return np.asarray(np.all(self._distinct_pairs(pool, idx, np.asarray(kept)), axis=1))
+
+    def _distinct_pairs(self, pool: Arrays, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """(len(a), len(b)) True where grasps a_i and b_j are far enough apart: centres ``separation_m`` or closing axes
+        ``separation_rad``."""
+        dc = pool["center"][a][:, None, :] - pool["center"][b][None, :, :]
         near = np.einsum("ijk,ijk->ij", dc, dc) < self.config.separation_m ** 2
-        same = pool["axis"][idx] @ pool["axis"][k].T > math.cos(self.config.separation_rad)
-        return np.asarray(~np.any(near & same, axis=1))
+        # einsum over (3, n) operands: no BLAS threads, a SIMD inner loop
+        same = np.einsum("ki,kj->ij", pool["axis"][a].T, pool["axis"][b].T) > math.cos(self.config.separation_rad)
+        return np.asarray(~(near & same))
 
     def _task_values(self, frame: DepthFrame, maps: tuple[NDArray[np.float32], NDArray[np.float32]],
                      batch: Arrays) -> NDArray[np.float64]:
@@ -456,20 +469,10 @@ class PinchPlanner(AntipodalPlanner):
         step = cfg.march_step_m
         back = cfg.entry_within_m
         n_steps = int(math.ceil((self.max_width_m + 2 * back) / step)) + 2
-        t = (np.arange(n_steps) + 0.5) * step
         T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
         start = p1 - back * d
-        x = start[:, None, :] + t[None, :, None] * d[:, None, :]
-        inside = self._inside(scene, frame, x, T_cw)
         k_entry_max = max(1, int(2 * back / step))
-        entered = inside[:, :k_entry_max].any(axis=1)
-        k_in = np.argmax(inside[:, :k_entry_max], axis=1)
-        ar = np.arange(n_steps)[None, :]
-        out_after = ~inside & (ar > k_in[:, None])
-        # leaving needs two free samples in a row (one noisy pixel is no far side)
-        out2 = out_after[:, :-1] & out_after[:, 1:]
-        k_out = np.argmax(out2, axis=1)
-        left = out2[np.arange(m), k_out]
+        k_in, k_out, entered, left = self._march_cloud(scene, frame, start, d, T_cw, n_steps, k_entry_max)
         width = (k_out - k_in) * step  # between the boundaries: before the first inside sample, before the first outside one
         p1 = start + (k_in * step)[:, None] * d
         ok = entered & left & (width >= cfg.min_width_m) & (width <= self.max_width_m)
@@ -492,6 +495,74 @@ class PinchPlanner(AntipodalPlanner):
             return None
         p1, d, ang1, ang2, width, p2, assumed = p1[idx], d[idx], ang1[idx], ang2[idx], width[idx], p2[idx], assumed[idx]
         return self._poses(scene, rng, p1, p2, d, width, np.maximum(ang1, ang2), assumed)
+
+    def _march_cloud(self, scene: SceneModel, frame: DepthFrame, start: NDArray[np.float64], d: NDArray[np.float64],
+                     T_cw: NDArray[np.float64], n_steps: int, k_entry_max: int
+                     ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_]]:
+        """The march along start + t d, t = (k + 1/2) march_step_m, k < n_steps, through the seen occupancy: per line the
+        first inside sample within the first ``k_entry_max`` (k_in; entered: there is one) and the first k > k_in where two
+        samples in a row are outside (k_out; left: there is one). Samples are taken in blocks, each only on the lines not
+        yet decided: most lines leave within 30 steps, and the test of every sample to the full opening was most of the
+        cloud sampler's time."""
+        step = self.config.march_step_m
+        m = len(start)
+        t = (np.arange(n_steps) + 0.5) * step
+        # the line in the camera frame is linear in t too: P0 + t D
+        P0 = np.einsum("ij,mj->mi", T_cw[:3, :3], start) + T_cw[:3, 3]
+        D = np.einsum("ij,mj->mi", T_cw[:3, :3], d)
+        inside = np.zeros((m, n_steps), dtype=bool)
+        k_in = np.zeros(m, dtype=np.int64)
+        k_out = np.zeros(m, dtype=np.int64)
+        entered = np.zeros(m, dtype=bool)
+        left = np.zeros(m, dtype=bool)
+        active = np.arange(m)
+        e0 = 0
+        for e1 in (*self._MARCH_BLOCKS, n_steps):
+            e1 = min(max(e1, k_entry_max + 1), n_steps)
+            if e1 <= e0:
+                continue
+            a = active
+            inside[a, e0:e1] = self._inside_lines(scene, frame, start[a], d[a], P0[a], D[a], t[e0:e1])
+            if e0 == 0:
+                entered[a] = inside[a, :k_entry_max].any(axis=1)
+                k_in[a] = np.argmax(inside[a, :k_entry_max], axis=1)
+            # leaving needs two free samples in a row (one noisy pixel is no far side): pairs starting in [lo, e1 - 1)
+            lo = max(e0 - 1, 0)
+            out_after = ~inside[a, lo:e1] & (np.arange(lo, e1)[None, :] > k_in[a, None])
+            out2 = out_after[:, :-1] & out_after[:, 1:]
+            found = out2.any(axis=1)
+            k_out[a[found]] = lo + np.argmax(out2[found], axis=1)
+            left[a[found]] = True
+            active = a[~found & entered[a]]
+            e0 = e1
+            if len(active) == 0 or e0 >= n_steps:
+                break
+        return k_in, k_out, entered, left
+
+    def _inside_lines(self, scene: SceneModel, frame: DepthFrame, start: NDArray[np.float64], d: NDArray[np.float64],
+                      P0: NDArray[np.float64], D: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """(m, len(t)) :meth:`_inside` at start + t d (world; P0 + t D in the camera frame), one coordinate at a time."""
+        cfg = self.config
+        x = start[:, 0:1] + t[None, :] * d[:, 0:1]
+        y = start[:, 1:2] + t[None, :] * d[:, 1:2]
+        z = start[:, 2:3] + t[None, :] * d[:, 2:3]
+        under = z <= self._heights(scene, x, y) + cfg.column_margin_m
+        pc0 = P0[:, 0:1] + t[None, :] * D[:, 0:1]
+        pc1 = P0[:, 1:2] + t[None, :] * D[:, 1:2]
+        pc2 = P0[:, 2:3] + t[None, :] * D[:, 2:3]
+        K = frame.intrinsics.K
+        zc = np.maximum(pc2, 1e-6)
+        u = np.floor(K[0, 0] * pc0 / zc + K[0, 1] * pc1 / zc + K[0, 2]).astype(np.int64)
+        v = np.floor(K[1, 1] * pc1 / zc + K[1, 2]).astype(np.int64)
+        depth = scene.depth_filled
+        h, w = depth.shape
+        inimg = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        np.clip(u, 0, w - 1, out=u)
+        np.clip(v, 0, h - 1, out=v)
+        v *= w
+        v += u
+        obs = np.take(depth.reshape(-1), v)
+        return np.asarray(under & inimg & (obs > 0) & (pc2 >= obs - cfg.surface_margin_m))
 
     def _column_top(self, scene: SceneModel, p: NDArray[np.float64], inward: NDArray[np.float64]) -> NDArray[np.float64]:
         """The height map's top just inside a contact (the highest of the cells 0 to 1 cell inward: a 5 mm wall is
@@ -612,6 +683,21 @@ class PinchPlanner(AntipodalPlanner):
             "center": center, "count": self.geometry.count_for_width(width), "q_friction": q_f, "q_centering": q_c,
             "q_width": q_w, "q_approach": q_a,
         }
+
+
+def _first_of_each(keys: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The sorted positions of each distinct row's first occurrence in ``keys`` (n, k): ``np.unique(axis=0)``'s
+    first indices, from one int64 code per row (the rows' columns offset to 0 and packed; unique over rows is 5x slower)."""
+    if len(keys) == 0:
+        return np.zeros(0, dtype=np.int64)
+    k = keys - keys.min(axis=0)
+    span = k.max(axis=0) + 1
+    if float(np.prod(span.astype(np.float64))) >= 2.0 ** 62:  # too wide to pack (never for a scene on a table)
+        return np.sort(np.unique(keys, axis=0, return_index=True)[1])
+    code = k[:, 0]
+    for j in range(1, k.shape[1]):
+        code = code * span[j] + k[:, j]
+    return np.sort(np.unique(code, return_index=True)[1])
 
 
 def _concat(parts: list[Arrays]) -> Arrays:
