@@ -49,7 +49,7 @@ from hal.types import DepthFrame
 from perception.gripper_model import PinchGeometry, pinch_geometry
 from perception.inpaint import inpaint_depth
 from perception.planner import GraspCandidate, GraspPlanner, check_n_candidates
-from perception.projection import backproject, check_depth_frame
+from perception.projection import check_depth_frame
 
 log = logging.getLogger(__name__)
 
@@ -145,6 +145,10 @@ class SceneModel:
     # (rows + 2, cols + 2) the height map as float64 in a ring of the table's height (as float32, what the map holds where
     # nothing stands): height lookups with the cell index clipped into the ring instead of a bounds mask
     height_padded: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    # (3, H', W') every cloud_stride_px-th pixel of depth_filled back-projected (camera frame; x, y, z planes, holes
+    # included), and (H', W') their world heights: the pinch planner's normals read the whole grid
+    cloud_camera: NDArray[np.float64] = field(default_factory=lambda: np.zeros((3, 0, 0)))
+    cloud_world_z: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 class AntipodalPlanner(GraspPlanner):
@@ -191,12 +195,17 @@ class AntipodalPlanner(GraspPlanner):
             dist = cv2.distanceTransform((~valid).astype(np.uint8), cv2.DIST_L2, 3)
             use = valid | (dist <= cfg.max_hole_fill_px)
         s = cfg.cloud_stride_px
-        pts_c = backproject(filled, frame.intrinsics, stride=s)[use[::s, ::s]]
-        # einsum, not @: a (P, 3) x (3, 3) product through OpenBLAS costs 10-20x more on a loaded machine (thread contention)
-        pts_w = np.einsum("ij,pj->pi", T_wc[:3, :3], pts_c) + T_wc[:3, 3]
-        table_z = cfg.table_z_m if cfg.table_z_m is not None else self._estimate_table(pts_w[:, 2])
-        rel = pts_w[:, 2] - table_z
-        obj = pts_w[(rel > cfg.object_min_height_m) & (rel < cfg.max_object_height_m)]
+        cloud_c = _backproject_planes(filled, frame.intrinsics.K, s)  # (3, H', W')
+        # the world height of every cloud pixel; x and y only where an object stands (the height map's points). Written out
+        # per coordinate: the same arithmetic as einsum's (sequential, no FMA), several times faster than its (..., 3) loop
+        R, tw = T_wc[:3, :3], T_wc[:3, 3]
+        zw = R[2, 0] * cloud_c[0] + R[2, 1] * cloud_c[1] + R[2, 2] * cloud_c[2] + tw[2]
+        sel = np.flatnonzero(use[::s, ::s])
+        z_used = zw.reshape(-1)[sel]
+        table_z = cfg.table_z_m if cfg.table_z_m is not None else self._estimate_table(z_used)
+        rel = z_used - table_z
+        obj_px = sel[(rel > cfg.object_min_height_m) & (rel < cfg.max_object_height_m)]
+        obj = _world_points(T_wc, cloud_c, obj_px)
         if len(obj) < 10:
             return None
         res = cfg.grid_resolution_m
@@ -229,7 +238,7 @@ class AntipodalPlanner(GraspPlanner):
             table_z_m=float(table_z), object_points_world=obj, origin_xy=lo, resolution_m=res, height=height,
             grad=np.stack([gx, gy], axis=-1), labels=labels.astype(np.int32), centroids_xy=centroids, radii_m=radii,
             depth_filled=filled, depth_lookup=np.ascontiguousarray(lookup), depth_min_levels=_min_levels(lookup),
-            height_padded=_padded(height, table_z),
+            height_padded=_padded(height, table_z), cloud_camera=cloud_c, cloud_world_z=zw,
         )
 
     @staticmethod
@@ -343,8 +352,10 @@ class AntipodalPlanner(GraspPlanner):
         """Along start + t d (t = k step), the first run of samples at or above ``level``: (t_entry, t_exit, ok) with both
         boundaries at the midpoints between samples. ok is False when the line never enters or never leaves."""
         t = np.arange(n_steps) * step
-        xy = start[:, None, :] + t[None, :, None] * d[:, None, :]
-        inside = self._height_at(scene, xy) >= level[:, None]
+        # x and y as (n, n_steps) each: a broadcast over a last axis of 2 runs numpy's inner loop 2 elements at a time
+        x = start[:, 0:1] + t[None, :] * d[:, 0:1]
+        y = start[:, 1:2] + t[None, :] * d[:, 1:2]
+        inside = self._heights(scene, x, y) >= level[:, None]
         k_in = np.argmax(inside, axis=1)
         entered = inside[np.arange(len(start)), k_in]
         after = inside & (np.arange(n_steps)[None, :] >= k_in[:, None])
@@ -590,6 +601,29 @@ class _SweepBlocks:
         return cls(start=start.astype(np.int64), corners_t=np.ascontiguousarray(np.asarray(corners, dtype=np.float64).reshape(-1, 3).T))
 
 
+def _backproject_planes(depth: NDArray[np.float32], K: NDArray[np.float64], stride: int) -> NDArray[np.float64]:
+    """(3, H', W') :func:`perception.projection.backproject` (the same arithmetic) as x, y, z planes."""
+    h, w = depth.shape
+    vs = np.arange(0, h, stride, dtype=np.float64)
+    us = np.arange(0, w, stride, dtype=np.float64)
+    out = np.empty((3, len(vs), len(us)))
+    z = out[2]
+    z[...] = depth[::stride, ::stride]
+    np.multiply((vs[:, None] - K[1, 2]) / K[1, 1], z, out=out[1])
+    np.multiply((us[None, :] - K[0, 2] - K[0, 1] * (vs[:, None] - K[1, 2]) / K[1, 1]) / K[0, 0], z, out=out[0])
+    return out
+
+
+def _world_points(T: NDArray[np.float64], planes: NDArray[np.float64], flat_idx: NDArray[np.int64]) -> NDArray[np.float64]:
+    """(n, 3) world points of the camera-frame cloud ``planes`` (3, H', W') at flat pixel indices (the arithmetic of
+    ``einsum("ij,pj->pi", R, p) + t``)."""
+    x, y, z = (planes[i].reshape(-1)[flat_idx] for i in range(3))
+    out = np.empty((len(flat_idx), 3))
+    for i in range(3):
+        out[:, i] = T[i, 0] * x + T[i, 1] * y + T[i, 2] * z + T[i, 3]
+    return out
+
+
 def _padded(height: NDArray[np.float32], table_z: float) -> NDArray[np.float64]:
     out = np.full((height.shape[0] + 2, height.shape[1] + 2), float(np.float32(table_z)), dtype=np.float64)
     out[1:-1, 1:-1] = height
@@ -603,14 +637,16 @@ def _min_levels(img: NDArray[np.float32]) -> NDArray[np.float32]:
     n = max(h, w).bit_length()
     out = np.empty((n, h, w), dtype=np.float32)
     out[0] = img
+    tmp = np.empty((h, w), dtype=np.float32)
     for k in range(1, n):
         s = 1 << (k - 1)
         prev, cur = out[k - 1], out[k]
-        cur[...] = prev
-        if s < w:
-            np.minimum(prev[:, :-s], prev[:, s:], out=cur[:, :-s])
-        if s < h:
-            np.minimum(cur[:-s], cur[s:], out=cur[:-s])  # overlapping operands: numpy buffers them
+        # along the rows, then the columns (the window's far part clipped at the image's edge)
+        cs, rs = min(s, w), min(s, h)
+        np.minimum(prev[:, : w - cs], prev[:, cs:], out=tmp[:, : w - cs])
+        tmp[:, w - cs:] = prev[:, w - cs:]
+        np.minimum(tmp[: h - rs], tmp[rs:], out=cur[: h - rs])
+        cur[h - rs:] = tmp[h - rs:]
     return out
 
 

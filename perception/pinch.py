@@ -53,7 +53,7 @@ from numpy.typing import NDArray
 from hal.config import check_int, check_positive, check_range, config_to_dict
 from hal.geometry import invert
 from hal.types import DepthFrame
-from perception.antipodal import AntipodalPlanner, AntipodalPlannerConfig, SceneModel
+from perception.antipodal import AntipodalPlanner, AntipodalPlannerConfig, SceneModel, _world_points
 from perception.planner import GraspCandidate, check_n_candidates, check_task_map
 from perception.projection import backproject
 
@@ -148,31 +148,42 @@ class PinchPlanner(AntipodalPlanner):
         """Object points with normals from the inpainted depth image of ``scene``."""
         cfg = self.config
         s, k = cfg.cloud_stride_px, cfg.normal_step_px
-        P = backproject(scene.depth_filled, frame.intrinsics, stride=s)  # (H', W', 3) camera frame
-        h, w = P.shape[:2]
-        # central differences k cloud pixels either side; a neighbour across a silhouette (a jump in depth) gives no normal
-        du = np.zeros_like(P)
-        dv = np.zeros_like(P)
-        du[:, k:-k] = P[:, 2 * k:] - P[:, : -2 * k]
-        dv[k:-k, :] = P[2 * k:, :] - P[: -2 * k, :]
+        T_wc = np.asarray(frame.T_world_camera, dtype=np.float64)
+        if scene.cloud_camera.size:
+            planes, zw = scene.cloud_camera, scene.cloud_world_z  # (3, H', W') camera frame, (H', W') world heights
+        else:
+            planes = np.moveaxis(backproject(scene.depth_filled, frame.intrinsics, stride=s), -1, 0)
+            zw = T_wc[2, 0] * planes[0] + T_wc[2, 1] * planes[1] + T_wc[2, 2] * planes[2] + T_wc[2, 3]
+        h, w = planes.shape[1:]
+        # the pixels that can have a normal, first: k cloud pixels from the border, no jump in depth to the neighbours k
+        # pixels either side (an object's silhouette), in front of the camera, at an object's height above the table
         ok = np.zeros((h, w), dtype=bool)
         ok[k:-k, k:-k] = True
         jump = 2.0 * cfg.max_normal_jump_m
-        ok &= (np.abs(du[..., 2]) < jump) & (np.abs(dv[..., 2]) < jump) & (P[..., 2] > 1e-3)
+        Z = planes[2]
+        du_z = np.zeros((h, w))
+        dv_z = np.zeros((h, w))
+        du_z[:, k:-k] = Z[:, 2 * k:] - Z[:, : -2 * k]
+        dv_z[k:-k, :] = Z[2 * k:, :] - Z[: -2 * k, :]
+        ok &= (np.abs(du_z) < jump) & (np.abs(dv_z) < jump) & (Z > 1e-3)
+        rel = zw - scene.table_z_m
+        ok &= (rel > cfg.object_min_height_m) & (rel < cfg.max_object_height_m)
+        flat = np.flatnonzero(ok)
+        # the normal there: the cross product of the central differences (only at these pixels, a tenth of the image)
+        P = planes.reshape(3, -1)
+        du = (np.take(P, flat + k, axis=1) - np.take(P, flat - k, axis=1)).T
+        dv = (np.take(P, flat + k * w, axis=1) - np.take(P, flat - k * w, axis=1)).T
         n = np.cross(du, dv)
         nn = np.linalg.norm(n, axis=-1)
-        ok &= nn > 1e-12
-        n = n / np.maximum(nn, 1e-12)[..., None]
-        flip = np.einsum("hwk,hwk->hw", n, P) > 0  # toward the camera (the camera sits at the origin)
-        n[flip] *= -1.0
-        T_wc = np.asarray(frame.T_world_camera, dtype=np.float64)
-        Pw = np.einsum("ij,hwj->hwi", T_wc[:3, :3], P) + T_wc[:3, 3]
-        rel = Pw[..., 2] - scene.table_z_m
-        ok &= (rel > cfg.object_min_height_m) & (rel < cfg.max_object_height_m)
-        rows, cols = np.nonzero(ok)
-        nw = np.einsum("ij,nj->ni", T_wc[:3, :3], n[rows, cols])
+        n = n / np.maximum(nn, 1e-12)[:, None]
+        n *= np.where(np.einsum("nk,kn->n", n, np.take(P, flat, axis=1)) > 0, -1.0, 1.0)[:, None]  # toward the camera
+        good = np.flatnonzero(nn > 1e-12)
+        flat, n = flat[good], n[good]
+        nw = np.einsum("ij,nj->ni", T_wc[:3, :3], n)
+        rows, cols = np.divmod(flat, w)
         pix = np.stack([cols * s, rows * s], axis=1).astype(np.int64)
-        return CloudModel(points_world=Pw[rows, cols], normals_world=nw, pixels=pix)
+        Pw = _world_points(T_wc, planes, flat)
+        return CloudModel(points_world=Pw, normals_world=nw, pixels=pix)
 
     # ---------------------------------------------------------------- planning
 
@@ -298,8 +309,13 @@ class PinchPlanner(AntipodalPlanner):
     def _distinct_pairs(self, pool: Arrays, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.bool_]:
         """(len(a), len(b)) True where grasps a_i and b_j are far enough apart: centres ``separation_m`` or closing axes
         ``separation_rad``."""
-        dc = pool["center"][a][:, None, :] - pool["center"][b][None, :, :]
-        near = np.einsum("ijk,ijk->ij", dc, dc) < self.config.separation_m ** 2
+        ca, cb = pool["center"][a], pool["center"][b]
+        # per coordinate, (len(a), len(b)) each (a broadcast over a last axis of 3 runs numpy's inner loop 3 at a time); the
+        # sum in einsum's order
+        d2 = np.square(ca[:, 0:1] - cb[None, :, 0])
+        d2 += np.square(ca[:, 1:2] - cb[None, :, 1])
+        d2 += np.square(ca[:, 2:3] - cb[None, :, 2])
+        near = d2 < self.config.separation_m ** 2
         # einsum over (3, n) operands: no BLAS threads, a SIMD inner loop
         same = np.einsum("ki,kj->ij", pool["axis"][a].T, pool["axis"][b].T) > math.cos(self.config.separation_rad)
         return np.asarray(~(near & same))
