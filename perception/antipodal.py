@@ -145,6 +145,7 @@ class SceneModel:
     # (rows + 2, cols + 2) the height map as float64 in a ring of the table's height (as float32, what the map holds where
     # nothing stands): height lookups with the cell index clipped into the ring instead of a bounds mask
     height_padded: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    grad_planes: NDArray[np.float64] = field(default_factory=lambda: np.zeros((2, 0, 0)))  # (2, rows, cols) grad as float64
     # (3, H', W') every cloud_stride_px-th pixel of depth_filled back-projected (camera frame; x, y, z planes, holes
     # included), and (H', W') their world heights: the pinch planner's normals read the whole grid
     cloud_camera: NDArray[np.float64] = field(default_factory=lambda: np.zeros((3, 0, 0)))
@@ -158,6 +159,7 @@ class AntipodalPlanner(GraspPlanner):
     name = "antipodal"
 
     config: AntipodalPlannerConfig
+    _LEVEL_MARCH_BLOCKS = (24, 40, 56, 72)  # the level march's samples are taken up to these steps, then to the end
 
     def __init__(self, config: AntipodalPlannerConfig | None = None) -> None:
         super().__init__(config if config is not None else AntipodalPlannerConfig())
@@ -239,6 +241,7 @@ class AntipodalPlanner(GraspPlanner):
             grad=np.stack([gx, gy], axis=-1), labels=labels.astype(np.int32), centroids_xy=centroids, radii_m=radii,
             depth_filled=filled, depth_lookup=np.ascontiguousarray(lookup), depth_min_levels=_min_levels(lookup),
             height_padded=_padded(height, table_z), cloud_camera=cloud_c, cloud_world_z=zw,
+            grad_planes=np.stack([gx, gy]).astype(np.float64),
         )
 
     @staticmethod
@@ -288,7 +291,7 @@ class AntipodalPlanner(GraspPlanner):
             return []
         allc = {k: np.concatenate([b[k] for b in accepted]) for k in accepted[0]}
         order = np.argsort(-allc["score"], kind="stable")[:n_candidates]
-        return [self._candidate(allc, int(i)) for i in order]
+        return self._candidates(allc, order)
 
     @staticmethod
     def _new_rejections() -> dict[str, int]:
@@ -297,6 +300,21 @@ class AntipodalPlanner(GraspPlanner):
 
     def _reject(self, key: str, n: int | np.integer[Any]) -> None:
         self.last_rejections[key] = self.last_rejections.get(key, 0) + int(n)
+
+    def _candidates(self, c: dict[str, NDArray[np.float64]], order: Any) -> list[GraspCandidate]:
+        """:meth:`_candidate` for each index of ``order``, the arrays gathered once (each candidate's rows are views of
+        the gathered arrays, its own)."""
+        idx = np.asarray(order, dtype=np.int64)
+        vec = {k: c[k][idx] for k in ("T", "p_a", "p_bc", "approach", "axis", "center")}
+        score = np.clip(c["score"][idx], 0.0, 1.0).tolist()
+        width, count = c["width"][idx].tolist(), c["count"][idx].tolist()
+        qual = {k[2:]: c[k][idx].tolist() for k in c if k.startswith("q_")}
+        return [GraspCandidate._trusted(
+            T_world_wrist=vec["T"][j], score=score[j], width_m=width[j], contact_a_world=vec["p_a"][j],
+            contact_bc_world=vec["p_bc"][j], approach_world=vec["approach"][j], closing_axis_world=vec["axis"][j],
+            grasp_center_world=vec["center"][j], finger_count=count[j], quality={k: v[j] for k, v in qual.items()},
+            planner=self.name,
+        ) for j in range(len(idx))]
 
     def _candidate(self, c: dict[str, NDArray[np.float64]], i: int) -> GraspCandidate:
         return GraspCandidate._trusted(
@@ -312,7 +330,7 @@ class AntipodalPlanner(GraspPlanner):
         row = np.floor(f[..., 1] + 0.5).astype(np.int64)
         h, w = scene.height.shape
         inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-        return np.clip(row, 0, h - 1), np.clip(col, 0, w - 1), inside
+        return _clamp(row, 0, h - 1), _clamp(col, 0, w - 1), inside
 
     def _height_at(self, scene: SceneModel, xy: NDArray[np.float64]) -> NDArray[np.float64]:
         return self._heights(scene, xy[..., 0], xy[..., 1])
@@ -324,8 +342,8 @@ class AntipodalPlanner(GraspPlanner):
         res = scene.resolution_m
         col = np.floor((x - scene.origin_xy[0]) / res + 0.5)
         row = np.floor((y - scene.origin_xy[1]) / res + 0.5)
-        np.clip(col, -1.0, w2 - 2.0, out=col)  # off the map: into the ring
-        np.clip(row, -1.0, h2 - 2.0, out=row)
+        _clamp(col, -1.0, w2 - 2.0, out=col)  # off the map: into the ring
+        _clamp(row, -1.0, h2 - 2.0, out=row)
         row += 1.0
         flat = row.astype(np.int64)
         flat *= w2
@@ -337,14 +355,19 @@ class AntipodalPlanner(GraspPlanner):
         """Bilinear height gradient at world xy points (N, 2)."""
         f = (xy - scene.origin_xy) / scene.resolution_m
         h, w = scene.height.shape
-        c0 = np.clip(np.floor(f[:, 0]).astype(np.int64), 0, w - 2)
-        r0 = np.clip(np.floor(f[:, 1]).astype(np.int64), 0, h - 2)
-        tx = np.clip(f[:, 0] - c0, 0.0, 1.0)[:, None]
-        ty = np.clip(f[:, 1] - r0, 0.0, 1.0)[:, None]
-        g = scene.grad.astype(np.float64)
-        return (
-            (1 - tx) * (1 - ty) * g[r0, c0] + tx * (1 - ty) * g[r0, c0 + 1] + (1 - tx) * ty * g[r0 + 1, c0] + tx * ty * g[r0 + 1, c0 + 1]
-        )
+        c0 = _clamp(np.floor(f[:, 0]).astype(np.int64), 0, w - 2)
+        r0 = _clamp(np.floor(f[:, 1]).astype(np.int64), 0, h - 2)
+        tx = _clamp(f[:, 0] - c0, 0.0, 1.0)
+        ty = _clamp(f[:, 1] - r0, 0.0, 1.0)
+        wts = ((1 - tx) * (1 - ty), tx * (1 - ty), (1 - tx) * ty, tx * ty)
+        i00 = r0 * w + c0
+        cells = (i00, i00 + 1, i00 + w, i00 + w + 1)
+        planes = scene.grad_planes if scene.grad_planes.size else np.moveaxis(scene.grad, -1, 0).astype(np.float64)
+        out = np.empty((len(f), 2))
+        for k in range(2):  # per component, flat lookups (the sum in the order of the (N, 2) expression it replaces)
+            g = planes[k].reshape(-1)
+            out[:, k] = wts[0] * g[cells[0]] + wts[1] * g[cells[1]] + wts[2] * g[cells[2]] + wts[3] * g[cells[3]]
+        return out
 
     def _march(
         self, scene: SceneModel, start: NDArray[np.float64], d: NDArray[np.float64], level: NDArray[np.float64], n_steps: int, step: float
@@ -352,17 +375,38 @@ class AntipodalPlanner(GraspPlanner):
         """Along start + t d (t = k step), the first run of samples at or above ``level``: (t_entry, t_exit, ok) with both
         boundaries at the midpoints between samples. ok is False when the line never enters or never leaves."""
         t = np.arange(n_steps) * step
-        # x and y as (n, n_steps) each: a broadcast over a last axis of 2 runs numpy's inner loop 2 elements at a time
-        x = start[:, 0:1] + t[None, :] * d[:, 0:1]
-        y = start[:, 1:2] + t[None, :] * d[:, 1:2]
-        inside = self._heights(scene, x, y) >= level[:, None]
-        k_in = np.argmax(inside, axis=1)
-        entered = inside[np.arange(len(start)), k_in]
-        after = inside & (np.arange(n_steps)[None, :] >= k_in[:, None])
-        # first sample at or after the entry that is outside
-        outside_after = ~after & (np.arange(n_steps)[None, :] > k_in[:, None])
-        k_out = np.argmax(outside_after, axis=1)
-        left = outside_after[np.arange(len(start)), k_out]
+        m = len(start)
+        k_in = np.zeros(m, dtype=np.int64)
+        k_out = np.zeros(m, dtype=np.int64)
+        entered = np.zeros(m, dtype=bool)
+        left = np.zeros(m, dtype=bool)
+        # in blocks of samples, each only on the lines that have not left yet (most leave within a third of the opening)
+        active = np.arange(m)
+        e0 = 0
+        for e1 in (*self._LEVEL_MARCH_BLOCKS, n_steps):
+            e1 = min(e1, n_steps)
+            if e1 <= e0:
+                continue
+            a, tt = active, t[e0:e1]
+            # x and y as (m', B) each: a broadcast over a last axis of 2 runs numpy's inner loop 2 elements at a time
+            x = start[a, 0:1] + tt[None, :] * d[a, 0:1]
+            y = start[a, 1:2] + tt[None, :] * d[a, 1:2]
+            inside = self._heights(scene, x, y) >= level[a, None]
+            new = ~entered[a] & inside.any(axis=1)
+            k_in[a[new]] = e0 + np.argmax(inside[new], axis=1)
+            entered[a[new]] = True
+            # the first sample outside after the entry
+            out = ~inside & (np.arange(e0, e1)[None, :] > k_in[a, None]) & entered[a, None]
+            found = out.any(axis=1)
+            k_out[a[found]] = e0 + np.argmax(out[found], axis=1)
+            left[a[found]] = True
+            active = a[~found]
+            e0 = e1
+            if len(active) == 0:
+                break
+        if n_steps > 1:  # a line that never enters "leaves" at the second sample (what the argmax over all samples gives)
+            k_out[~entered] = 1
+            left[~entered] = True
         ok = entered & left & (k_in > 0)
         return (k_in - 0.5) * step, (k_out - 0.5) * step, ok
 
@@ -537,29 +581,41 @@ class AntipodalPlanner(GraspPlanner):
         depth_flat = scene.depth_lookup.reshape(-1)
         levels = scene.depth_min_levels if len(scene.depth_min_levels) else _min_levels(scene.depth_lookup)
         boxes = self._boxes
+        idx0 = np.flatnonzero(ok)
+        if len(idx0) == 0:
+            return ok
         # pixel-homogeneous coordinates of a wrist-frame point p in pose i: hom = M_i p + t_i, with M_i = K R_cw R_wi and
         # t_i = K (R_cw o_i + t_cw); its z is the camera depth. M_i does not depend on the back-off
-        M_all = np.matmul(K @ T_cw[:3, :3], R)  # (m, 3, 3)
+        M0 = np.matmul(K @ T_cw[:3, :3], R[idx0])  # (m0, 3, 3)
+        ts = []
         for back in cfg.approach_check_m:
-            idx = np.flatnonzero(ok)
-            if len(idx) == 0:
+            oi = o[idx0] - back * T[idx0, :3, 1]
+            ts.append(np.einsum("ij,mj->mi", K, np.einsum("ij,mj->mi", T_cw[:3, :3], oi) + T_cw[:3, 3]).astype(np.float32))
+        # a box whose corners' image footprint lies in front of the nearest observed surface there is clear as a whole; only
+        # the other boxes' points are looked up (the same verdict as testing every point: the bound is conservative). The
+        # bound for every back-off at once (one call: it is cheap per pose and costly per call)
+        nb = len(ts)
+        clear, in_image = _boxes_clear(boxes.corners, np.tile(M0, (nb, 1, 1)), np.concatenate(ts), levels,
+                                       cfg.collision_margin_m)
+        clear = clear.reshape(len(boxes.points), nb, len(idx0))
+        in_image = in_image.reshape(len(boxes.points), nb, len(idx0))
+        alive = np.ones(len(idx0), dtype=bool)
+        for bi, t in enumerate(ts):
+            pos = np.flatnonzero(alive)
+            if len(pos) == 0:
                 break
-            Ti = T[idx]
-            oi = Ti[:, :3, 3] - back * Ti[:, :3, 1]
-            M = M_all[idx]
-            t = np.einsum("ij,mj->mi", K, np.einsum("ij,mj->mi", T_cw[:3, :3], oi) + T_cw[:3, 3]).astype(np.float32)  # (mi, 3)
-            # a box whose corners' image footprint lies in front of the nearest observed surface there is clear as a whole;
-            # only the other boxes' points are looked up (the same verdict as testing every point: the bound is conservative)
-            unclear = ~_boxes_clear(boxes.corners, M, t, levels, cfg.collision_margin_m)  # (B, mi)
-            bad = np.zeros(len(idx), dtype=bool)
+            unclear = ~clear[:, bi, pos]  # (B, m')
+            bad = np.zeros(len(pos), dtype=bool)
             for b in np.argsort(-unclear.sum(axis=1), kind="stable"):  # the boxes most often unclear first
                 sub = np.flatnonzero(unclear[b] & ~bad)
                 if len(sub) == 0:
                     continue
-                bad[sub] = _points_occluded(boxes.points[b], M[sub], t[sub], depth_flat, scene.depth_lookup.shape,
-                                            cfg.collision_margin_m)
+                ps = pos[sub]
+                bad[sub] = _points_occluded(boxes.points[b], M0[ps], t[ps], depth_flat, scene.depth_lookup.shape,
+                                            cfg.collision_margin_m, in_image=bool(np.all(in_image[b, bi, ps])))
             self._reject("collision", np.sum(bad))
-            ok[idx[bad]] = False
+            alive[pos[bad]] = False
+        ok[idx0] = alive
         return ok
 
 
@@ -624,6 +680,13 @@ def _world_points(T: NDArray[np.float64], planes: NDArray[np.float64], flat_idx:
     return out
 
 
+def _clamp(x: Any, lo: float, hi: float, out: Any = None) -> Any:
+    """``np.clip(x, lo, hi, out=out)`` as two ufunc calls (the same values; np.clip's wrapper costs ~5 us a call, and the
+    lookups call it thousands of times a plan)."""
+    r = np.maximum(x, lo, out=out)
+    return np.minimum(r, hi, out=r)
+
+
 def _padded(height: NDArray[np.float32], table_z: float) -> NDArray[np.float64]:
     out = np.full((height.shape[0] + 2, height.shape[1] + 2), float(np.float32(table_z)), dtype=np.float64)
     out[1:-1, 1:-1] = height
@@ -651,12 +714,13 @@ def _min_levels(img: NDArray[np.float32]) -> NDArray[np.float32]:
 
 
 def _boxes_clear(corners: NDArray[np.float32], M: NDArray[np.float64], t: NDArray[np.float32], levels: NDArray[np.float32],
-                 margin_m: float) -> NDArray[np.bool_]:
+                 margin_m: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """(B, m) True where every point of box b in pose i is certainly clear: the box in front of the camera and its farthest
     corner no deeper than the nearest observed surface over the pixel rectangle its corners span (plus one pixel and 10 um
     of slack for the float32 rounding of the per-point test), or that rectangle wholly outside the image. A point inside a
     box projects inside its corners' projections, no deeper than the deepest, so a clear box holds no point the per-point
-    test (:func:`_points_occluded`) would find behind the surface."""
+    test (:func:`_points_occluded`) would find behind the surface. And (B, m) True where every point of the box certainly
+    lands in the image in front of the camera (the per-point test can skip its bounds tests)."""
     m = len(M)
     n_lev, h, w = levels.shape
     X = M.transpose(2, 1, 0).reshape(3, -1).astype(np.float32)
@@ -670,8 +734,8 @@ def _boxes_clear(corners: NDArray[np.float32], M: NDArray[np.float64], t: NDArra
     u0, u1 = np.floor(u.min(axis=1)) - 1.0, np.floor(u.max(axis=1)) + 1.0
     v0, v1 = np.floor(v.min(axis=1)) - 1.0, np.floor(v.max(axis=1)) + 1.0
     off_image = (u1 < 0) | (v1 < 0) | (u0 >= w) | (v0 >= h)
-    iu0, iu1 = np.clip(u0, 0, w - 1).astype(np.int64), np.clip(u1, 0, w - 1).astype(np.int64)
-    iv0, iv1 = np.clip(v0, 0, h - 1).astype(np.int64), np.clip(v1, 0, h - 1).astype(np.int64)
+    iu0, iu1 = _clamp(u0, 0, w - 1).astype(np.int64), _clamp(u1, 0, w - 1).astype(np.int64)
+    iv0, iv1 = _clamp(v0, 0, h - 1).astype(np.int64), _clamp(v1, 0, h - 1).astype(np.int64)
     size = np.maximum(iu1 - iu0, iv1 - iv0) + 1
     k = np.minimum(np.frexp(size.astype(np.float64))[1] - 1, n_lev - 1)  # floor(log2(size)): 2^k <= size < 2^(k + 1)
     s = np.left_shift(1, k)
@@ -681,13 +745,16 @@ def _boxes_clear(corners: NDArray[np.float32], M: NDArray[np.float64], t: NDArra
     near = np.minimum(np.minimum(flat[base + iv0 * w + iu0], flat[base + iv0 * w + ua]),
                       np.minimum(flat[base + va * w + iu0], flat[base + va * w + ua]))
     clear = z.max(axis=1) + 1e-5 <= near + margin_m
-    return np.asarray(in_front & (clear | off_image))
+    in_image = in_front & (u0 >= 0) & (u1 < w) & (v0 >= 0) & (v1 < h)
+    return np.asarray(in_front & (clear | off_image)), np.asarray(in_image)
 
 
 def _points_occluded(pts: NDArray[np.float32], M: NDArray[np.float64], t: NDArray[np.float32], depth_flat: NDArray[np.float32],
-                     shape: tuple[int, ...], margin_m: float) -> NDArray[np.bool_]:
+                     shape: tuple[int, ...], margin_m: float, in_image: bool = False) -> NDArray[np.bool_]:
     """(m,) True where any of ``pts`` (wrist frame) in pose i lies more than ``margin_m`` behind the observed surface
-    (``depth_flat``, the lookup image of ``shape``), seen from the camera; points outside the image are free."""
+    (``depth_flat``, the lookup image of ``shape``), seen from the camera; points outside the image are free.
+    ``in_image``: every point is known to land in the image in front of the camera (:func:`_boxes_clear`): the bounds
+    tests are skipped (their verdict is all True)."""
     h, w = shape
     m = len(M)
     # every point in every pose with one matrix product (float32: pixel accuracy is all that is needed)
@@ -695,12 +762,18 @@ def _points_occluded(pts: NDArray[np.float32], M: NDArray[np.float64], t: NDArra
     hom = np.einsum("kj,jn->kn", pts, X).reshape(len(pts), 3, m)  # einsum, not @: no BLAS threads
     hom += t.T[None]
     z = hom[:, 2]
+    if in_image:
+        zr = 1.0 / z  # z > 2 mm: the same as 1 / max(z, 1 mm)
+        flat = (hom[:, 1] * zr).astype(np.int32)
+        flat *= w
+        flat += (hom[:, 0] * zr).astype(np.int32)
+        return np.asarray(np.any(z > np.take(depth_flat, flat) + margin_m, axis=0))
     zr = 1.0 / np.maximum(z, 1e-3)
     u = hom[:, 0] * zr
     v = hom[:, 1] * zr
     inimg = (z > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     flat = v.astype(np.int32) * w + u.astype(np.int32)  # garbage where not inimg: clipped, then masked
-    obs = np.take(depth_flat, np.clip(flat, 0, h * w - 1, out=flat))  # (take's own mode="clip" is ~6x slower)
+    obs = np.take(depth_flat, _clamp(flat, 0, h * w - 1, out=flat))  # (take's own mode="clip" is ~6x slower)
     return np.asarray(np.any(inimg & (z > obs + margin_m), axis=0))
 
 

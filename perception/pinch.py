@@ -53,7 +53,7 @@ from numpy.typing import NDArray
 from hal.config import check_int, check_positive, check_range, config_to_dict
 from hal.geometry import invert
 from hal.types import DepthFrame
-from perception.antipodal import AntipodalPlanner, AntipodalPlannerConfig, SceneModel, _world_points
+from perception.antipodal import AntipodalPlanner, AntipodalPlannerConfig, SceneModel, _clamp, _world_points
 from perception.planner import GraspCandidate, check_n_candidates, check_task_map
 from perception.projection import backproject
 
@@ -244,7 +244,7 @@ class PinchPlanner(AntipodalPlanner):
             return []
         c = kept_pool
         order = sorted(kept, key=lambda i: (-c["score"][i], i))[:n_candidates]
-        return [self._candidate(c, int(i)) for i in order]
+        return self._candidates(c, order)
 
     def _select(self, scene: SceneModel, frame: DepthFrame, pool: Arrays, n_wanted: int,
                 task_first: bool) -> tuple[list[int], Arrays]:
@@ -573,8 +573,8 @@ class PinchPlanner(AntipodalPlanner):
         depth = scene.depth_filled
         h, w = depth.shape
         inimg = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        np.clip(u, 0, w - 1, out=u)
-        np.clip(v, 0, h - 1, out=v)
+        _clamp(u, 0, w - 1, out=u)
+        _clamp(v, 0, h - 1, out=v)
         v *= w
         v += u
         obs = np.take(depth.reshape(-1), v)

@@ -280,12 +280,18 @@ def test_the_fast_collision_test_gives_the_full_tests_verdict_on_random_poses(pl
     t = ((T[:, :3, 3] @ T_cw[:3, :3].T + T_cw[:3, 3]) @ K.T).astype(np.float32)
     boxes = planner._boxes
     margin = planner.config.collision_margin_m
-    clear = _boxes_clear(boxes.corners, M, t, scene.depth_min_levels, margin)
+    clear, in_image = _boxes_clear(boxes.corners, M, t, scene.depth_min_levels, margin)
     depth = scene.depth_lookup.reshape(-1)
     assert 0.3 < clear.mean() < 1.0
+    assert 0.3 < in_image.mean() < 1.0
     for b, pts in enumerate(boxes.points):
         sub = np.flatnonzero(clear[b])
         assert not _points_occluded(pts, M[sub], t[sub], depth, scene.depth_lookup.shape, margin).any()
+        # the bounds tests skipped where the bound puts every point in the image: the same verdicts
+        sub = np.flatnonzero(in_image[b])
+        np.testing.assert_array_equal(
+            _points_occluded(pts, M[sub], t[sub], depth, scene.depth_lookup.shape, margin, in_image=True),
+            _points_occluded(pts, M[sub], t[sub], depth, scene.depth_lookup.shape, margin))
 
 
 def test_the_depth_minimum_levels_hold_each_windows_minimum():
