@@ -340,16 +340,22 @@ class AntipodalPlanner(GraspPlanner):
         hp = scene.height_padded if scene.height_padded.size else _padded(scene.height, scene.table_z_m)
         h2, w2 = hp.shape
         res = scene.resolution_m
-        col = np.floor((x - scene.origin_xy[0]) / res + 0.5)
-        row = np.floor((y - scene.origin_xy[1]) / res + 0.5)
+        # the nearest cell, floor((x - x0) / res + 1/2), clipped into the ring; the flat index in float64 (exact integers)
+        col = np.subtract(x, scene.origin_xy[0])
+        col /= res
+        col += 0.5
+        np.floor(col, out=col)
         _clamp(col, -1.0, w2 - 2.0, out=col)  # off the map: into the ring
+        row = np.subtract(y, scene.origin_xy[1])
+        row /= res
+        row += 0.5
+        np.floor(row, out=row)
         _clamp(row, -1.0, h2 - 2.0, out=row)
         row += 1.0
-        flat = row.astype(np.int64)
-        flat *= w2
-        flat += col.astype(np.int64)
-        flat += 1
-        return np.asarray(np.take(hp.reshape(-1), flat))
+        row *= w2
+        row += col
+        row += 1.0
+        return np.asarray(np.take(hp.reshape(-1), row.astype(np.int64)))
 
     def _grad_at(self, scene: SceneModel, xy: NDArray[np.float64]) -> NDArray[np.float64]:
         """Bilinear height gradient at world xy points (N, 2)."""
@@ -532,11 +538,16 @@ class AntipodalPlanner(GraspPlanner):
     def _sweep_low(self, R2: NDArray[np.float64], oz: NDArray[np.float64], reach_n: NDArray[np.int64],
                    table_min: float) -> NDArray[np.bool_]:
         """(m,) True where a corner of the distal or medial boxes at one of the first ``reach_n`` profile counts is lower
-        than ``table_min`` (the wrist's z axis row ``R2`` and height ``oz``). The distal boxes' tip corners, the lowest in
-        most poses, are tested first; every corner only where they are all above the table."""
-        low = np.zeros(len(R2), dtype=bool)
-        rest = np.arange(len(R2))
+        than ``table_min`` (the wrist's z axis row ``R2`` and height ``oz``). Cheapest first, each stage only where the
+        ones before found no low corner: every corner at the two ends of the sweep (open, touching: the lowest in three
+        of four low poses), the distal boxes' tip corners at every count, every corner at every count."""
+        ends = self._sweep_t[:, [0], :], np.take(self._sweep_t, reach_n - 1, axis=1)  # (3, 1 or m, n)
+        z_end = [R2[:, 0:1] * e[0] + R2[:, 1:2] * e[1] + R2[:, 2:3] * e[2] for e in ends]
+        low = (np.minimum(z_end[0].min(axis=1), z_end[1].min(axis=1)) + oz) < table_min
+        rest = np.flatnonzero(~low)
         for corners in (self._sweep_tips_t, self._sweep_t):  # (3, S, n) each
+            if len(rest) == 0:
+                break
             n_s = int(reach_n[rest].max())
             c = corners[:, :n_s].reshape(3, -1)
             # einsum over a (3, N) operand, not @ (BLAS threads) nor over an (N, 3) one (10x slower: no SIMD inner loop)
@@ -544,8 +555,6 @@ class AntipodalPlanner(GraspPlanner):
             reach = np.arange(n_s)[None, :] < reach_n[rest, None]
             low[rest] = np.any(reach & (zs < table_min), axis=1)
             rest = rest[~low[rest]]
-            if len(rest) == 0:
-                break
         return low
 
     def _collision_free(

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import cv2
@@ -125,6 +125,8 @@ class CloudModel:
     points_world: NDArray[np.float64]  # (N, 3) object points with a valid normal
     normals_world: NDArray[np.float64]  # (N, 3) unit, toward the camera
     pixels: NDArray[np.int64]  # (N, 2) (u, v) in the full image
+    grid: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int64))  # (H', W') point per cloud
+    # pixel, -1 where none (the far contacts' lookups)
 
 
 class PinchPlanner(AntipodalPlanner):
@@ -138,6 +140,7 @@ class PinchPlanner(AntipodalPlanner):
 
     def __init__(self, config: PinchPlannerConfig | None = None) -> None:
         super().__init__(config if config is not None else PinchPlannerConfig())
+        self._seed_memo: tuple[Any, ...] | None = None  # the last plan's seed pools (see _seed_pools)
 
     def __repr__(self) -> str:
         return f"PinchPlanner(max_width={self.max_width_m:.3f} m, mu={self.config.friction_coefficient})"
@@ -183,7 +186,9 @@ class PinchPlanner(AntipodalPlanner):
         rows, cols = np.divmod(flat, w)
         pix = np.stack([cols * s, rows * s], axis=1).astype(np.int64)
         Pw = _world_points(T_wc, planes, flat)
-        return CloudModel(points_world=Pw, normals_world=nw, pixels=pix)
+        grid = np.full((h, w), -1, dtype=np.int64)
+        grid.reshape(-1)[flat] = np.arange(len(flat))
+        return CloudModel(points_world=Pw, normals_world=nw, pixels=pix, grid=grid)
 
     # ---------------------------------------------------------------- planning
 
@@ -568,13 +573,21 @@ class PinchPlanner(AntipodalPlanner):
         pc2 = P0[:, 2:3] + t[None, :] * D[:, 2:3]
         K = frame.intrinsics.K
         zc = np.maximum(pc2, 1e-6)
-        u = np.floor(K[0, 0] * pc0 / zc + K[0, 1] * pc1 / zc + K[0, 2]).astype(np.int64)
-        v = np.floor(K[1, 1] * pc1 / zc + K[1, 2]).astype(np.int64)
+        # the pixel: floor(K00 x / z + K01 y / z + K02) (the skew term only when there is one: adding 0 changes nothing);
+        # the bounds tests on the unfloored value say the same, and where it is in the image truncation is the floor
+        uf = np.multiply(K[0, 0], pc0)
+        uf /= zc
+        if K[0, 1] != 0.0:
+            uf += K[0, 1] * pc1 / zc
+        uf += K[0, 2]
+        vf = np.multiply(K[1, 1], pc1)
+        vf /= zc
+        vf += K[1, 2]
         depth = scene.depth_filled
         h, w = depth.shape
-        inimg = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        _clamp(u, 0, w - 1, out=u)
-        _clamp(v, 0, h - 1, out=v)
+        inimg = (uf >= 0) & (uf < w) & (vf >= 0) & (vf < h)
+        u = _clamp(uf.astype(np.int64), 0, w - 1)  # a negative value truncates to 0 or below: clamped to 0 as its floor is
+        v = _clamp(vf.astype(np.int64), 0, h - 1)
         v *= w
         v += u
         obs = np.take(depth.reshape(-1), v)
@@ -584,27 +597,45 @@ class PinchPlanner(AntipodalPlanner):
         """The height map's top just inside a contact (the highest of the cells 0 to 1 cell inward: a 5 mm wall is
         crossed within 2 cells)."""
         res = scene.resolution_m
-        return np.asarray(np.max([self._height_at(scene, (p + f * res * inward)[:, :2]) for f in (0.0, 0.5, 1.0)], axis=0))
+        top = None
+        for f in (0.0, 0.5, 1.0):  # x and y as p + (f res) inward, the arithmetic of the (n, 3) expression
+            h = self._heights(scene, p[:, 0] + f * res * inward[:, 0], p[:, 1] + f * res * inward[:, 1])
+            top = h if top is None else np.maximum(top, h)
+        return np.asarray(top)
 
     def _draw_seeds(self, cloud: CloudModel, eligible: NDArray[np.int64], rng: np.random.Generator, n: int,
                     tmd: NDArray[np.float32] | None, table_z: float) -> NDArray[np.int64]:
+        pools = self._seed_pools(cloud, eligible, tmd, table_z)
+
+        def draw(pool: tuple[NDArray[np.int64], NDArray[np.float64]], k: int) -> NDArray[np.int64]:
+            idx, c = pool
+            if k <= 0 or len(idx) == 0:
+                return np.zeros(0, dtype=np.int64)
+            return np.asarray(idx[np.minimum(np.searchsorted(c, rng.uniform(0.0, c[-1], size=k)), len(idx) - 1)])
+
+        if tmd is None:
+            return draw(pools[0], n)
+        n_task = int(round(self.config.task_seed_fraction * n)) if len(pools[1][0]) else 0
+        return np.concatenate([draw(pools[1], n_task), draw(pools[0], n - n_task)]).astype(np.int64)
+
+    def _seed_pools(self, cloud: CloudModel, eligible: NDArray[np.int64], tmd: NDArray[np.float32] | None, table_z: float
+                    ) -> tuple[tuple[NDArray[np.int64], NDArray[np.float64]], ...]:
+        """The seeds' draw pools, (indices, cumulative weights): all eligible points and, with a map, the compatible
+        ones. The same for every round of a plan: kept for the plan's cloud and map (by identity)."""
+        memo = self._seed_memo
+        if memo is not None and memo[0] is cloud and memo[1] is tmd and memo[2] == table_z:
+            return memo[3]  # type: ignore[no-any-return]
         # weighted toward points well above the table: below ~3 cm the closing fingertips (up to 3 cm past the pads)
         # reach the table, so a low seed is mostly a wasted sample (a low object keeps its few feasible seeds)
         z = cloud.points_world[eligible, 2] - table_z
         w = np.clip((z - 0.01) / 0.03, 0.05, 1.0)
-
-        def draw(idx: NDArray[np.int64], wi: NDArray[np.float64], k: int) -> NDArray[np.int64]:
-            if k <= 0 or len(idx) == 0:
-                return np.zeros(0, dtype=np.int64)
-            c = np.cumsum(wi)
-            return np.asarray(idx[np.minimum(np.searchsorted(c, rng.uniform(0.0, c[-1], size=k)), len(idx) - 1)])
-
-        if tmd is None:
-            return draw(eligible, w, n)
-        u, v = cloud.pixels[eligible, 0], cloud.pixels[eligible, 1]
-        sel = tmd[v, u] >= self.config.task_threshold
-        n_task = int(round(self.config.task_seed_fraction * n)) if np.any(sel) else 0
-        return np.concatenate([draw(eligible[sel], w[sel], n_task), draw(eligible, w, n - n_task)]).astype(np.int64)
+        pools: tuple[tuple[NDArray[np.int64], NDArray[np.float64]], ...] = ((eligible, np.cumsum(w)),)
+        if tmd is not None:
+            u, v = cloud.pixels[eligible, 0], cloud.pixels[eligible, 1]
+            sel = tmd[v, u] >= self.config.task_threshold
+            pools += ((eligible[sel], np.cumsum(w[sel])),)
+        self._seed_memo = (cloud, tmd, table_z, pools)
+        return pools
 
     def _far_normals(self, scene: SceneModel, frame: DepthFrame, cloud: CloudModel, p2: NDArray[np.float64],
                      d: NDArray[np.float64], n1: NDArray[np.float64], width: NDArray[np.float64],
@@ -622,7 +653,7 @@ class PinchPlanner(AntipodalPlanner):
         u = K[0, 0] * pc[:, 0] / z + K[0, 1] * pc[:, 1] / z + K[0, 2]
         v = K[1, 1] * pc[:, 1] / z + K[1, 2]
         s = cfg.cloud_stride_px
-        grid = self._cloud_grid(cloud, scene.depth_filled.shape, s)
+        grid = cloud.grid if cloud.grid.size else self._cloud_grid(cloud, scene.depth_filled.shape, s)
         gi = np.clip(np.round(v / s).astype(np.int64), 0, grid.shape[0] - 1)
         gj = np.clip(np.round(u / s).astype(np.int64), 0, grid.shape[1] - 1)
         j = grid[gi, gj]
