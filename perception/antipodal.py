@@ -376,10 +376,13 @@ class AntipodalPlanner(GraspPlanner):
         return out
 
     def _march(
-        self, scene: SceneModel, start: NDArray[np.float64], d: NDArray[np.float64], level: NDArray[np.float64], n_steps: int, step: float
+        self, scene: SceneModel, start: NDArray[np.float64], d: NDArray[np.float64], level: NDArray[np.float64], n_steps: int, step: float,
+        need: NDArray[np.bool_] | None = None,
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         """Along start + t d (t = k step), the first run of samples at or above ``level``: (t_entry, t_exit, ok) with both
-        boundaries at the midpoints between samples. ok is False when the line never enters or never leaves."""
+        boundaries at the midpoints between samples. ok is False when the line never enters, enters at the first sample
+        or never leaves. Only the lines in ``need`` are followed (the others come back not ok, their t meaningless), and a
+        line inside from its first sample no further than that."""
         t = np.arange(n_steps) * step
         m = len(start)
         k_in = np.zeros(m, dtype=np.int64)
@@ -387,7 +390,7 @@ class AntipodalPlanner(GraspPlanner):
         entered = np.zeros(m, dtype=bool)
         left = np.zeros(m, dtype=bool)
         # in blocks of samples, each only on the lines that have not left yet (most leave within a third of the opening)
-        active = np.arange(m)
+        active = np.arange(m) if need is None else np.flatnonzero(need)
         e0 = 0
         for e1 in (*self._LEVEL_MARCH_BLOCKS, n_steps):
             e1 = min(e1, n_steps)
@@ -406,7 +409,7 @@ class AntipodalPlanner(GraspPlanner):
             found = out.any(axis=1)
             k_out[a[found]] = e0 + np.argmax(out[found], axis=1)
             left[a[found]] = True
-            active = a[~found]
+            active = a[~found & ~(entered[a] & (k_in[a] == 0))]  # entered at the first sample: not ok, whatever follows
             e0 = e1
             if len(active) == 0:
                 break
@@ -450,7 +453,7 @@ class AntipodalPlanner(GraspPlanner):
         step = 0.5 * res
         n_steps = int(math.ceil((back + self.max_width_m + 4 * res) / step)) + 1
         base_level = np.full(n, table + cfg.object_min_height_m)
-        t_in, t_out, ok_base = self._march(scene, start, d, base_level, n_steps, step)
+        t_in, t_out, ok_base = self._march(scene, start, d, base_level, n_steps, step, need=ok)  # the rest is masked
         self._reject("width", np.sum(ok & ~ok_base))  # the line never leaves the object within the opening
         ok &= ok_base
         p_in_xy = start + t_in[:, None] * d
@@ -462,7 +465,7 @@ class AntipodalPlanner(GraspPlanner):
         low = ok & (z_c > np.minimum(top_in, top_out) - 0.003)
         self._reject("table", np.sum(low))  # too low an object for a contact above min_contact_height_m
         ok &= ~low
-        t_in, t_out, ok_lvl = self._march(scene, start, d, z_c, n_steps, step)
+        t_in, t_out, ok_lvl = self._march(scene, start, d, z_c, n_steps, step, need=ok)
         self._reject("width", np.sum(ok & ~ok_lvl))
         ok &= ok_lvl
         # a cell is an object cell when any point falls in it, so the footprint reaches half a cell beyond each wall on average
@@ -482,17 +485,14 @@ class AntipodalPlanner(GraspPlanner):
         # the pad's contact patch: at the contact and contact_patch_m either side along the wall (no contact on an edge)
         tangent = np.stack([-d[:, 1], d[:, 0]], axis=1)
         cone = math.atan(cfg.friction_coefficient)
-        ang_bc = np.zeros(len(d))
-        ang_a = np.zeros(len(d))
-        fric_ok = np.ones(len(d), dtype=bool)
-        for off in (0.0, -cfg.contact_patch_m, cfg.contact_patch_m):
-            for p_xy, sign, ang in ((p_bc_xy, 1.0, ang_bc), (p_a_xy, -1.0, ang_a)):
-                g = self._grad_at(scene, p_xy + off * tangent)
-                gn = np.linalg.norm(g, axis=1)
-                cos = sign * np.einsum("ij,ij->i", g, d) / np.maximum(gn, 1e-9)
-                a = np.arccos(np.clip(cos, -1.0, 1.0))
-                fric_ok &= (gn > 1e-3) & (a <= cone)
-                np.maximum(ang, a, out=ang)
+        offs = (0.0, -cfg.contact_patch_m, cfg.contact_patch_m)
+        pts = np.stack([p_xy + off * tangent for off in offs for p_xy in (p_bc_xy, p_a_xy)])  # (6, m, 2): one lookup
+        g = self._grad_at(scene, pts.reshape(-1, 2)).reshape(pts.shape)
+        gn = np.linalg.norm(g, axis=2)
+        sign = np.array([1.0, -1.0] * len(offs))[:, None]  # B/C at even rows, A at odd
+        a = np.arccos(np.clip(sign * np.einsum("kij,ij->ki", g, d) / np.maximum(gn, 1e-9), -1.0, 1.0))
+        fric_ok = np.all((gn > 1e-3) & (a <= cone), axis=0)
+        ang_bc, ang_a = a[0::2].max(axis=0), a[1::2].max(axis=0)
         sel = np.flatnonzero(fric_ok)
         self._reject("friction", len(d) - len(sel))
         if len(sel) == 0:
@@ -689,7 +689,7 @@ def _world_points(T: NDArray[np.float64], planes: NDArray[np.float64], flat_idx:
     return out
 
 
-def _clamp(x: Any, lo: float, hi: float, out: Any = None) -> Any:
+def _clamp(x: Any, lo: Any, hi: Any, out: Any = None) -> Any:
     """``np.clip(x, lo, hi, out=out)`` as two ufunc calls (the same values; np.clip's wrapper costs ~5 us a call, and the
     lookups call it thousands of times a plan)."""
     r = np.maximum(x, lo, out=out)
@@ -736,25 +736,25 @@ def _boxes_clear(corners: NDArray[np.float32], M: NDArray[np.float64], t: NDArra
     hom = np.einsum("kj,jn->kn", corners, X).reshape(-1, 8, 3, m)
     hom += t.T[None, None]
     z = hom[:, :, 2]
-    zr = 1.0 / np.maximum(z, 1e-3)
-    u = hom[:, :, 0] * zr
-    v = hom[:, :, 1] * zr
     in_front = z.min(axis=1) > 2e-3
-    u0, u1 = np.floor(u.min(axis=1)) - 1.0, np.floor(u.max(axis=1)) + 1.0
-    v0, v1 = np.floor(v.min(axis=1)) - 1.0, np.floor(v.max(axis=1)) + 1.0
-    off_image = (u1 < 0) | (v1 < 0) | (u0 >= w) | (v0 >= h)
-    iu0, iu1 = _clamp(u0, 0, w - 1).astype(np.int64), _clamp(u1, 0, w - 1).astype(np.int64)
-    iv0, iv1 = _clamp(v0, 0, h - 1).astype(np.int64), _clamp(v1, 0, h - 1).astype(np.int64)
-    size = np.maximum(iu1 - iu0, iv1 - iv0) + 1
+    uv = hom[:, :, :2] * (1.0 / np.maximum(z, 1e-3))[:, :, None]  # (B, 8, 2, m) pixel (u, v) of every corner
+    # the rectangle (u, v both at once: (B, 2, m)), one pixel of slack each side
+    lo = np.floor(uv.min(axis=1))
+    lo -= 1.0
+    hi = np.floor(uv.max(axis=1))
+    hi += 1.0
+    lim = np.array([w, h], dtype=np.float32).reshape(1, 2, 1)
+    off_image = np.any((hi < 0) | (lo >= lim), axis=1)
+    in_image = in_front & np.all((lo >= 0) & (hi < lim), axis=1)
+    ilo = _clamp(lo, 0.0, lim - 1).astype(np.int64)
+    ihi = _clamp(hi, 0.0, lim - 1).astype(np.int64)
+    size = (ihi - ilo).max(axis=1) + 1
     k = np.minimum(np.frexp(size.astype(np.float64))[1] - 1, n_lev - 1)  # floor(log2(size)): 2^k <= size < 2^(k + 1)
-    s = np.left_shift(1, k)
-    ua, va = np.maximum(iu1 - s + 1, 0), np.maximum(iv1 - s + 1, 0)
-    flat = levels.reshape(-1)
-    base = k * (h * w)
-    near = np.minimum(np.minimum(flat[base + iv0 * w + iu0], flat[base + iv0 * w + ua]),
-                      np.minimum(flat[base + va * w + iu0], flat[base + va * w + ua]))
+    far = np.maximum(ihi - (np.left_shift(1, k) - 1)[:, None], 0)  # the windows ending at the far edges
+    rows = np.stack([ilo[:, 1], far[:, 1]]) * w + k * (h * w)  # (2, B, m) the 2^k windows' first rows (level offset)
+    cols = np.stack([ilo[:, 0], far[:, 0]])
+    near = np.take(levels.reshape(-1), rows[:, None] + cols[None, :]).min(axis=(0, 1))  # the four windows
     clear = z.max(axis=1) + 1e-5 <= near + margin_m
-    in_image = in_front & (u0 >= 0) & (u1 < w) & (v0 >= 0) & (v1 < h)
     return np.asarray(in_front & (clear | off_image)), np.asarray(in_image)
 
 

@@ -597,11 +597,8 @@ class PinchPlanner(AntipodalPlanner):
         """The height map's top just inside a contact (the highest of the cells 0 to 1 cell inward: a 5 mm wall is
         crossed within 2 cells)."""
         res = scene.resolution_m
-        top = None
-        for f in (0.0, 0.5, 1.0):  # x and y as p + (f res) inward, the arithmetic of the (n, 3) expression
-            h = self._heights(scene, p[:, 0] + f * res * inward[:, 0], p[:, 1] + f * res * inward[:, 1])
-            top = h if top is None else np.maximum(top, h)
-        return np.asarray(top)
+        f = np.array([0.0, 0.5, 1.0])[:, None] * res  # x and y as p + (f res) inward, the arithmetic of the (n, 3) expression
+        return np.asarray(self._heights(scene, p[:, 0] + f * inward[:, 0], p[:, 1] + f * inward[:, 1]).max(axis=0))
 
     def _draw_seeds(self, cloud: CloudModel, eligible: NDArray[np.int64], rng: np.random.Generator, n: int,
                     tmd: NDArray[np.float32] | None, table_z: float) -> NDArray[np.int64]:
