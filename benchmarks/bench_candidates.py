@@ -64,6 +64,7 @@ def scene_row(rig: TrialRig, seed: int, task: str, n_candidates: int, taskmap: A
         gt = SimGroundTruth(rig.world, dev["camera"], rig.oracle)
         task_map = (gt if taskmap is None else taskmap).task_map(frame, task)
         candidates = rig.planner.plan(frame, n_candidates=n_candidates, seed=seed, task_map=task_map)
+        pads = _pads_meet(rig.planner, frame, candidates)
     finally:
         for d in dev.values():
             d.close()
@@ -76,7 +77,8 @@ def scene_row(rig: TrialRig, seed: int, task: str, n_candidates: int, taskmap: A
             ex = AttemptExecutor(HalBundle(dev["gripper"], dev["tactile"], dev["camera"], dev["arm"]))
             sel = GraspSelector(ex, OneCandidate(c), scorer, SelectionConfig(strategy="vision"), task_maps=None, ground_truth=g)
             res = run_counting_device_errors(sel, task, seed)
-            outcomes.append({"held": bool(res.committed and res.oracle_success), "task": bool(res.task_success)})
+            outcomes.append({"held": bool(res.committed and res.oracle_success), "task": bool(res.task_success),
+                             "pads": pads[len(outcomes)]})
         finally:
             for d in dev.values():
                 d.close()
@@ -87,11 +89,24 @@ def scene_row(rig: TrialRig, seed: int, task: str, n_candidates: int, taskmap: A
         p = ranker.score_before_closing(frame, candidates, task_map)
         ranked["ranker_selection"] = [r.planner_rank for r in rank_candidates(candidates, frame, task_map, cfg, grasp_scores=p)]
     row: dict[str, Any] = {"seed": seed, "task": task, "possible": rig.task_possible(task), "candidates": len(candidates),
-                           "outcomes": outcomes, "ceiling": any(o["task"] for o in outcomes)}
+                           "outcomes": outcomes, "ceiling": any(o["task"] for o in outcomes), "orders": ranked}
     for name, order in ranked.items():
         top = outcomes[order[0]] if order else {"held": False, "task": False}
         row[name] = dict(top)
     return row
+
+
+def _pads_meet(planner: Any, frame: Any, candidates: list[GraspCandidate]) -> list[list[bool]]:
+    """Per candidate, whether the pads of fingers A, B and C meet the seen object (the pinch planner's test; [] without
+    it), so that the pad check can be judged on the same outcomes."""
+    import numpy as np
+
+    if not hasattr(planner, "pads_meet") or not candidates:
+        return [[] for _ in candidates]
+    scene = planner.scene_model(frame)
+    T = np.stack([np.asarray(c.T_world_wrist) for c in candidates])
+    met = planner.pads_meet(scene, frame, T, np.array([c.width_m for c in candidates]))
+    return [[bool(x) for x in row] for row in met]
 
 
 def main() -> int:

@@ -67,6 +67,12 @@ class PinchGeometry:
         is_a = np.repeat(np.array([self.sweep_box_links[i].startswith("finger_a") for i in boxes], dtype=bool), len(a))
         return pts.reshape(*w.shape, -1, 3), is_a
 
+    def finger_of_points(self, *, per_axis: int = 4, distal_only: bool = False) -> NDArray[np.int64]:
+        """(P,) 0, 1 or 2: the finger (A, B, C) of each point of :meth:`finger_points_at` with the same arguments."""
+        boxes = [b for b, link in enumerate(self.sweep_box_links) if not distal_only or link.endswith("_link_3")]
+        fingers = np.array(["abc".index(self.sweep_box_links[b][len("finger_")]) for b in boxes], dtype=np.int64)
+        return np.repeat(fingers, per_axis ** 3)
+
     @property
     def max_opening_m(self) -> float:
         return float(self.widths_m[0])

@@ -37,6 +37,12 @@ adds the grasps a 2.5D height map cannot represent:
    blends in (with ``task_footprint`` off there is none, and the ranking reads the map at the two contacts itself). The
    returned set is filled with compatible grasps first, then the others; the list stays ordered by the geometric score.
    Without a map the planner is task-blind (no ``quality["task"]``).
+7. **Every pad meets the object** (``pad_check``, on the collision-free grasps): the contact model above puts B and C at one
+   point on the wrist's centre line, but in pinch mode their pads sit 17-45 mm either side of it. A bottle's cap or neck,
+   or a rod, narrower than that gap passes between them, and A alone pushes it over: on 80 validation scenes such grasps
+   held 14 % of the time. Each distal pad is swept from its touching pose toward the grasp centre through the seen
+   occupancy; a grasp is kept when A meets the object and B or C does (``"one"``; ``"both"`` asks for all three), and one
+   that meets it with a single B/C pad (held 56 % against 83 % with both) has its score scaled by ``single_pad_factor``.
 """
 
 from __future__ import annotations
@@ -50,7 +56,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from hal.config import check_int, check_positive, check_range, config_to_dict
+from hal.config import check_choice, check_int, check_positive, check_range, config_to_dict
 from hal.geometry import invert
 from hal.types import DepthFrame
 from perception.antipodal import AntipodalPlanner, AntipodalPlannerConfig, SceneModel, _clamp, _world_points
@@ -92,6 +98,10 @@ class PinchPlannerConfig(AntipodalPlannerConfig):
     footprint_margin_m: float = 0.0025  # a pad point this close to the seen occupancy (toward the grasp centre) touches
     footprint_seen_tol_m: float = 0.01  # ... and is read on the map where it lies this close to the observed surface
     footprint_min_points: int = 3  # fewer seen touching points than this: the two contacts' reading stands
+    # every finger's pad must meet the object (B and C straddle the centre line 17-45 mm out in pinch mode)
+    pad_check: str = "one"  # "off", "one" (A and B or C) or "both" (A, B and C)
+    pad_min_points: int = 2  # points of a pad's volume inside the seen occupancy for it to meet the object
+    single_pad_factor: float = 0.7  # the score of a grasp whose pads meet the object with A and only one of B, C
     task_backoff_m: tuple[float, ...] = (0.004, 0.008, 0.012, 0.016)  # wrist back-offs along the approach tried when a
     # compatible seed's pads also touch an incompatible part (a pad 2 cm long on an 8 mm can top or lid reaches the body)
 
@@ -111,6 +121,9 @@ class PinchPlannerConfig(AntipodalPlannerConfig):
         for name in ("footprint_margin_m", "footprint_seen_tol_m"):
             check_positive(name, getattr(self, name))
         check_int("footprint_min_points", self.footprint_min_points, low=1)
+        check_choice("pad_check", self.pad_check, ("off", "one", "both"))
+        check_int("pad_min_points", self.pad_min_points, low=1)
+        check_range("single_pad_factor", self.single_pad_factor, 0.0, 1.0)
         for v in self.task_backoff_m:
             check_range("task_backoff_m", v, 0.0, 0.05)
 
@@ -197,6 +210,7 @@ class PinchPlanner(AntipodalPlanner):
         tm = check_task_map(task_map, frame)
         self.last_rejections = self._new_rejections()
         self.last_rejections["top"] = 0
+        self.last_rejections["pads"] = 0
         if n_candidates == 0:
             return []
         scene = self.scene_model(frame)
@@ -236,6 +250,8 @@ class PinchPlanner(AntipodalPlanner):
                 if cfg.task_footprint:
                     self._fit_footprint(scene, frame, tm, batch)
                     batch["q_task"] = batch["task"].copy()  # the candidate's quality["task"]: what the ranking blends in
+            if cfg.pad_check != "off":
+                batch["q_pads"] = np.ones(m)  # set when the pads are checked (with the collision test)
             batch["free"] = np.zeros(m)  # collision-free (once checked)
             batch["checked"] = np.zeros(m)
             pools.append(batch)
@@ -274,6 +290,7 @@ class PinchPlanner(AntipodalPlanner):
             todo = chunk[~done[chunk]]
             if len(todo):
                 free[todo] = self._collision_free(scene, frame, pool["T"][todo], pool["count"][todo])
+                self._check_pads(scene, frame, pool, todo[free[todo]], free)
                 done[todo] = True
             cand = chunk[free[chunk]]
             if len(cand) == 0:
@@ -390,6 +407,52 @@ class PinchPlanner(AntipodalPlanner):
                 batch[key][moved] += shift[good]
             batch["task"][moved] = mb[good]
             todo = todo[~good]
+
+    def pads_meet(self, scene: SceneModel, frame: DepthFrame, T: NDArray[np.float64], width: NDArray[np.float64]
+                  ) -> NDArray[np.bool_]:
+        """(m, 3): whether the distal pad of finger A, B and C would meet the seen occupancy while closing on each grasp.
+
+        The planner's contact model puts B and C's pads at one point on the wrist's centre line, but in pinch mode their
+        pads sit 17-45 mm either side of it (the URDF's palm joints): an object narrower than that gap there (a bottle's
+        cap or neck, a thin handle across the approach) passes between them, and A, alone, pushes it over. Each pad's
+        volume at the touching count is swept toward the grasp centre (``footprint_margin_m`` up to half the width past its
+        contact) and tested against the seen occupancy; a pad meets the object where ``pad_min_points`` of its points
+        fall inside."""
+        cfg = self.config
+        m = len(T)
+        met = np.zeros((m, 3), dtype=bool)
+        if m == 0:
+            return met
+        # 5 points along each edge: ~1 cm apart along the 4 cm pad, so a 6 mm lid or a rim is not missed between them
+        pts = self.geometry.finger_points_at(width, per_axis=5, distal_only=True)[0]  # (m, P, 3) wrist frame
+        finger = self.geometry.finger_of_points(per_axis=5, distal_only=True)
+        inward = np.where(finger == 0, -1.0, 1.0)  # A closes along -x, B and C along +x (wrist x: from B/C toward A)
+        T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
+        R, o = T[:, :3, :3], T[:, None, :3, 3]
+        for f in (0.0, 0.5, 1.0):
+            p = pts.copy()
+            p[..., 0] += (cfg.footprint_margin_m + f * 0.5 * width)[:, None] * inward[None, :]
+            inside = self._inside(scene, frame, np.einsum("mij,mpj->mpi", R, p) + o, T_cw)
+            for k in range(3):
+                met[:, k] |= inside[:, finger == k].sum(axis=1) >= cfg.pad_min_points
+        return met
+
+    def _check_pads(self, scene: SceneModel, frame: DepthFrame, pool: Arrays, idx: NDArray[np.int64],
+                    free: NDArray[np.bool_]) -> None:
+        """The ``pad_check`` on the collision-free grasps ``idx`` of ``pool`` (the costlier test, on fewer): those whose pads
+        fail it are no longer ``free``; one meeting with only one of B and C (it holds 0.56 of the time against 0.83 with
+        both, on the validation scenes of docs/benchmarks.md) has its score scaled by ``single_pad_factor``, and
+        ``q_pads`` is 1 with both, 0.5 with one."""
+        cfg = self.config
+        if cfg.pad_check == "off" or len(idx) == 0:
+            return
+        met = self.pads_meet(scene, frame, pool["T"][idx], pool["width"][idx])
+        both = met[:, 1] & met[:, 2]
+        good = met[:, 0] & (both if cfg.pad_check == "both" else met[:, 1] | met[:, 2])
+        self._reject("pads", int(np.sum(~good)))
+        free[idx[~good]] = False
+        pool["q_pads"][idx] = np.where(both, 1.0, 0.5)
+        pool["score"][idx] *= np.where(both, 1.0, cfg.single_pad_factor)
 
     def _inside(self, scene: SceneModel, frame: DepthFrame, x: NDArray[np.float64], T_cw: NDArray[np.float64]) -> NDArray[np.bool_]:
         """(..., 3) world points: under the height map's column *and* at or behind the observed surface."""

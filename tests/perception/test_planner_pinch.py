@@ -304,3 +304,36 @@ def test_the_depth_minimum_levels_hold_each_windows_minimum():
         s = 1 << k
         for v, u in ((0, 0), (5, 17), (36, 52), (30, 40), (20, 50)):
             assert levels[k, v, u] == img[v: v + s, u: u + s].min()
+
+
+def test_pads_that_straddle_a_thin_object_are_refused_and_counted():
+    # in pinch mode B and C's pads sit 17-45 mm either side of the wrist's centre line: a 24 mm rod passes between them
+    # (A alone pushes it over), a 60 mm cylinder meets both
+    thin = Cylinder(center_m=(0.0, 0.0, 0.06), radius_m=0.012, height_m=0.12)
+    wide = Cylinder(center_m=(0.0, 0.0, 0.06), radius_m=0.03, height_m=0.12)
+    off = PinchPlanner(PinchPlannerConfig(friction_coefficient=MU, pad_check="off"))
+    both = PinchPlanner(PinchPlannerConfig(friction_coefficient=MU, pad_check="both"))
+    frame = _frame(Scene(objects=(thin,)))
+    unchecked = off.plan(frame, n_candidates=16, seed=4)
+    assert len(unchecked) >= 3 and off.last_rejections["pads"] == 0
+    scene = off.scene_model(frame)
+    met = off.pads_meet(scene, frame, np.stack([c.T_world_wrist for c in unchecked]), np.array([c.width_m for c in unchecked]))
+    assert met[:, 0].all() and not (met[:, 1] & met[:, 2]).any(), met  # A meets the rod; B and C never both
+    # the true rod agrees: no point of B's or C's distal volume, swept to the centre line, is inside it
+    geo = off.geometry
+    finger = geo.finger_of_points(per_axis=3, distal_only=True)
+    for c in unchecked:
+        pts = geo.finger_points_at(np.array([c.width_m]), per_axis=3, distal_only=True)[0][0]
+        for f in np.linspace(0.0, 0.5 * c.width_m, 5):
+            p = pts.copy()
+            p[finger > 0, 0] += f
+            world = p @ c.T_world_wrist[:3, :3].T + c.T_world_wrist[:3, 3]
+            in_b = _cyl_sdf(thin, world[finger == 1]) < 0
+            in_c = _cyl_sdf(thin, world[finger == 2]) < 0
+            assert not (in_b.any() and in_c.any())
+    checked = both.plan(frame, n_candidates=16, seed=4)
+    assert checked == [] and both.last_rejections["pads"] > 0  # no pinch of this gripper holds the rod upright
+    frame = _frame(Scene(objects=(wide,)))
+    assert len(both.plan(frame, n_candidates=16, seed=4)) == 16
+    with pytest.raises(ConfigError, match="pad_check"):
+        PinchPlannerConfig(pad_check="two")
