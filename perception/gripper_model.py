@@ -20,6 +20,7 @@ import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +48,8 @@ class PinchGeometry:
     # (K,) the collision box (index into open_corners_m's groups of 8) each open point lies on: the planner's collision test
     # clears a whole box at once when its corners' image footprint is certainly in front of the observed surface
     open_point_box: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    # finger_points_at's points at every profile sample, per (per_axis, distal_only): built on first use
+    _points_profile: dict[Any, tuple[NDArray[np.float64], NDArray[np.bool_]]] = field(default_factory=dict, repr=False)
 
     def finger_points_at(self, width_m: NDArray[np.float64] | float, *, per_axis: int = 4,
                          distal_only: bool = False) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
@@ -55,17 +58,30 @@ class PinchGeometry:
         ``per_axis`` points along each box edge. Used to find what a closed hand touches (the pinch planner's task
         footprint): at most counts the distal pad is tilted, so it reaches well above and below its centre."""
         w = np.asarray(width_m, dtype=np.float64)
+        key = (int(per_axis), distal_only)
+        if key not in self._points_profile:
+            self._points_profile[key] = self._profile_points(*key)
+        profile, is_a = self._points_profile[key]  # (M, P, 3) at every profile sample
+        # linear in the corners, so interpolating the points between profile samples is interpolating the corners
+        xp = self.widths_m[::-1]  # increasing
+        wc = np.clip(w, xp[0], xp[-1]).reshape(-1)
+        j = np.clip(np.searchsorted(xp, wc, side="right") - 1, 0, len(xp) - 2)
+        f = ((wc - xp[j]) / np.maximum(xp[j + 1] - xp[j], 1e-12))[:, None, None]
+        rev = profile[::-1]
+        pts = (1.0 - f) * rev[j] + f * rev[j + 1]
+        return pts.reshape(*w.shape, -1, 3), is_a
+
+    def _profile_points(self, per_axis: int, distal_only: bool) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         boxes = [b for b, link in enumerate(self.sweep_box_links) if not distal_only or link.endswith("_link_3")]
-        corners = np.stack([self._interp(w, self.sweep_corners_m[:, 8 * b + j, k]) for b in boxes for j in range(8)
-                            for k in range(3)], axis=-1).reshape(*w.shape, len(boxes), 8, 3)  # (..., B, 8, 3)
+        corners = self.sweep_corners_m.reshape(len(self.counts), -1, 8, 3)[:, boxes]  # (M, B, 8, 3)
         t = np.linspace(0.0, 1.0, per_axis)
         a, b, c = (g.ravel() for g in np.meshgrid(t, t, t, indexing="ij"))
         # trilinear weights of the 8 corners, ordered as box_corners: x slowest, z fastest
         wts = np.stack([(a if sx else 1 - a) * (b if sy else 1 - b) * (c if sz else 1 - c)
                         for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)], axis=1)  # (G, 8)
-        pts = np.einsum("gk,...bkj->...bgj", wts, corners)  # (..., B, G, 3)
+        pts = np.einsum("gk,mbkj->mbgj", wts, corners).reshape(len(self.counts), -1, 3)
         is_a = np.repeat(np.array([self.sweep_box_links[i].startswith("finger_a") for i in boxes], dtype=bool), len(a))
-        return pts.reshape(*w.shape, -1, 3), is_a
+        return pts, is_a
 
     def finger_of_points(self, *, per_axis: int = 4, distal_only: bool = False) -> NDArray[np.int64]:
         """(P,) 0, 1 or 2: the finger (A, B, C) of each point of :meth:`finger_points_at` with the same arguments."""

@@ -423,18 +423,32 @@ class PinchPlanner(AntipodalPlanner):
         met = np.zeros((m, 3), dtype=bool)
         if m == 0:
             return met
-        # 5 points along each edge: ~1 cm apart along the 4 cm pad, so a 6 mm lid or a rim is not missed between them
-        pts = self.geometry.finger_points_at(width, per_axis=5, distal_only=True)[0]  # (m, P, 3) wrist frame
-        finger = self.geometry.finger_of_points(per_axis=5, distal_only=True)
+        # 5 points along each edge of the distal box: 1 cm apart along the 4 cm pad, so a 6 mm lid or a rim is not missed
+        per_axis = 5  # 125 points per pad
+        pts = self.geometry.finger_points_at(width, per_axis=per_axis, distal_only=True)[0]  # (m, P, 3) wrist frame
+        finger = self.geometry.finger_of_points(per_axis=per_axis, distal_only=True)
         inward = np.where(finger == 0, -1.0, 1.0)  # A closes along -x, B and C along +x (wrist x: from B/C toward A)
+        # each point's sweep runs along wrist x: from footprint_margin_m in, by t (0, 1/2, 1) times half the width in
+        px0 = pts[..., 0] + cfg.footprint_margin_m * inward[None, :]  # (m, P) wrist frame, one coordinate at a time
+        py, pz = pts[..., 1], pts[..., 2]
+        dx = inward[None, :] * (0.5 * width)[:, None]
         T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
-        R, o = T[:, :3, :3], T[:, None, :3, 3]
-        for f in (0.0, 0.5, 1.0):
-            p = pts.copy()
-            p[..., 0] += (cfg.footprint_margin_m + f * 0.5 * width)[:, None] * inward[None, :]
-            inside = self._inside(scene, frame, np.einsum("mij,mpj->mpi", R, p) + o, T_cw)
+        M = np.matmul(T_cw[:3, :3], T[:, :3, :3])  # (m, 3, 3) wrist -> camera
+        oc = T[:, :3, 3] @ T_cw[:3, :3].T + T_cw[:3, 3]
+        rows = np.arange(m)
+        for t in (0.0, 0.5, 1.0):  # most pads meet the object where they touch: sweep further only the grasps that have not
+            qx = px0[rows] + t * dx[rows]
+            Tr, Mr, ocr = T[rows], M[rows], oc[rows]
+            g = [Tr[:, i:i + 1, 0] * qx + Tr[:, i:i + 1, 1] * py[rows] + Tr[:, i:i + 1, 2] * pz[rows] + Tr[:, i:i + 1, 3]
+                 for i in range(3)]  # world, (rows, P) each
+            c = [Mr[:, i:i + 1, 0] * qx + Mr[:, i:i + 1, 1] * py[rows] + Mr[:, i:i + 1, 2] * pz[rows] + ocr[:, i:i + 1]
+                 for i in range(3)]  # camera
+            hits = self._inside_xyz(scene, frame, *g, *c)  # (rows, P)
             for k in range(3):
-                met[:, k] |= inside[:, finger == k].sum(axis=1) >= cfg.pad_min_points
+                met[rows, k] |= hits[:, finger == k].sum(axis=1) >= cfg.pad_min_points
+            rows = rows[~met[rows].all(axis=1)]
+            if len(rows) == 0:
+                break
         return met
 
     def _check_pads(self, scene: SceneModel, frame: DepthFrame, pool: Arrays, idx: NDArray[np.int64],
@@ -626,14 +640,20 @@ class PinchPlanner(AntipodalPlanner):
     def _inside_lines(self, scene: SceneModel, frame: DepthFrame, start: NDArray[np.float64], d: NDArray[np.float64],
                       P0: NDArray[np.float64], D: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.bool_]:
         """(m, len(t)) :meth:`_inside` at start + t d (world; P0 + t D in the camera frame), one coordinate at a time."""
-        cfg = self.config
         x = start[:, 0:1] + t[None, :] * d[:, 0:1]
         y = start[:, 1:2] + t[None, :] * d[:, 1:2]
         z = start[:, 2:3] + t[None, :] * d[:, 2:3]
-        under = z <= self._heights(scene, x, y) + cfg.column_margin_m
         pc0 = P0[:, 0:1] + t[None, :] * D[:, 0:1]
         pc1 = P0[:, 1:2] + t[None, :] * D[:, 1:2]
         pc2 = P0[:, 2:3] + t[None, :] * D[:, 2:3]
+        return self._inside_xyz(scene, frame, x, y, z, pc0, pc1, pc2)
+
+    def _inside_xyz(self, scene: SceneModel, frame: DepthFrame, x: NDArray[np.float64], y: NDArray[np.float64],
+                    z: NDArray[np.float64], pc0: NDArray[np.float64], pc1: NDArray[np.float64], pc2: NDArray[np.float64]
+                    ) -> NDArray[np.bool_]:
+        """:meth:`_inside` of points given one coordinate array at a time, world (x, y, z) and camera (pc0, pc1, pc2)."""
+        cfg = self.config
+        under = z <= self._heights(scene, x, y) + cfg.column_margin_m
         K = frame.intrinsics.K
         zc = np.maximum(pc2, 1e-6)
         # the pixel: floor(K00 x / z + K01 y / z + K02) (the skew term only when there is one: adding 0 changes nothing);
