@@ -15,7 +15,10 @@ Rankings, each judged by its top candidate's task success over the scenes where 
 value, ``policy.selection.rank_candidates``), ``ranker_selection`` (the same with the depth-only ranker's P(success) in the
 planner score's place; with ``--ranker-model``), and ``ceiling`` (some candidate succeeds). Prints a table, then one JSON
 line: ``scenes``, ``task_possible_scenes``, ``<ranking>_task_success`` and ``<ranking>_held`` per ranking,
-``ceiling_task_success``, ``attempts``, ``wall_s``.
+``ceiling_task_success``, ``attempts``, ``wall_s``. ``--rows-out`` writes one row per scene: every candidate's outcome
+with its ``pads`` (whether finger A's, B's and C's pads meet the seen object, the pinch planner's ``pad_check`` test,
+recorded whatever the check's setting) and every ranking's full order, so other rankings and filters can be judged on
+the same outcomes afterwards.
 """
 
 from __future__ import annotations
