@@ -68,3 +68,22 @@ def test_finger_points_fill_the_distal_and_medial_phalanges_at_the_touching_coun
         a_c = np.interp(w, geo.widths_m[::-1], geo.contact_a_wrist_m[::-1, 0])
         assert pts[k, is_a, 0].min() < a_c < pts[k, is_a, 0].max()
     assert np.abs(pts[1, :, 0]).mean() > np.abs(pts[0, :, 0]).mean()  # a wider grasp: fingers farther from the centre
+
+
+def test_finger_of_points_names_each_finger_and_b_and_c_straddle_the_centre_line():
+    geo = pinch_geometry()
+    pts, is_a = geo.finger_points_at(np.array([0.02, 0.05]), per_axis=5, distal_only=True)
+    finger = geo.finger_of_points(per_axis=5, distal_only=True)
+    assert finger.shape == (3 * 125,) and np.array_equal(finger == 0, is_a)
+    for k in range(2):
+        z = pts[k, :, 2]
+        # pinch mode: A's pad on the centre line, B's and C's beside it, a gap of more than 3 cm between them
+        assert np.abs(z[finger == 0]).max() < 0.012
+        assert z[finger == 1].min() > 0.015 and z[finger == 2].max() < -0.015
+    # the interpolated points are the trilinear fill of the interpolated corners (a width between profile samples)
+    w = 0.5 * (geo.widths_m[10] + geo.widths_m[11])
+    corners = np.stack([np.interp(w, geo.widths_m[::-1], geo.sweep_corners_m[::-1, j, c])
+                        for j in range(geo.sweep_corners_m.shape[1]) for c in range(3)]).reshape(-1, 8, 3)
+    distal = [b for b, link in enumerate(geo.sweep_box_links) if link.endswith("_link_3")]
+    got = geo.finger_points_at(w, per_axis=2, distal_only=True)[0].reshape(len(distal), 8, 3)
+    assert np.allclose(got, corners[distal], atol=1e-12)  # per_axis 2: exactly the corners
