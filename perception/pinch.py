@@ -101,7 +101,8 @@ class PinchPlannerConfig(AntipodalPlannerConfig):
     # every finger's pad must meet the object (B and C straddle the centre line 17-45 mm out in pinch mode)
     pad_check: str = "one"  # "off", "one" (A and B or C) or "both" (A, B and C)
     pad_min_points: int = 2  # points of a pad's volume inside the seen occupancy for it to meet the object
-    single_pad_factor: float = 0.7  # the score of a grasp whose pads meet the object with A and only one of B, C
+    single_pad_factor: float = 0.7  # the score of a grasp whose pads meet the object with A and only one of B, C (0.4-0.7
+    # gave the same top candidates on the validation scenes of docs/benchmarks.md)
     task_backoff_m: tuple[float, ...] = (0.004, 0.008, 0.012, 0.016)  # wrist back-offs along the approach tried when a
     # compatible seed's pads also touch an incompatible part (a pad 2 cm long on an 8 mm can top or lid reaches the body)
 
