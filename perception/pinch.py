@@ -374,12 +374,14 @@ class PinchPlanner(AntipodalPlanner):
         if m == 0:
             return np.zeros(0), np.zeros(0, dtype=np.int64)
         pts, is_a = self.geometry.finger_points_at(width, per_axis=4)  # (m, P, 3) wrist frame, distal and medial
-        pts[..., 0] += np.where(is_a, -cfg.footprint_margin_m, cfg.footprint_margin_m)  # toward the grasp centre
-        X = np.einsum("mij,mpj->mpi", T[:, :3, :3], pts) + T[:, None, :3, 3]
-        touching, on_surface, u, v = self._inside_seen(scene, frame, X, invert(np.asarray(frame.T_world_camera, dtype=np.float64)))
-        read = touching & on_surface
+        inward = np.where(is_a, -cfg.footprint_margin_m, cfg.footprint_margin_m)  # toward the grasp centre
+        world, cam = self._wrist_to_world_and_camera(frame, T, pts[..., 0] + inward[None, :], pts[..., 1], pts[..., 2])
+        inimg, pixel, obs = self._pixels(scene, frame, *cam)
+        under = world[2] <= self._heights(scene, world[0], world[1]) + cfg.column_margin_m
+        touching = under & inimg & (obs > 0) & (cam[2] >= obs - cfg.surface_margin_m)  # what _inside_xyz tests
+        read = touching & (np.abs(cam[2] - obs) < cfg.footprint_seen_tol_m)  # ... and seen where it touches
         n = read.sum(axis=1)
-        mean = np.where(n > 0, np.where(read, tm[v, u], 0.0).sum(axis=1) / np.maximum(n, 1), 0.0)
+        mean = np.where(n > 0, np.where(read, np.take(tm.reshape(-1), pixel), 0.0).sum(axis=1) / np.maximum(n, 1), 0.0)
         return np.asarray(mean, dtype=np.float64), np.asarray(n, dtype=np.int64)
 
     def _fit_footprint(self, scene: SceneModel, frame: DepthFrame, tm: NDArray[np.float32], batch: Arrays) -> None:
@@ -433,18 +435,10 @@ class PinchPlanner(AntipodalPlanner):
         px0 = pts[..., 0] + cfg.footprint_margin_m * inward[None, :]  # (m, P) wrist frame, one coordinate at a time
         py, pz = pts[..., 1], pts[..., 2]
         dx = inward[None, :] * (0.5 * width)[:, None]
-        T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
-        M = np.matmul(T_cw[:3, :3], T[:, :3, :3])  # (m, 3, 3) wrist -> camera
-        oc = T[:, :3, 3] @ T_cw[:3, :3].T + T_cw[:3, 3]
         rows = np.arange(m)
         for t in (0.0, 0.5, 1.0):  # most pads meet the object where they touch: sweep further only the grasps that have not
-            qx = px0[rows] + t * dx[rows]
-            Tr, Mr, ocr = T[rows], M[rows], oc[rows]
-            g = [Tr[:, i:i + 1, 0] * qx + Tr[:, i:i + 1, 1] * py[rows] + Tr[:, i:i + 1, 2] * pz[rows] + Tr[:, i:i + 1, 3]
-                 for i in range(3)]  # world, (rows, P) each
-            c = [Mr[:, i:i + 1, 0] * qx + Mr[:, i:i + 1, 1] * py[rows] + Mr[:, i:i + 1, 2] * pz[rows] + ocr[:, i:i + 1]
-                 for i in range(3)]  # camera
-            hits = self._inside_xyz(scene, frame, *g, *c)  # (rows, P)
+            world, cam = self._wrist_to_world_and_camera(frame, T[rows], px0[rows] + t * dx[rows], py[rows], pz[rows])
+            hits = self._inside_xyz(scene, frame, *world, *cam)  # (rows, P)
             for k in range(3):
                 met[rows, k] |= hits[:, finger == k].sum(axis=1) >= cfg.pad_min_points
             rows = rows[~met[rows].all(axis=1)]
@@ -469,29 +463,18 @@ class PinchPlanner(AntipodalPlanner):
         pool["q_pads"][idx] = np.where(both, 1.0, 0.5)
         pool["score"][idx] *= np.where(both, 1.0, cfg.single_pad_factor)
 
-    def _inside(self, scene: SceneModel, frame: DepthFrame, x: NDArray[np.float64], T_cw: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """(..., 3) world points: under the height map's column *and* at or behind the observed surface."""
-        return self._inside_seen(scene, frame, x, T_cw)[0]
-
-    def _inside_seen(self, scene: SceneModel, frame: DepthFrame, x: NDArray[np.float64], T_cw: NDArray[np.float64]
-                     ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int64], NDArray[np.int64]]:
-        """(..., 3) world points: whether each is inside (see :meth:`_inside`), whether it lies on the observed surface
-        (within ``footprint_seen_tol_m`` of the depth at its pixel), and its pixel (u, v), clipped to the image."""
-        cfg = self.config
-        under = x[..., 2] <= self._height_at(scene, x[..., :2]) + cfg.column_margin_m
-        pc = np.einsum("ij,...j->...i", T_cw[:3, :3], x) + T_cw[:3, 3]
-        K = frame.intrinsics.K
-        z = np.maximum(pc[..., 2], 1e-6)
-        u = np.floor(K[0, 0] * pc[..., 0] / z + K[0, 1] * pc[..., 1] / z + K[0, 2]).astype(np.int64)
-        v = np.floor(K[1, 1] * pc[..., 1] / z + K[1, 2]).astype(np.int64)
-        depth = scene.depth_filled
-        h, w = depth.shape
-        inimg = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        u, v = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
-        obs = depth[v, u]
-        behind = inimg & (obs > 0) & (pc[..., 2] >= obs - cfg.surface_margin_m)
-        on_surface = inimg & (np.abs(pc[..., 2] - obs) < cfg.footprint_seen_tol_m)
-        return np.asarray(under & behind), np.asarray(on_surface), u, v
+    @staticmethod
+    def _wrist_to_world_and_camera(frame: DepthFrame, T: NDArray[np.float64], px: NDArray[np.float64],
+                                   py: NDArray[np.float64], pz: NDArray[np.float64]
+                                   ) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
+        """Points given in each grasp's wrist frame, (m, P) per coordinate, in the world and camera frames: ([x, y, z],
+        [x, y, z]), (m, P) each (one coordinate at a time: numpy's inner loops over a last axis of 3 are slow)."""
+        T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
+        M = np.matmul(T_cw[:3, :3], T[:, :3, :3])  # (m, 3, 3) wrist -> camera
+        oc = T[:, :3, 3] @ T_cw[:3, :3].T + T_cw[:3, 3]
+        world = [T[:, i:i + 1, 0] * px + T[:, i:i + 1, 1] * py + T[:, i:i + 1, 2] * pz + T[:, i:i + 1, 3] for i in range(3)]
+        cam = [M[:, i:i + 1, 0] * px + M[:, i:i + 1, 1] * py + M[:, i:i + 1, 2] * pz + oc[:, i:i + 1] for i in range(3)]
+        return world, cam
 
     def _sample_cloud(self, scene: SceneModel, frame: DepthFrame, cloud: CloudModel, rng: np.random.Generator, n: int,
                       tmd: NDArray[np.float32] | None) -> Arrays | None:
@@ -640,7 +623,7 @@ class PinchPlanner(AntipodalPlanner):
 
     def _inside_lines(self, scene: SceneModel, frame: DepthFrame, start: NDArray[np.float64], d: NDArray[np.float64],
                       P0: NDArray[np.float64], D: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """(m, len(t)) :meth:`_inside` at start + t d (world; P0 + t D in the camera frame), one coordinate at a time."""
+        """(m, len(t)) :meth:`_inside_xyz` at start + t d (world; P0 + t D in the camera frame), one coordinate at a time."""
         x = start[:, 0:1] + t[None, :] * d[:, 0:1]
         y = start[:, 1:2] + t[None, :] * d[:, 1:2]
         z = start[:, 2:3] + t[None, :] * d[:, 2:3]
@@ -652,9 +635,18 @@ class PinchPlanner(AntipodalPlanner):
     def _inside_xyz(self, scene: SceneModel, frame: DepthFrame, x: NDArray[np.float64], y: NDArray[np.float64],
                     z: NDArray[np.float64], pc0: NDArray[np.float64], pc1: NDArray[np.float64], pc2: NDArray[np.float64]
                     ) -> NDArray[np.bool_]:
-        """:meth:`_inside` of points given one coordinate array at a time, world (x, y, z) and camera (pc0, pc1, pc2)."""
+        """Whether points, given one coordinate array at a time, world (x, y, z) and camera (pc0, pc1, pc2), are inside the
+        seen occupancy: under the height map's column *and* at or behind the observed surface."""
         cfg = self.config
         under = z <= self._heights(scene, x, y) + cfg.column_margin_m
+        inimg, _, obs = self._pixels(scene, frame, pc0, pc1, pc2)
+        return np.asarray(under & inimg & (obs > 0) & (pc2 >= obs - cfg.surface_margin_m))
+
+    @staticmethod
+    def _pixels(scene: SceneModel, frame: DepthFrame, pc0: NDArray[np.float64], pc1: NDArray[np.float64],
+                pc2: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.int64], NDArray[np.float32]]:
+        """Camera-frame points, one coordinate at a time: whether each projects into the image, its flat pixel index (clamped
+        into the image) and the observed depth there."""
         K = frame.intrinsics.K
         zc = np.maximum(pc2, 1e-6)
         # the pixel: floor(K00 x / z + K01 y / z + K02) (the skew term only when there is one: adding 0 changes nothing);
@@ -674,8 +666,7 @@ class PinchPlanner(AntipodalPlanner):
         v = _clamp(vf.astype(np.int64), 0, h - 1)
         v *= w
         v += u
-        obs = np.take(depth.reshape(-1), v)
-        return np.asarray(under & inimg & (obs > 0) & (pc2 >= obs - cfg.surface_margin_m))
+        return inimg, v, np.take(depth.reshape(-1), v)
 
     def _column_top(self, scene: SceneModel, p: NDArray[np.float64], inward: NDArray[np.float64]) -> NDArray[np.float64]:
         """The height map's top just inside a contact (the highest of the cells 0 to 1 cell inward: a 5 mm wall is
