@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -141,15 +141,15 @@ class SceneModel:
     depth_lookup: NDArray[np.float32]  # its 2x2 minimum (half size): the collision lookups, conservative and cache-friendly
     # (L, h, w) level k: the minimum of depth_lookup over the 2^k x 2^k window from each pixel (clipped to the image), so the
     # nearest observed surface over any rectangle is four lookups (the collision test's box bound)
-    depth_min_levels: NDArray[np.float32] = field(default_factory=lambda: np.zeros((0, 0, 0), dtype=np.float32))
+    depth_min_levels: NDArray[np.float32]
     # (rows + 2, cols + 2) the height map as float64 in a ring of the table's height (as float32, what the map holds where
     # nothing stands): height lookups with the cell index clipped into the ring instead of a bounds mask
-    height_padded: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
-    grad_planes: NDArray[np.float64] = field(default_factory=lambda: np.zeros((2, 0, 0)))  # (2, rows, cols) grad as float64
+    height_padded: NDArray[np.float64]
+    grad_planes: NDArray[np.float64]  # (2, rows, cols) grad as float64
     # (3, H', W') every cloud_stride_px-th pixel of depth_filled back-projected (camera frame; x, y, z planes, holes
     # included), and (H', W') their world heights: the pinch planner's normals read the whole grid
-    cloud_camera: NDArray[np.float64] = field(default_factory=lambda: np.zeros((3, 0, 0)))
-    cloud_world_z: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    cloud_camera: NDArray[np.float64]
+    cloud_world_z: NDArray[np.float64]
 
 
 class AntipodalPlanner(GraspPlanner):
@@ -302,7 +302,7 @@ class AntipodalPlanner(GraspPlanner):
         self.last_rejections[key] = self.last_rejections.get(key, 0) + int(n)
 
     def _candidates(self, c: dict[str, NDArray[np.float64]], order: Any) -> list[GraspCandidate]:
-        """:meth:`_candidate` for each index of ``order``, the arrays gathered once (each candidate's rows are views of
+        """The candidates at the indices ``order`` of ``c``, the arrays gathered once (each candidate's rows are views of
         the gathered arrays, its own)."""
         idx = np.asarray(order, dtype=np.int64)
         vec = {k: c[k][idx] for k in ("T", "p_a", "p_bc", "approach", "axis", "center")}
@@ -315,14 +315,6 @@ class AntipodalPlanner(GraspPlanner):
             grasp_center_world=vec["center"][j], finger_count=count[j], quality={k: v[j] for k, v in qual.items()},
             planner=self.name,
         ) for j in range(len(idx))]
-
-    def _candidate(self, c: dict[str, NDArray[np.float64]], i: int) -> GraspCandidate:
-        return GraspCandidate._trusted(
-            T_world_wrist=c["T"][i].copy(), score=float(np.clip(c["score"][i], 0.0, 1.0)), width_m=float(c["width"][i]),
-            contact_a_world=c["p_a"][i].copy(), contact_bc_world=c["p_bc"][i].copy(), approach_world=c["approach"][i].copy(),
-            closing_axis_world=c["axis"][i].copy(), grasp_center_world=c["center"][i].copy(), finger_count=float(c["count"][i]),
-            quality={k[2:]: float(c[k][i]) for k in c if k.startswith("q_")}, planner=self.name,
-        )
 
     def _cells(self, scene: SceneModel, xy: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
         f = (xy - scene.origin_xy) / scene.resolution_m
@@ -337,7 +329,7 @@ class AntipodalPlanner(GraspPlanner):
 
     def _heights(self, scene: SceneModel, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
         """The height map at world (x, y) (any shape; nearest cell), the table's height off the map."""
-        hp = scene.height_padded if scene.height_padded.size else _padded(scene.height, scene.table_z_m)
+        hp = scene.height_padded
         h2, w2 = hp.shape
         res = scene.resolution_m
         # the nearest cell, floor((x - x0) / res + 1/2), clipped into the ring; the flat index in float64 (exact integers)
@@ -368,7 +360,7 @@ class AntipodalPlanner(GraspPlanner):
         wts = ((1 - tx) * (1 - ty), tx * (1 - ty), (1 - tx) * ty, tx * ty)
         i00 = r0 * w + c0
         cells = (i00, i00 + 1, i00 + w, i00 + w + 1)
-        planes = scene.grad_planes if scene.grad_planes.size else np.moveaxis(scene.grad, -1, 0).astype(np.float64)
+        planes = scene.grad_planes
         out = np.empty((len(f), 2))
         for k in range(2):  # per component, flat lookups (the sum in the order of the (N, 2) expression it replaces)
             g = planes[k].reshape(-1)
@@ -588,7 +580,7 @@ class AntipodalPlanner(GraspPlanner):
         # lookups in the half-size minimum image: pixel (u, v) of the full image is (u // 2, v // 2) there
         K = np.diag([0.5, 0.5, 1.0]) @ frame.intrinsics.K + np.array([[0.0, 0.0, 0.25], [0.0, 0.0, 0.25], [0.0, 0.0, 0.0]])
         depth_flat = scene.depth_lookup.reshape(-1)
-        levels = scene.depth_min_levels if len(scene.depth_min_levels) else _min_levels(scene.depth_lookup)
+        levels = scene.depth_min_levels
         boxes = self._boxes
         idx0 = np.flatnonzero(ok)
         if len(idx0) == 0:

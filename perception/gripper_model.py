@@ -72,7 +72,7 @@ class PinchGeometry:
         return pts.reshape(*w.shape, -1, 3), is_a
 
     def _profile_points(self, per_axis: int, distal_only: bool) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-        boxes = [b for b, link in enumerate(self.sweep_box_links) if not distal_only or link.endswith("_link_3")]
+        boxes = self._sweep_boxes(distal_only)
         corners = self.sweep_corners_m.reshape(len(self.counts), -1, 8, 3)[:, boxes]  # (M, B, 8, 3)
         t = np.linspace(0.0, 1.0, per_axis)
         a, b, c = (g.ravel() for g in np.meshgrid(t, t, t, indexing="ij"))
@@ -85,9 +85,13 @@ class PinchGeometry:
 
     def finger_of_points(self, *, per_axis: int = 4, distal_only: bool = False) -> NDArray[np.int64]:
         """(P,) 0, 1 or 2: the finger (A, B, C) of each point of :meth:`finger_points_at` with the same arguments."""
-        boxes = [b for b, link in enumerate(self.sweep_box_links) if not distal_only or link.endswith("_link_3")]
-        fingers = np.array(["abc".index(self.sweep_box_links[b][len("finger_")]) for b in boxes], dtype=np.int64)
+        fingers = np.array(["abc".index(self.sweep_box_links[b][len("finger_")]) for b in self._sweep_boxes(distal_only)],
+                           dtype=np.int64)
         return np.repeat(fingers, per_axis ** 3)
+
+    def _sweep_boxes(self, distal_only: bool) -> list[int]:
+        """Indices into sweep_box_links of the distal and (unless ``distal_only``) medial boxes."""
+        return [b for b, link in enumerate(self.sweep_box_links) if not distal_only or link.endswith("_link_3")]
 
     @property
     def max_opening_m(self) -> float:

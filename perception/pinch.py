@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -61,7 +61,6 @@ from hal.geometry import invert
 from hal.types import DepthFrame
 from perception.antipodal import AntipodalPlanner, AntipodalPlannerConfig, SceneModel, _clamp, _world_points
 from perception.planner import GraspCandidate, check_n_candidates, check_task_map
-from perception.projection import backproject
 
 log = logging.getLogger(__name__)
 
@@ -139,8 +138,7 @@ class CloudModel:
     points_world: NDArray[np.float64]  # (N, 3) object points with a valid normal
     normals_world: NDArray[np.float64]  # (N, 3) unit, toward the camera
     pixels: NDArray[np.int64]  # (N, 2) (u, v) in the full image
-    grid: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int64))  # (H', W') point per cloud
-    # pixel, -1 where none (the far contacts' lookups)
+    grid: NDArray[np.int64]  # (H', W') the point of each cloud pixel, -1 where none (the far contacts' lookups)
 
 
 class PinchPlanner(AntipodalPlanner):
@@ -166,11 +164,7 @@ class PinchPlanner(AntipodalPlanner):
         cfg = self.config
         s, k = cfg.cloud_stride_px, cfg.normal_step_px
         T_wc = np.asarray(frame.T_world_camera, dtype=np.float64)
-        if scene.cloud_camera.size:
-            planes, zw = scene.cloud_camera, scene.cloud_world_z  # (3, H', W') camera frame, (H', W') world heights
-        else:
-            planes = np.moveaxis(backproject(scene.depth_filled, frame.intrinsics, stride=s), -1, 0)
-            zw = T_wc[2, 0] * planes[0] + T_wc[2, 1] * planes[1] + T_wc[2, 2] * planes[2] + T_wc[2, 3]
+        planes, zw = scene.cloud_camera, scene.cloud_world_z  # (3, H', W') camera frame, (H', W') world heights
         h, w = planes.shape[1:]
         # the pixels that can have a normal, first: k cloud pixels from the border, no jump in depth to the neighbours k
         # pixels either side (an object's silhouette), in front of the camera, at an object's height above the table
@@ -725,7 +719,7 @@ class PinchPlanner(AntipodalPlanner):
         u = K[0, 0] * pc[:, 0] / z + K[0, 1] * pc[:, 1] / z + K[0, 2]
         v = K[1, 1] * pc[:, 1] / z + K[1, 2]
         s = cfg.cloud_stride_px
-        grid = cloud.grid if cloud.grid.size else self._cloud_grid(cloud, scene.depth_filled.shape, s)
+        grid = cloud.grid
         gi = np.clip(np.round(v / s).astype(np.int64), 0, grid.shape[0] - 1)
         gj = np.clip(np.round(u / s).astype(np.int64), 0, grid.shape[1] - 1)
         j = grid[gi, gj]
@@ -747,13 +741,6 @@ class PinchPlanner(AntipodalPlanner):
         have |= thin
         n2[~have] = -d[~have]  # no evidence: fails the friction test
         return n2, thin
-
-    @staticmethod
-    def _cloud_grid(cloud: CloudModel, shape: tuple[int, ...], s: int) -> NDArray[np.int64]:
-        h, w = (shape[0] + s - 1) // s, (shape[1] + s - 1) // s
-        grid = np.full((h, w), -1, dtype=np.int64)
-        grid[cloud.pixels[:, 1] // s, cloud.pixels[:, 0] // s] = np.arange(len(cloud.pixels))
-        return grid
 
     def _poses(self, scene: SceneModel, rng: np.random.Generator, p_bc: NDArray[np.float64], p_a: NDArray[np.float64],
                d: NDArray[np.float64], width: NDArray[np.float64], worst_angle: NDArray[np.float64],
