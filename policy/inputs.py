@@ -39,6 +39,7 @@ if TYPE_CHECKING:
     from perception.encoder import VisuotactileEncoder
     from perception.kinematics import GripperKinematics
     from policy.dataset.records import Attempt, Observation
+    from policy.selection import TaskMapSource
 
 log = logging.getLogger(__name__)
 
@@ -260,11 +261,22 @@ def kinematics_for(attempt: Attempt, kinematics: GripperKinematics | None = None
         raise SkipAttempt(f"taxel layout {layout_id!r} is not a shipped layout ({exc})") from exc
 
 
+def task_map_source_name(task_maps: TaskMapSource | None) -> str:
+    """How a task channel was filled, for a model's provenance: ``ground_truth`` (the maps stored with each observation) or
+    the source's own description (a task-map model's file name and SHA-256)."""
+    if task_maps is None:
+        return "ground_truth"
+    describe = getattr(task_maps, "describe", None)
+    return str(describe()) if callable(describe) else str(task_maps)
+
+
 def encode_attempt(
     encoder: VisuotactileEncoder, kinematics: GripperKinematics, attempt: Attempt, observation: Observation,
-    *, task: str | None = None,
+    *, task: str | None = None, task_maps: TaskMapSource | None = None,
 ) -> NDArray[np.float32]:
     """The (C, H, W) network input of one stored attempt. ``task`` overrides the attempt's own task for the task channel.
+    ``task_maps`` (e.g. :class:`policy.taskmap.OnnxTaskMapSource`) draws the task channel from that source on the stored
+    depth frame, as the robot does, instead of from the ground-truth map stored with the observation.
     Raises :class:`SkipAttempt` when the attempt cannot be encoded (layout differs, task channel without a task map)."""
     kinematics = kinematics_for(attempt, kinematics)
     task_map = None
@@ -272,9 +284,14 @@ def encode_attempt(
         name = task or attempt.labels.task
         if not name:
             raise SkipAttempt("the encoder has a task channel but the attempt has no task")
-        if name not in observation.heatmaps:
+        if task_maps is not None:
+            task_map = task_maps.task_map(observation.frame, name)
+            if task_map is None:
+                raise SkipAttempt(f"the task-map source gave no map for {name!r}")
+        elif name not in observation.heatmaps:
             raise SkipAttempt(f"no task heat map for {name!r} in the observation")
-        task_map = observation.heatmaps[name]
+        else:
+            task_map = observation.heatmaps[name]
     frame = observation.frame
     pos, nrm, T_cw = taxels_in_camera(kinematics, attempt, frame.T_world_camera)
     return encoder.encode(frame, pos, nrm, attempt.tactile.contact, task_map=task_map, T_camera_wrist=T_cw,
@@ -290,12 +307,14 @@ def load_training_data(
     max_attempts: int | None = None,
     kinematics: GripperKinematics | None = None,
     progress: Callable[[int, int], None] | None = None,
+    task_maps: TaskMapSource | None = None,
 ) -> TrainingData:
     """Encode every labelled attempt of the dataset at ``dataset_dir`` with ``encoder_config`` (an EncoderConfig or its dict).
 
-    ``task`` keeps only attempts aimed at that task. Attempts that cannot be encoded are skipped and counted by reason in
-    ``source["skipped"]``; corrupt records are skipped by the reader and counted in ``source["corrupt"]``. ``progress`` is
-    called with (done, total) every 256 attempts.
+    ``task`` keeps only attempts aimed at that task. With a task channel, ``task_maps`` (a task-map model's source) fills it
+    from each stored depth frame instead of the stored ground-truth maps (``source["task_maps"]`` says which). Attempts
+    that cannot be encoded are skipped and counted by reason in ``source["skipped"]``; corrupt records are skipped by the
+    reader and counted in ``source["corrupt"]``. ``progress`` is called with (done, total) every 256 attempts.
     """
 
     cfg = encoder_config if isinstance(encoder_config, EncoderConfig) else EncoderConfig.from_dict(dict(encoder_config))
@@ -322,7 +341,7 @@ def load_training_data(
                 continue
             try:
                 obs = reader.observation(attempt.observation_id)
-                x = encode_attempt(encoder, kin, attempt, obs)
+                x = encode_attempt(encoder, kin, attempt, obs, task_maps=task_maps)
             except SkipAttempt as exc:
                 reason = str(exc)
                 skipped[reason] = skipped.get(reason, 0) + 1
@@ -357,6 +376,7 @@ def load_training_data(
         "group_by": group_by,
         "group_fallbacks": fallbacks,
         "task_filter": task,
+        "task_maps": task_map_source_name(task_maps) if cfg.task_channel else None,
     }
     return TrainingData(
         X=np.stack(xs), y=np.asarray(ys, dtype=np.int64), groups=np.asarray(groups), tasks=np.asarray(tasks),

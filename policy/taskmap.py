@@ -273,6 +273,10 @@ class OnnxTaskMapSource:
     def __str__(self) -> str:
         return f"OnnxTaskMapSource({self.path.name})"
 
+    def describe(self) -> str:
+        """The model's file name and graph checksum: what a grasp model trained on this source's maps records."""
+        return f"model:{self.path.name}:{self.metadata['graph_sha256']}"
+
     @property
     def tasks(self) -> tuple[str, ...]:
         return tuple(self.metadata["tasks"])

@@ -43,12 +43,18 @@ from runtime.commands.train import (
     encoder_config_from_args,
     load_with_test_data,
     progress_printer,
+    task_map_source_from_args,
     train_config_from_args,
 )
 
 EXIT_OK = 0
 EXIT_USAGE = 2
 PAPER_RATIO = 0.8  # the paper's claim as the issue states it: best depth+touch error <= 0.8 x depth-only error
+# the task channel: off, filled from the ground-truth maps stored with the data ("on"), or from the task-map model's
+# prediction on each stored depth frame ("predicted": what the robot has)
+TASK_SETTINGS = ("off", "on", "predicted")
+_SUFFIX = {"off": "", "on": "-task", "predicted": "-task-predicted"}
+_TITLE = {"off": "", "on": ", task channel", "predicted": ", task channel from predicted maps"}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -61,7 +67,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     rep.set_defaults(group_by="family", test_fraction=0.25)
     rep.add_argument("--representations", default=",".join(REPRESENTATIONS), help="comma-separated; 'none' is depth only")
     rep.add_argument("--views", default="full,crop", help="comma-separated: full, crop")
-    rep.add_argument("--task-channel", default="off,on", help="comma-separated: off, on")
+    rep.add_argument("--task-channel", default="off,on",
+                     help="comma-separated: off, on (the ground-truth maps stored with the data), predicted (the task-map "
+                          "model's maps on each stored depth frame, what a robot has; --task-map-model)")
     rep.add_argument("--out", required=True, metavar="REPORT.md", help="markdown report (plots and REPORT.json beside it)")
     rep.add_argument("--runs", metavar="DIR", default="runs/experiment-representations", help="checkpoints of every run")
     rep.add_argument("--seeds", metavar="S1,S2",
@@ -120,7 +128,7 @@ def _representations(args: argparse.Namespace) -> int:
 
     reps = _csv(args.representations, REPRESENTATIONS, "representations")
     views = _csv(args.views, ("full", "crop"), "views")
-    task_settings = [t == "on" for t in _csv(args.task_channel, ("off", "on"), "task_channel")]
+    task_settings = _csv(args.task_channel, TASK_SETTINGS, "task_channel")
     cfg = train_config_from_args(args)
     out = Path(args.out)
     plots = out.parent / f"{out.stem}_plots"
@@ -160,17 +168,19 @@ def _representations(args: argparse.Namespace) -> int:
 
         raise ConfigError("seeds", f"must be a comma-separated list of integers, got {args.seeds!r}")
     rows: list[dict[str, Any]] = []
-    curves: dict[tuple[str, bool], dict[str, list[tuple[float, float]]]] = {}
+    curves: dict[tuple[str, str], dict[str, list[tuple[float, float]]]] = {}
     for view in views:
-        for task in task_settings:
+        for setting in task_settings:
+            task = setting != "off"
             for rep in reps:
-                name = f"{view}-{rep}{'-task' if task else ''}"
+                name = f"{view}-{rep}{_SUFFIX[setting]}"
                 enc = encoder_config_from_args(args, representation=rep, view=view, task_channel=task)
                 print(f"== {name}: encoding", file=sys.stderr, flush=True)
+                maps = task_map_source_from_args(args) if setting == "predicted" else None
                 try:
-                    data, run_test_groups = load_with_test_data(args, enc) if args.test_data else (
+                    data, run_test_groups = load_with_test_data(args, enc, predicted=maps is not None) if args.test_data else (
                         load_training_data(args.data, enc, group_by=args.group_by, task=args.task_filter,
-                                           max_attempts=args.max_attempts), None)
+                                           max_attempts=args.max_attempts, task_maps=maps), None)
                 except DatasetError as exc:
                     print(f"error: {exc}", file=sys.stderr)
                     return EXIT_USAGE
@@ -193,9 +203,10 @@ def _representations(args: argparse.Namespace) -> int:
                         "best_step": tr["best_step"], "wall_s": tr["wall_s"], "checkpoint": str(run_dir),
                     })
                     if seed == seeds[0]:
-                        curves.setdefault((view, task), {})[rep] = [(float(h["step"]), float(h["val_error_rate"]))
+                        curves.setdefault((view, setting), {})[rep] = [(float(h["step"]), float(h["val_error_rate"]))
                                                                     for h in res.history]
-                row: dict[str, Any] = {"run": name, "view": view, "task_channel": task, "representation": rep,
+                row: dict[str, Any] = {"run": name, "view": view, "task_channel": task, "task_setting": setting,
+                                       "task_maps": data.source.get("task_maps"), "representation": rep,
                                        "channels": list(data.channel_names), "n_train": per_seed[0]["n_train"],
                                        "n_test": per_seed[0]["n_test"], "seeds": per_seed}
                 for key in ("error_rate", "balanced_accuracy", "roc_auc", "calibration_error", "task_error_rate"):
@@ -210,27 +221,30 @@ def _representations(args: argparse.Namespace) -> int:
     # shows a depth-only network where the grasp is.
     verdicts = []
     for view in views:
-        for task in task_settings:
-            same = [r for r in rows if r["view"] == view and r["task_channel"] == task]
+        for setting in task_settings:
+            same = [r for r in rows if r["view"] == view and r["task_setting"] == setting]
             depth = next((r for r in same if r["representation"] == "none"), None)
             for r in same:
                 r["ratio_to_depth"] = (r["error_rate"] / depth["error_rate"]) if depth and depth["error_rate"] else None
                 r["ratios"] = _paired_ratios(r, depth)
             touch = [r for r in same if r["representation"] != "none" and r["error_rate"] is not None]
             if depth is not None and touch:
-                verdicts.append({"view": view, "task_channel": task, **_verdict(depth, touch)})
+                verdicts.append({"view": view, "task_channel": setting != "off", "task_setting": setting,
+                                 **_verdict(depth, touch)})
     overall = []
-    for task in task_settings:
-        depths = [r for r in rows if r["task_channel"] == task and r["representation"] == "none" and r["error_rate"] is not None]
-        touch = [r for r in rows if r["task_channel"] == task and r["representation"] != "none" and r["error_rate"] is not None]
+    for setting in task_settings:
+        same = [r for r in rows if r["task_setting"] == setting and r["error_rate"] is not None]
+        depths = [r for r in same if r["representation"] == "none"]
+        touch = [r for r in same if r["representation"] != "none"]
         if depths and touch:
             depth = min(depths, key=lambda r: r["error_rate"])
-            overall.append({"task_channel": task, "depth_view": depth["view"], **_verdict(depth, touch)})
+            overall.append({"task_channel": setting != "off", "task_setting": setting, "depth_view": depth["view"],
+                            **_verdict(depth, touch)})
     plot_files = {}
-    for (view, task), cs in curves.items():
-        label = f"{view}{'_task' if task else ''}"
+    for (view, setting), cs in curves.items():
+        label = f"{view}{_SUFFIX[setting].replace('-', '_')}"
         plot_files[label] = write_error_plot(plots / f"error_vs_steps_{label}.svg", cs,
-                                             title=f"validation error vs steps: {view} view{', task channel' if task else ''}")
+                                             title=f"validation error vs steps: {view} view{_TITLE[setting]}")
     results = {"command": _command_line(args, "representations"), "data": str(args.data), "test_data": args.test_data,
                "test_families": test_families, "group_by": args.group_by, "seeds": seeds,
                "test_groups": test_groups, "train_config": cfg.to_dict(), "rows": rows, "verdicts": verdicts,
@@ -294,6 +308,11 @@ def merge_section(previous: str | None, section: str, *, title: str) -> str:
     return previous.rstrip() + "\n\n" + block
 
 
+def _setting_cell(r: dict[str, Any]) -> str:
+    """off / on / predicted (reports from before the predicted setting have only the task_channel bool)."""
+    return str(r.get("task_setting") or ("on" if r["task_channel"] else "off"))
+
+
 def _err(r: dict[str, Any]) -> str:
     sd = r.get("error_rate_sd")
     return _fmt(r["error_rate"]) + ("" if sd is None else f" ± {sd:.4f}")
@@ -327,7 +346,7 @@ def _report(results: dict[str, Any], out: Path, plot_files: dict[str, Path]) -> 
     ]
     for r in results["rows"]:
         lines.append(
-            f"| {r['view']} | {'on' if r['task_channel'] else 'off'} | {r['representation']} | {len(r['channels'])} | "
+            f"| {r['view']} | {_setting_cell(r)} | {r['representation']} | {len(r['channels'])} | "
             f"{r['n_train']} | {r['n_test']} | {_err(r)} | {_fmt(r.get('ratio_to_depth'), 3)} | "
             f"{_fmt(r['balanced_accuracy'])} | {_fmt(r['roc_auc'], 3)} | {_fmt(r['calibration_error'])} | "
             f"{_fmt(r['task_error_rate'])} |"
@@ -339,14 +358,14 @@ def _report(results: dict[str, Any], out: Path, plot_files: dict[str, Path]) -> 
     lines += ["", f"### The paper's claim (best depth+touch error <= {PAPER_RATIO} x depth-only error)", ""]
     for v in results.get("overall") or []:
         lines.append(
-            f"- **Overall**, task channel {'on' if v['task_channel'] else 'off'}: best touch run **{v['best']}** "
+            f"- **Overall**, task channel {_setting_cell(v)}: best touch run **{v['best']}** "
             f"({v['best_view']} view), error {_fmt(v['best_error'])} vs the best depth-only run ({v['depth_view']} view) "
             f"{_fmt(v['depth_error'])}, ratio {_fmt(v['ratio'], 3)}: {'holds' if v['holds'] else 'does not hold'}"
             f"{seeds_note(v)}."
         )
     for v in results["verdicts"]:
         lines.append(
-            f"- {v['view']} view, task channel {'on' if v['task_channel'] else 'off'}: best touch representation "
+            f"- {v['view']} view, task channel {_setting_cell(v)}: best touch representation "
             f"**{v['best']}**, error {_fmt(v['best_error'])} vs depth only {_fmt(v['depth_error'])}, ratio "
             f"{_fmt(v['ratio'], 3)}: {'holds' if v['holds'] else 'does not hold'}{seeds_note(v)}."
         )

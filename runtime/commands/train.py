@@ -48,6 +48,8 @@ def add_training_arguments(p: argparse.ArgumentParser) -> None:
                    help="a second dataset that is the whole test split (e.g. held-out object families); its groups must not "
                         "occur in --data (then --test-groups and --test-fraction do not apply)")
     p.add_argument("--task-filter", metavar="TASK", help="use only attempts aimed at this task")
+    p.add_argument("--task-map-model", metavar="MODEL.onnx", help="the task-map model of --task-maps predicted "
+                   "(default: the shipped models/vtgrasp-taskmap.onnx)")
     p.add_argument("--max-attempts", type=int, help="use at most this many attempts (first ones by id)")
     p.add_argument("--seed", type=int, default=0, help="split, initialisation and batch order")
     p.add_argument("--epochs", type=int, default=40, help="maximum epochs (early stopping usually ends sooner)")
@@ -67,6 +69,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_encoder_arguments(p)
     p.add_argument("--out", required=True, metavar="RUN", help="run directory (checkpoint, history)")
     p.add_argument("--export", metavar="MODEL.onnx", help="also export the best checkpoint to this ONNX file")
+    p.add_argument("--task-maps", choices=("ground_truth", "predicted"), default="ground_truth",
+                   help="with --task: what fills the task channel, the ground-truth maps stored with the data or the "
+                        "task-map model's prediction on each stored depth frame (what a robot has; --task-map-model)")
     p.set_defaults(func=_train)
 
 
@@ -127,20 +132,35 @@ def cli_record(args: argparse.Namespace) -> dict[str, Any]:
     return {k: v for k, v in sorted(vars(args).items()) if k not in ("func",) and not callable(v)}
 
 
-def load_with_test_data(args: argparse.Namespace, enc: Any) -> tuple[Any, list[str] | None]:
+def task_map_source_from_args(args: argparse.Namespace) -> Any:
+    """The task-map model of ``--task-maps predicted`` (``--task-map-model``, else the shipped one). Raises
+    :class:`policy.taskmap.TaskMapModelError` (a ConfigError) for a missing, corrupt or mismatched file."""
+    from policy.taskmap import OnnxTaskMapSource
+    from runtime.daemon.config import DEFAULT_TASKMAP_PATH
+
+    return OnnxTaskMapSource(getattr(args, "task_map_model", None) or DEFAULT_TASKMAP_PATH)
+
+
+def load_with_test_data(args: argparse.Namespace, enc: Any, *, predicted: bool | None = None) -> tuple[Any, list[str] | None]:
     """``--data`` encoded with ``enc`` (a :class:`policy.inputs.TrainingData`) and the test groups: those of ``--test-data``
-    (whose samples are appended) or ``--test-groups``, else None (the split picks them by ``--test-fraction``).
+    (whose samples are appended) or ``--test-groups``, else None (the split picks them by ``--test-fraction``). A task
+    channel is filled by the task-map model when ``predicted`` (default: ``--task-maps predicted``), both datasets alike.
     Raises DatasetError for an unreadable dataset, ConfigError when the two datasets share a group."""
     from hal.errors import ConfigError
     from policy.inputs import concat_training_data, load_training_data
 
+    if predicted is None:
+        predicted = getattr(args, "task_maps", "ground_truth") == "predicted"
     test_data = getattr(args, "test_data", None)
     if test_data and getattr(args, "test_groups", None):
         raise ConfigError("test_groups", "give --test-data or --test-groups, not both")
-    data = load_training_data(args.data, enc, group_by=args.group_by, task=args.task_filter, max_attempts=args.max_attempts)
+    maps = task_map_source_from_args(args) if enc.task_channel and predicted else None
+    data = load_training_data(args.data, enc, group_by=args.group_by, task=args.task_filter, max_attempts=args.max_attempts,
+                              task_maps=maps)
     if not test_data:
         return data, ([g for g in args.test_groups.split(",") if g] if args.test_groups else None)
-    held = load_training_data(test_data, enc, group_by=args.group_by, task=args.task_filter, max_attempts=args.max_attempts)
+    held = load_training_data(test_data, enc, group_by=args.group_by, task=args.task_filter, max_attempts=args.max_attempts,
+                              task_maps=maps)
     test_groups = sorted(set(held.groups.astype(str).tolist()))
     shared = sorted(set(test_groups) & set(data.groups.astype(str).tolist()))
     if shared:

@@ -108,17 +108,24 @@ def test_experiment_representations_report(tmp_path, capsys) -> None:
     data = tmp_path / "ds"
     write_grasp_dataset(data, scenes=24, seed=1)
     report = tmp_path / "docs" / "results.md"
+    from tests.policy.training.helpers import export_small_model
+
+    taskmap = export_small_model(tmp_path / "taskmap.onnx", epochs=1)
     code = main(["experiment", "representations", "--data", str(data), "--out", str(report), "--runs", str(tmp_path / "runs"),
-                 "--representations", "none,constant", "--views", "full", "--task-channel", "off,on", *COMMON])
+                 "--representations", "none,constant", "--views", "full", "--task-channel", "off,on,predicted",
+                 "--task-map-model", str(taskmap), *COMMON])
     assert code == 0
     summary = _json(capsys)
-    assert summary["rows"] == 4 and len(summary["verdicts"]) == 2
+    assert summary["rows"] == 6 and len(summary["verdicts"]) == 3
     results = json.loads(report.with_suffix(".json").read_text())
     test_sets = {(r["n_test"]) for r in results["rows"]}
     assert len(test_sets) == 1  # every run is measured on the same held-out families
     assert all(g.startswith("family:") for g in results["test_groups"])
+    maps = {r["task_setting"]: r["task_maps"] for r in results["rows"]}
+    assert maps["off"] is None and maps["on"] == "ground_truth" and maps["predicted"].startswith("model:taskmap.onnx:")
     text = report.read_text()
     assert "vtgrasp experiment representations" in text and "| full | on | constant |" in text
+    assert "| full | predicted | constant |" in text
     for line in text.splitlines():
         if line.startswith("!["):
             assert (report.parent / line.split("(")[1].rstrip(")")).is_file()
@@ -138,3 +145,27 @@ def test_experiment_dexnet_report(tmp_path, capsys) -> None:
     text = report.read_text()
     assert "| depth+touch |" in text and (report.parent / text.split("![error vs steps](")[1].split(")")[0]).is_file()
     assert Path(json.loads(report.with_suffix(".json").read_text())["plot"]).is_file()
+
+
+def test_train_fills_the_task_channel_from_a_task_map_model_and_records_it(trained_run, capsys, tmp_path) -> None:
+    from policy.taskmap import read_taskmap_metadata
+    from tests.policy.training.helpers import export_small_model
+
+    taskmap = export_small_model(tmp_path / "taskmap.onnx", epochs=1)
+    run = tmp_path / "run"
+    code = main(["train", "--data", str(trained_run["data"]), "--representation", "constant", "--task", "--task-maps",
+                 "predicted", "--task-map-model", str(taskmap), "--out", str(run), *COMMON])
+    assert code == 0
+    capsys.readouterr()
+    meta = json.loads((run / "checkpoint.json").read_text())
+    digest = read_taskmap_metadata(taskmap)["graph_sha256"]
+    assert meta["training"]["data"]["source"]["task_maps"] == f"model:taskmap.onnx:{digest}"
+    assert meta["channel_names"] == ["depth", "tactile_constant", "task"]
+    # a task-map file that is not one: refused before any encoding, with what is wrong and what to do
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"not an onnx file")
+    assert main(["train", "--data", str(trained_run["data"]), "--representation", "constant", "--task", "--task-maps",
+                 "predicted", "--task-map-model", str(bad), "--out", str(tmp_path / "r2"), *COMMON]) == 2
+    err = capsys.readouterr().err
+    assert "bad.onnx" in err and "ONNX" in err
+    assert not (tmp_path / "r2").exists()

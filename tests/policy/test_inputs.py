@@ -118,3 +118,52 @@ def test_model_scorer_scores_a_logged_grasp_as_the_training_encoder_does(pred_da
     other = VisuotactileEncoder(cfg.replace(representation="z"))
     with pytest.raises(ModelMismatchError):
         ModelScorer(pred, other)
+
+
+@pytest.fixture(scope="module")
+def task_map_model(tmp_path_factory: pytest.TempPathFactory):
+    from tests.policy.training.helpers import export_small_model
+
+    return export_small_model(tmp_path_factory.mktemp("taskmap") / "taskmap.onnx", epochs=1)
+
+
+def test_the_task_channel_from_a_task_map_model_is_its_map_on_the_stored_frame(pred_dataset, kin, task_map_model) -> None:
+    from policy.taskmap import OnnxTaskMapSource
+
+    path, _ = pred_dataset
+    source = OnnxTaskMapSource(task_map_model)
+    task_enc = VisuotactileEncoder(EncoderConfig.from_dict({**SMALL_ENCODER, "task_channel": True}))
+    with DatasetReader(path) as r:
+        a = next(r.attempts())
+        obs = r.observation(a.observation_id)
+    predicted = encode_attempt(task_enc, kin, a, obs, task_maps=source)
+    truth = encode_attempt(task_enc, kin, a, obs)
+    # the same depth and touch, the task channel from the model: exactly the encoding of the model's map
+    np.testing.assert_array_equal(predicted[:-1], truth[:-1])
+    heat = source.task_map(obs.frame, a.labels.task)
+    assert heat.shape == obs.frame.depth_m.shape and not np.array_equal(heat, obs.heatmaps[a.labels.task])
+    k = kinematics_for(a, kin)
+    T_cw = invert(obs.frame.T_world_camera) @ a.T_world_wrist_actual
+    pos, nrm = k.taxel_poses(counts_to_joint_angles(a.status_after.counts(), a.status_after.mode), T_cw)
+    ref = task_enc.encode(obs.frame, pos[0], nrm[0], a.tactile.contact, task_map=heat, T_camera_wrist=T_cw)
+    np.testing.assert_array_equal(predicted, ref)
+    assert not np.array_equal(predicted[-1], truth[-1])
+    # with no stored ground truth at all the model still fills the channel (a robot's log has none)
+    np.testing.assert_array_equal(encode_attempt(task_enc, kin, a, dataclasses.replace(obs, heatmaps={}), task_maps=source),
+                                  predicted)
+
+
+def test_load_training_data_records_which_maps_filled_the_task_channel(pred_dataset, task_map_model) -> None:
+    from policy.taskmap import OnnxTaskMapSource
+
+    path, _ = pred_dataset
+    source = OnnxTaskMapSource(task_map_model)
+    enc = {**SMALL_ENCODER, "task_channel": True}
+    gt = load_training_data(path, enc, max_attempts=12)
+    pred = load_training_data(path, enc, max_attempts=12, task_maps=source)
+    assert gt.source["task_maps"] == "ground_truth"
+    assert pred.source["task_maps"] == f"model:taskmap.onnx:{source.metadata['graph_sha256']}"
+    assert load_training_data(path, SMALL_ENCODER, max_attempts=4).source["task_maps"] is None  # no task channel
+    np.testing.assert_array_equal(pred.X[:, :-1], gt.X[:, :-1])
+    assert not np.array_equal(pred.X[:, -1], gt.X[:, -1])
+    np.testing.assert_array_equal(pred.y, gt.y)
