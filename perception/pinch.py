@@ -429,12 +429,27 @@ class PinchPlanner(AntipodalPlanner):
         px0 = pts[..., 0] + cfg.footprint_margin_m * inward[None, :]  # (m, P) wrist frame, one coordinate at a time
         py, pz = pts[..., 1], pts[..., 2]
         dx = inward[None, :] * (0.5 * width)[:, None]
+        # per pad, (m, 3, Q): the points of pad k are those of finger k (finger_of_points lists them pad by pad)
+        q = per_axis ** 3
+        assert np.array_equal(finger, np.repeat(np.arange(3), q))
+        px0, py, pz, dx = (a.reshape(m, 3, q) for a in (px0, py, pz, np.broadcast_to(dx, px0.shape)))
+        # every third point of a pad first (spread over it: one in three of the points inside is among them), the others
+        # only for the pads those left short of pad_min_points; the two counts added are the count over all the points
+        groups = (np.arange(0, q, 3), np.setdiff1d(np.arange(q), np.arange(0, q, 3)))
         rows = np.arange(m)
         for t in (0.0, 0.5, 1.0):  # most pads meet the object where they touch: sweep further only the grasps that have not
-            world, cam = self._wrist_to_world_and_camera(frame, T[rows], px0[rows] + t * dx[rows], py[rows], pz[rows])
-            hits = self._inside_xyz(scene, frame, *world, *cam)  # (rows, P)
-            for k in range(3):
-                met[rows, k] |= hits[:, finger == k].sum(axis=1) >= cfg.pad_min_points
+            r, k = np.nonzero(~met[rows])  # the (grasp, pad) pairs still open
+            r = rows[r]
+            counts = np.zeros(len(r), dtype=np.int64)
+            for g, group in enumerate(groups):
+                todo = np.arange(len(r)) if g == 0 else np.flatnonzero(counts < cfg.pad_min_points)
+                if len(todo) == 0:
+                    break
+                rr, kk = r[todo], k[todo]
+                sel = (rr[:, None], kk[:, None], group[None, :])
+                world, cam = self._wrist_to_world_and_camera(frame, T[rr], px0[sel] + t * dx[sel], py[sel], pz[sel])
+                counts[todo] += self._inside_xyz(scene, frame, *world, *cam).sum(axis=1)
+            met[r, k] = counts >= cfg.pad_min_points
             rows = rows[~met[rows].all(axis=1)]
             if len(rows) == 0:
                 break
