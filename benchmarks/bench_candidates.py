@@ -34,7 +34,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks.bench_runtime import TrialRig, planner_options  # noqa: E402
+from benchmarks.bench_runtime import TrialRig, add_rig_arguments, planner_options  # noqa: E402
 from hal.tasks import TASKS  # noqa: E402
 from perception.planner import GraspCandidate, GraspPlanner  # noqa: E402
 from runtime.daemon.config import DEFAULT_MODEL_PATH, DEFAULT_TASKMAP_PATH  # noqa: E402
@@ -123,8 +123,7 @@ def main() -> int:
     ap.add_argument("--model", default=str(DEFAULT_MODEL_PATH), help="grasp model (the loop needs one; vision never asks it)")
     ap.add_argument("--ranker-model", default=None, metavar="MODEL.onnx")
     ap.add_argument("--task-weight", type=float, default=0.5)
-    ap.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--rows-out", default=None, metavar="FILE.jsonl")
+    add_rig_arguments(ap, rows="every scene's row (each candidate's outcome and pads, every ranking's order)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     from policy.predictor import GraspPredictor

@@ -37,7 +37,13 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks.bench_runtime import DEVICE_ERRORS, TrialRig, planner_options, run_counting_device_errors  # noqa: E402  (the trial rig, owned there)
+from benchmarks.bench_runtime import (  # noqa: E402  (the trial rig, owned there)
+    DEVICE_ERRORS,
+    TrialRig,
+    add_rig_arguments,
+    planner_options,
+    run_counting_device_errors,
+)
 from hal.tasks import TASKS  # noqa: E402
 from runtime.daemon.config import DEFAULT_MODEL_PATH, DEFAULT_TASKMAP_PATH  # noqa: E402
 
@@ -91,9 +97,7 @@ def main() -> int:
                     help="a depth-only model that ranks the candidates before closing in every strategy (the daemon's ranker; "
                          "e.g. models/vtgrasp-ranker.onnx); default: the planner's order")
     ap.add_argument("--regime", default="nominal", help="simulation regime (hal.sim.regime; docs/regime.md): nominal or realistic")
-    ap.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
-                    help="a planner config field (VALUE read as JSON), e.g. task_footprint=false; repeatable")
-    ap.add_argument("--rows-out", default=None, metavar="FILE.jsonl", help="also write every scene's row as JSON lines")
+    add_rig_arguments(ap)
     ap.add_argument("--objects-dir", default=None, metavar="DIR",
                     help="scenes from this folder of URDF / OBJ / STL / GLB files, every file of it (docs/objects.md)")
     args = ap.parse_args()

@@ -242,6 +242,14 @@ def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[f
     return {"rows": rows, "decisions_s": decisions}
 
 
+def add_rig_arguments(ap: argparse.ArgumentParser, *, rows: str = "every scene's row") -> None:
+    """The flags every benchmark on the trial rig shares: ``--planner-option`` (see :func:`planner_options`) and
+    ``--rows-out``."""
+    ap.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="a planner config field (VALUE read as JSON), e.g. task_footprint=false; repeatable")
+    ap.add_argument("--rows-out", default=None, metavar="FILE.jsonl", help=f"also write {rows} as JSON lines")
+
+
 def planner_options(pairs: list[str]) -> dict[str, Any]:
     """``["task_footprint=false", ...]`` as planner config fields (each value read as JSON, else kept as text)."""
     out: dict[str, Any] = {}
@@ -337,8 +345,7 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=100)
     ap.add_argument("--seed-base", "--seed0", dest="seed0", type=int, default=50000, help="first scene seed of the trials")
     ap.add_argument("--planner", default="pinch", help="planner type string (perception.planner.PLANNERS), e.g. antipodal")
-    ap.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
-                    help="a planner config field (VALUE read as JSON), e.g. task_footprint=false; repeatable")
+    add_rig_arguments(ap, rows="every trial scene's row (seed, task, each strategy's held and task result)")
     ap.add_argument("--model", default=None)
     ap.add_argument("--train-from", default=None, help="train the model on this dataset")
     ap.add_argument("--collect-scenes", type=int, default=60, help="without a model or dataset: collect this many scenes")
@@ -366,8 +373,6 @@ def main() -> int:
     ap.add_argument("--ranker-model", default=None, metavar="MODEL.onnx",
                     help="a depth-only model (vtgrasp train --representation none) that ranks the candidates before closing: "
                          "one more run per scene, the stronger vision baseline (vision_learned_success_rate)")
-    ap.add_argument("--rows-out", default=None, metavar="FILE.jsonl",
-                    help="also write every trial scene's row (seed, task, each strategy's held and task result) as JSON lines")
     ap.add_argument("--no-touch-retry", action="store_true",
                     help="skip the third run per scene (touch verification with the touch-guided retry, policy.touch_retry)")
     args = ap.parse_args()
