@@ -56,9 +56,7 @@ class OneCandidate(GraspPlanner):
 
 def scene_row(rig: TrialRig, seed: int, task: str, n_candidates: int, taskmap: Any, scorer: Any, ranker: Any,
               task_weight: float) -> dict[str, Any]:
-    from benchmarks.bench_runtime import run_counting_device_errors
-    from policy.executor import AttemptExecutor, HalBundle
-    from policy.selection import GraspSelector, SelectionConfig, SimGroundTruth, rank_candidates
+    from policy.selection import SelectionConfig, SimGroundTruth, rank_candidates
 
     rig.world.reset(seed)
     dev = rig.devices()
@@ -73,18 +71,9 @@ def scene_row(rig: TrialRig, seed: int, task: str, n_candidates: int, taskmap: A
             d.close()
     outcomes = []
     for c in candidates:
-        rig.world.reset(seed)
-        dev = rig.devices()
-        try:
-            g = SimGroundTruth(rig.world, dev["camera"], rig.oracle)
-            ex = AttemptExecutor(HalBundle(dev["gripper"], dev["tactile"], dev["camera"], dev["arm"]))
-            sel = GraspSelector(ex, OneCandidate(c), scorer, SelectionConfig(strategy="vision"), task_maps=None, ground_truth=g)
-            res = run_counting_device_errors(sel, task, seed)
-            outcomes.append({"held": bool(res.committed and res.oracle_success), "task": bool(res.task_success),
-                             "pads": pads[len(outcomes)]})
-        finally:
-            for d in dev.values():
-                d.close()
+        res = rig.run(seed, task, {"strategy": "vision"}, scorer, task_maps=None, planner=OneCandidate(c))
+        outcomes.append({"held": bool(res.committed and res.oracle_success), "task": bool(res.task_success),
+                         "pads": pads[len(outcomes)]})
     cfg = SelectionConfig(task_weight=task_weight)
     ranked = {"planner": list(range(len(candidates))),
               "selection": [r.planner_rank for r in rank_candidates(candidates, frame, task_map, cfg)]}

@@ -42,7 +42,6 @@ from benchmarks.bench_runtime import (  # noqa: E402  (the trial rig, owned ther
     TrialRig,
     add_rig_arguments,
     planner_options,
-    run_counting_device_errors,
 )
 from hal.tasks import TASKS  # noqa: E402
 from runtime.daemon.config import DEFAULT_MODEL_PATH, DEFAULT_TASKMAP_PATH  # noqa: E402
@@ -59,23 +58,10 @@ class MissionRig(TrialRig):
         self.taskmap = taskmap
 
     def run_with(self, seed: int, task: str, selection: dict[str, Any], scorer: Any, maps: str, ranker: Any = None) -> Any:
-        from policy.executor import AttemptExecutor, HalBundle
-        from policy.selection import GraspSelector, SelectionConfig, SimGroundTruth
-
-        self.world.reset(seed)
-        devices = self.devices()
-        try:
-            gt = SimGroundTruth(self.world, devices["camera"], self.oracle)
-            source = {"none": None, "predicted": self.taskmap, "ground_truth": gt}[maps]
-            executor = AttemptExecutor(HalBundle(devices["gripper"], devices["tactile"], devices["camera"], devices["arm"]))
-            sel = GraspSelector(executor, self.planner, scorer, SelectionConfig(**selection), task_maps=source, ground_truth=gt,
-                                ranker=ranker)
-            result = run_counting_device_errors(sel, task, seed)
-            possible = any(o.spec.supports(task) for o in self.world.objects)
-            return result, possible
-        finally:
-            for d in devices.values():
-                d.close()
+        """:meth:`TrialRig.run` with the map ``maps`` names, and whether ``task`` is possible on that scene."""
+        source = {"none": None, "predicted": self.taskmap, "ground_truth": "ground_truth"}[maps]
+        result = self.run(seed, task, selection, scorer, ranker, task_maps=source)
+        return result, self.task_possible(task)
 
 
 def rate(xs: list[bool]) -> float | None:

@@ -148,7 +148,10 @@ class TrialRig:
         R = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
         return np.asarray(T_world_camera) @ make_pose(R, self.extrinsics_error_m * d / np.linalg.norm(d))
 
-    def run(self, seed: int, task: str, selection: dict[str, Any], scorer: Any, ranker: Any = None) -> Any:
+    def run(self, seed: int, task: str, selection: dict[str, Any], scorer: Any, ranker: Any = None, *,
+            task_maps: Any = "ground_truth", planner: Any = None) -> Any:
+        """One request on scene ``seed`` with fresh devices: its SelectionResult. ``task_maps``: ``"ground_truth"`` (the
+        simulator's maps), None (task-blind) or a task-map source; ``planner``: another planner than the rig's."""
         from policy.executor import AttemptExecutor, HalBundle
         from policy.selection import GraspSelector, SelectionConfig, SimGroundTruth
 
@@ -163,8 +166,8 @@ class TrialRig:
                 seen = CalibratedCamera(camera, T_world_camera=self.believed_pose(camera.T_world_camera, seed))
             gt = SimGroundTruth(self.world, camera, self.oracle)
             executor = AttemptExecutor(HalBundle(devices["gripper"], devices["tactile"], seen, devices["arm"]))
-            sel = GraspSelector(executor, self.planner, scorer, SelectionConfig(**selection), task_maps=gt, ground_truth=gt,
-                                ranker=ranker)
+            sel = GraspSelector(executor, self.planner if planner is None else planner, scorer, SelectionConfig(**selection),
+                                task_maps=gt if task_maps == "ground_truth" else task_maps, ground_truth=gt, ranker=ranker)
             return run_counting_device_errors(sel, task, seed)
         finally:
             for d in devices.values():
