@@ -37,12 +37,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from benchmarks.bench_runtime import (  # noqa: E402  (the trial rig, owned there)
-    DEVICE_ERRORS,
-    TrialRig,
-    add_rig_arguments,
-    planner_options,
-)
+from benchmarks.bench_runtime import TrialRig, add_rig_arguments, planner_options  # noqa: E402  (the trial rig, owned there)
 from hal.tasks import TASKS  # noqa: E402
 from runtime.daemon.config import DEFAULT_MODEL_PATH, DEFAULT_TASKMAP_PATH  # noqa: E402
 
@@ -143,7 +138,7 @@ def main() -> int:
                            "seed_base": args.seed_base, "objects": [lo, hi], "task_weight": w, "taskmap": args.taskmap,
                            "model": args.model, "ranker_model": args.ranker_model, "planner": type(rig.planner).__name__,
                            "regime": args.regime, "planner_options": planner_options(args.planner_option),
-                           "device_error_runs": len(DEVICE_ERRORS),
+                           "device_error_runs": len(rig.device_errors),
                            "wall_s": round(time.perf_counter() - t0, 1), "strategies": {},
                            **{k: objects[k] for k in ("objects_dir", "objects_loaded", "objects_rejected") if k in objects}}
     print(f"\nclosed-loop sim, {len(valid)} held-out scenes (seeds {args.seed_base}..{args.seed_base + args.trials - 1}; "

@@ -96,12 +96,9 @@ def collect(out: Path, scenes: int, seed: int) -> Path:
 # ------------------------------------------------------------------------------------------------------------------ trials
 
 
-DEVICE_ERRORS: list[str] = []  # one entry per run ended by a device error (reported as device_error_runs)
-
-
-def run_counting_device_errors(selector: Any, task: str, seed: int) -> Any:
+def run_counting_device_errors(selector: Any, task: str, seed: int, errors: list[str]) -> Any:
     """``selector.run(task, seed=seed)``; a device error (a simulated arm blocked beyond its tolerance, say) is that run's
-    failure, as the daemon reports it (outcome "error"), not the end of the benchmark."""
+    failure, as the daemon reports it (outcome "error"), not the end of the benchmark: it is appended to ``errors``."""
     from hal.errors import HalError
     from policy.selection import SelectionResult
 
@@ -109,7 +106,7 @@ def run_counting_device_errors(selector: Any, task: str, seed: int) -> Any:
         return selector.run(task, seed=seed)
     except HalError as exc:
         log.warning("seed %d, task %s: device error, counted as a failed run: %s", seed, task, exc)
-        DEVICE_ERRORS.append(f"seed {seed} {task}: {exc}")
+        errors.append(f"seed {seed} {task}: {exc}")
         return SelectionResult(task=task, strategy=selector.config.strategy, outcome="error", reason=str(exc))
 
 
@@ -133,6 +130,7 @@ class TrialRig:
         self.planner = create_planner({"type": planner, **(planner_options or {})})
         self.extrinsics_error_m = extrinsics_error_m
         self.extrinsics_error_rad = extrinsics_error_rad
+        self.device_errors: list[str] = []  # one entry per run ended by a device error (reported as device_error_runs)
 
     def believed_pose(self, T_world_camera: Any, seed: int) -> Any:
         """The camera pose the robot believes (hand-eye calibration error): the true pose moved by a fixed distance and
@@ -168,7 +166,7 @@ class TrialRig:
             executor = AttemptExecutor(HalBundle(devices["gripper"], devices["tactile"], seen, devices["arm"]))
             sel = GraspSelector(executor, self.planner if planner is None else planner, scorer, SelectionConfig(**selection),
                                 task_maps=gt if task_maps == "ground_truth" else task_maps, ground_truth=gt, ranker=ranker)
-            return run_counting_device_errors(sel, task, seed)
+            return run_counting_device_errors(sel, task, seed, self.device_errors)
         finally:
             for d in devices.values():
                 d.close()
@@ -532,7 +530,7 @@ def main() -> int:
         "scenes_with_candidate": len(with_cand), "success_ceiling": round(ceiling, 4),
         "vision_success_rate_with_candidate": round(vision_c, 4), "touch_success_rate_with_candidate": round(touch_c, 4),
         "planner": args.planner, "planner_options": planner_options(args.planner_option), "seed_base": args.seed0,
-        "device_error_runs": len(DEVICE_ERRORS),
+        "device_error_runs": len(trig.device_errors),
         "task_success_rate_vision": round(task_vision, 4), "task_success_rate_touch": round(task_touch, 4),
         "task_possible_scenes": len(possible),
         "task_success_rate_vision_all_scenes": round(task_rate(ok, "vision_task"), 4),
