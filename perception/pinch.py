@@ -57,6 +57,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.config import check_choice, check_int, check_positive, check_range, config_to_dict
+from hal.errors import ConfigError
 from hal.geometry import invert
 from hal.types import DepthFrame
 from perception.antipodal import AntipodalPlanner, AntipodalPlannerConfig, SceneModel, _clamp, _world_points
@@ -429,10 +430,13 @@ class PinchPlanner(AntipodalPlanner):
         px0 = pts[..., 0] + cfg.footprint_margin_m * inward[None, :]  # (m, P) wrist frame, one coordinate at a time
         py, pz = pts[..., 1], pts[..., 2]
         dx = inward[None, :] * (0.5 * width)[:, None]
-        # per pad, (m, 3, Q): the points of pad k are those of finger k (finger_of_points lists them pad by pad)
+        # per pad, (m, 3, Q): the points of finger k's distal box, pad by pad
         q = per_axis ** 3
-        assert np.array_equal(finger, np.repeat(np.arange(3), q))
-        px0, py, pz, dx = (a.reshape(m, 3, q) for a in (px0, py, pz, np.broadcast_to(dx, px0.shape)))
+        if np.bincount(finger, minlength=3).tolist() != [q, q, q]:
+            raise ConfigError("pad_check", "needs one distal collision box per finger in the gripper's URDF",
+                              hint="set pad_check: off for a gripper description with another finger layout")
+        by_pad = np.argsort(finger, kind="stable")
+        px0, py, pz, dx = (a[:, by_pad].reshape(m, 3, q) for a in (px0, py, pz, np.broadcast_to(dx, px0.shape)))
         # every third point of a pad first (spread over it: one in three of the points inside is among them), the others
         # only for the pads those left short of pad_min_points; the two counts added are the count over all the points
         groups = (np.arange(0, q, 3), np.setdiff1d(np.arange(q), np.arange(0, q, 3)))
