@@ -2,14 +2,16 @@
 # Rebuild the shipped task-map model, models/vtgrasp-taskmap.onnx: render -> train -> export -> evaluate on held-out
 # scenes -> export again with those metrics in the metadata (the same graph: the export checks its checksum).
 #
-# The exact commands of the shipped model (2026-12-16, retrained at 18:15 on the shared 2-core machine, 28 minutes):
-#   vtgrasp taskmap train --out runs/taskmap-model --seed-ranges 100000:300,100500:200 --val-scenes 100 --val-seed 200000 \
-#       --epochs 200 --max-minutes 28 --threads 2 --train-seed 0
-#   vtgrasp taskmap export --checkpoint runs/taskmap-model --out models/vtgrasp-taskmap.onnx
+# The exact commands of the shipped model (2026-12-23, on the 2-core machine with one other job running, 10 minutes of
+# training: the 300 epochs ended before the 35-minute budget):
+#   vtgrasp taskmap train --out runs/taskmap-model-1000 --seed-ranges 100000:1000 --val-scenes 100 --val-seed 200000 \
+#       --epochs 300 --max-minutes 35 --threads 1 --train-seed 0
+#   vtgrasp taskmap export --checkpoint runs/taskmap-model-1000 --out models/vtgrasp-taskmap.onnx
 #   vtgrasp taskmap evaluate --model models/vtgrasp-taskmap.onnx --scenes 30 --seed 400000 --split test --json \
 #       --pictures docs/taskmap --n-pictures 3 > runs/taskmap-eval/test.json
-#   vtgrasp taskmap export --checkpoint runs/taskmap-model --out models/vtgrasp-taskmap.onnx --metrics runs/taskmap-eval/test.json
-# (the two seed ranges: the scenes two renderers had finished when training had to start.)
+#   vtgrasp taskmap export --checkpoint runs/taskmap-model-1000 --out models/vtgrasp-taskmap.onnx --metrics runs/taskmap-eval/test.json
+# (the model before it, 2026-12-16: 500 scenes, --seed-ranges 100000:300,100500:200, --epochs 200 --max-minutes 28
+# --threads 2; validation loss 0.097 against this one's 0.064, on the same validation scenes.)
 #
 # Training scenes: the object library's train split of the families mug, bottle, box, can, tool, convex (every 5th shape
 # id held out), 1-5 objects, the head camera with D435-like depth noise; validation: other seeds of the same split (it
@@ -21,7 +23,7 @@
 #
 # Rendering costs about 0.3 s a scene on an idle core (5 s on the loaded shared machine).
 # Environment overrides: VTGRASP (default .venv/bin/vtgrasp), RUNS (runs), OUT (models/vtgrasp-taskmap.onnx),
-# SEED_RANGES (100000:300,100500:200), EPOCHS (200), MAX_MINUTES (28), EVAL_SCENES (30), PICTURES (docs/taskmap).
+# SEED_RANGES (100000:1000), EPOCHS (300), MAX_MINUTES (35), THREADS (1), EVAL_SCENES (30), PICTURES (docs/taskmap).
 # Smoke run: RUNS=/tmp/tm-smoke OUT=/tmp/tm-smoke/m.onnx PICTURES=/tmp/tm-smoke/pics SEED_RANGES=100000:4 EPOCHS=1 \
 #   EVAL_SCENES=2 scripts/build_taskmap_model.sh
 set -euo pipefail
@@ -30,15 +32,16 @@ cd "$(dirname "$0")/.."
 VTGRASP=${VTGRASP:-.venv/bin/vtgrasp}
 RUNS=${RUNS:-runs}
 OUT=${OUT:-models/vtgrasp-taskmap.onnx}
-SEED_RANGES=${SEED_RANGES:-100000:300,100500:200}
-EPOCHS=${EPOCHS:-200}
-MAX_MINUTES=${MAX_MINUTES:-28}
+SEED_RANGES=${SEED_RANGES:-100000:1000}
+EPOCHS=${EPOCHS:-300}
+MAX_MINUTES=${MAX_MINUTES:-35}
+THREADS=${THREADS:-1}
 EVAL_SCENES=${EVAL_SCENES:-30}
 PICTURES=${PICTURES:-docs/taskmap}
 
 echo "== training $RUNS/taskmap-model" >&2
 "$VTGRASP" taskmap train --out "$RUNS/taskmap-model" --seed-ranges "$SEED_RANGES" --val-scenes 100 --val-seed 200000 \
-  --epochs "$EPOCHS" --max-minutes "$MAX_MINUTES" --threads 2 --train-seed 0
+  --epochs "$EPOCHS" --max-minutes "$MAX_MINUTES" --threads "$THREADS" --train-seed 0
 
 echo "== exporting $OUT" >&2
 mkdir -p "$(dirname "$OUT")" "$RUNS/taskmap-eval"
