@@ -175,6 +175,9 @@ def _train(args: argparse.Namespace) -> int:
     from policy.training.train import train_model
 
     enc = encoder_config_from_args(args, representation=args.representation, view=args.view, task_channel=bool(args.task))
+    if args.task_maps == "predicted" and not enc.task_channel:
+        print("error: --task-maps predicted fills the task channel, and this encoder has none: add --task", file=sys.stderr)
+        return EXIT_USAGE
     cfg = train_config_from_args(args)
     print(f"encoding {args.data} with {enc.representation}/{enc.view}, task channel {enc.task_channel}, "
           f"input {enc.output_height_px}x{enc.output_width_px}", file=sys.stderr, flush=True)

@@ -169,3 +169,7 @@ def test_train_fills_the_task_channel_from_a_task_map_model_and_records_it(train
     err = capsys.readouterr().err
     assert "bad.onnx" in err and "ONNX" in err
     assert not (tmp_path / "r2").exists()
+    # predicted maps for a model without a task channel: nothing to fill, refused rather than ignored
+    assert main(["train", "--data", str(trained_run["data"]), "--representation", "constant", "--task-maps", "predicted",
+                 "--out", str(tmp_path / "r3"), *COMMON]) == 2
+    assert "--task" in capsys.readouterr().err and not (tmp_path / "r3").exists()
