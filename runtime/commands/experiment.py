@@ -178,7 +178,7 @@ def _representations(args: argparse.Namespace) -> int:
                 print(f"== {name}: encoding", file=sys.stderr, flush=True)
                 maps = task_map_source_from_args(args) if setting == "predicted" else None
                 try:
-                    data, run_test_groups = load_with_test_data(args, enc, predicted=maps is not None) if args.test_data else (
+                    data, run_test_groups = load_with_test_data(args, enc, task_maps=maps) if args.test_data else (
                         load_training_data(args.data, enc, group_by=args.group_by, task=args.task_filter,
                                            max_attempts=args.max_attempts, task_maps=maps), None)
                 except DatasetError as exc:

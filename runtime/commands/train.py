@@ -141,20 +141,18 @@ def task_map_source_from_args(args: argparse.Namespace) -> Any:
     return OnnxTaskMapSource(getattr(args, "task_map_model", None) or DEFAULT_TASKMAP_PATH)
 
 
-def load_with_test_data(args: argparse.Namespace, enc: Any, *, predicted: bool | None = None) -> tuple[Any, list[str] | None]:
+def load_with_test_data(args: argparse.Namespace, enc: Any, *, task_maps: Any = None) -> tuple[Any, list[str] | None]:
     """``--data`` encoded with ``enc`` (a :class:`policy.inputs.TrainingData`) and the test groups: those of ``--test-data``
     (whose samples are appended) or ``--test-groups``, else None (the split picks them by ``--test-fraction``). A task
-    channel is filled by the task-map model when ``predicted`` (default: ``--task-maps predicted``), both datasets alike.
-    Raises DatasetError for an unreadable dataset, ConfigError when the two datasets share a group."""
+    channel is filled by ``task_maps`` (a task-map source) when given, else from the stored ground truth, both datasets
+    alike. Raises DatasetError for an unreadable dataset, ConfigError when the two datasets share a group."""
     from hal.errors import ConfigError
     from policy.inputs import concat_training_data, load_training_data
 
-    if predicted is None:
-        predicted = getattr(args, "task_maps", "ground_truth") == "predicted"
     test_data = getattr(args, "test_data", None)
     if test_data and getattr(args, "test_groups", None):
         raise ConfigError("test_groups", "give --test-data or --test-groups, not both")
-    maps = task_map_source_from_args(args) if enc.task_channel and predicted else None
+    maps = task_maps if enc.task_channel else None
     data = load_training_data(args.data, enc, group_by=args.group_by, task=args.task_filter, max_attempts=args.max_attempts,
                               task_maps=maps)
     if not test_data:
@@ -181,8 +179,9 @@ def _train(args: argparse.Namespace) -> int:
     cfg = train_config_from_args(args)
     print(f"encoding {args.data} with {enc.representation}/{enc.view}, task channel {enc.task_channel}, "
           f"input {enc.output_height_px}x{enc.output_width_px}", file=sys.stderr, flush=True)
+    maps = task_map_source_from_args(args) if args.task_maps == "predicted" else None
     try:
-        data, test_groups = load_with_test_data(args, enc)
+        data, test_groups = load_with_test_data(args, enc, task_maps=maps)
     except DatasetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
