@@ -52,6 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--max-minutes", type=float, default=12.0, help="training wall-clock budget")
     t.add_argument("--threads", type=int, default=2, help="torch threads")
     t.add_argument("--train-seed", type=int, default=0, help="initialisation, crops and batch order")
+    t.add_argument("--widths", metavar="W4,W8", help="channels at 1/4 and 1/8 of the input (default: TaskMapNetConfig's)")
+    t.add_argument("--dilations", metavar="D1,D2,...", help="the context convolutions' dilations at 1/8 (default: the config's)")
     t.set_defaults(func=_train)
 
     e = s.add_parser("export", help="export a trained run to ONNX with its metadata (and held-out metrics)")
@@ -126,19 +128,42 @@ def _chunks(data_dir: Path, prefix: str, seed0: int, n: int, spec: Any, *, rgb: 
     return _concat(parts)
 
 
+def _net_config(args: argparse.Namespace) -> Any:
+    """The network's config with ``--widths`` / ``--dilations`` applied (None: all defaults). Raises ConfigError."""
+    from hal.errors import ConfigError
+    from policy.training.taskmap import TaskMapNetConfig
+
+    if not args.widths and not args.dilations:
+        return None
+    fields: dict[str, Any] = {"in_channels": 5 if args.rgb else 2}
+    for name, text, n in (("widths", args.widths, 2), ("dilations", args.dilations, None)):
+        if not text:
+            continue
+        try:
+            values = tuple(int(v) for v in text.split(","))
+        except ValueError:
+            values = ()
+        if not values or any(v < 1 for v in values) or (n is not None and len(values) != n):
+            want = f"{n} positive integers" if n else "positive integers"
+            raise ConfigError(name, f"must be {want}, comma-separated, got {text!r}")
+        fields[name] = values
+    return TaskMapNetConfig(**fields)
+
+
 def _train(args: argparse.Namespace) -> int:
     from policy.training.scenes import SceneSpec
     from policy.training.taskmap import TaskMapTrainConfig, multiply_accumulates, save_checkpoint, train
 
     for name in ("scenes", "val_scenes", "epochs", "threads"):
         _positive(name, getattr(args, name))
+    net = _net_config(args)  # checked before any scene is rendered
     run = Path(args.out)
     spec = SceneSpec(split="train")
     ranges = _ranges(args.seed_ranges) if args.seed_ranges else [(args.seed, args.scenes)]
     data = _concat([_chunks(run / "data", "train", s0, n, spec, rgb=args.rgb) for s0, n in ranges])
     val = _chunks(run / "data", "val", args.val_seed, args.val_scenes, spec, rgb=args.rgb)
     cfg = TaskMapTrainConfig(epochs=args.epochs, max_minutes=args.max_minutes, threads=args.threads, rgb=args.rgb,
-                             seed=args.train_seed)
+                             seed=args.train_seed, **({} if net is None else {"net": net}))
     print(f"training on {len(data)} scenes (validation {len(val)}), digest {data.digest()[:16]}", file=sys.stderr, flush=True)
 
     def show(row: dict[str, float]) -> None:
