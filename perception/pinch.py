@@ -371,9 +371,7 @@ class PinchPlanner(AntipodalPlanner):
         pts, is_a = self.geometry.finger_points_at(width, per_axis=4)  # (m, P, 3) wrist frame, distal and medial
         inward = np.where(is_a, -cfg.footprint_margin_m, cfg.footprint_margin_m)  # toward the grasp centre
         world, cam = self._wrist_to_world_and_camera(frame, T, pts[..., 0] + inward[None, :], pts[..., 1], pts[..., 2])
-        inimg, pixel, obs = self._pixels(scene, frame, *cam)
-        under = world[2] <= self._heights(scene, world[0], world[1]) + cfg.column_margin_m
-        touching = under & inimg & (obs > 0) & (cam[2] >= obs - cfg.surface_margin_m)  # what _inside_xyz tests
+        touching, pixel, obs = self._inside_at_pixels(scene, frame, *world, *cam)
         read = touching & (np.abs(cam[2] - obs) < cfg.footprint_seen_tol_m)  # ... and seen where it touches
         n = read.sum(axis=1)
         mean = np.where(n > 0, np.where(read, np.take(tm.reshape(-1), pixel), 0.0).sum(axis=1) / np.maximum(n, 1), 0.0)
@@ -650,10 +648,17 @@ class PinchPlanner(AntipodalPlanner):
                     ) -> NDArray[np.bool_]:
         """Whether points, given one coordinate array at a time, world (x, y, z) and camera (pc0, pc1, pc2), are inside the
         seen occupancy: under the height map's column *and* at or behind the observed surface."""
+        return self._inside_at_pixels(scene, frame, x, y, z, pc0, pc1, pc2)[0]
+
+    def _inside_at_pixels(self, scene: SceneModel, frame: DepthFrame, x: NDArray[np.float64], y: NDArray[np.float64],
+                          z: NDArray[np.float64], pc0: NDArray[np.float64], pc1: NDArray[np.float64],
+                          pc2: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.int64], NDArray[np.float32]]:
+        """:meth:`_inside_xyz`, with each point's flat pixel index and the observed depth there (what the task footprint
+        reads the map with)."""
         cfg = self.config
         under = z <= self._heights(scene, x, y) + cfg.column_margin_m
-        inimg, _, obs = self._pixels(scene, frame, pc0, pc1, pc2)
-        return np.asarray(under & inimg & (obs > 0) & (pc2 >= obs - cfg.surface_margin_m))
+        inimg, pixel, obs = self._pixels(scene, frame, pc0, pc1, pc2)
+        return np.asarray(under & inimg & (obs > 0) & (pc2 >= obs - cfg.surface_margin_m)), pixel, obs
 
     @staticmethod
     def _pixels(scene: SceneModel, frame: DepthFrame, pc0: NDArray[np.float64], pc1: NDArray[np.float64],
