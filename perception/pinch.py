@@ -153,7 +153,6 @@ class PinchPlanner(AntipodalPlanner):
 
     def __init__(self, config: PinchPlannerConfig | None = None) -> None:
         super().__init__(config if config is not None else PinchPlannerConfig())
-        self._seed_memo: tuple[Any, ...] | None = None  # the last plan's seed pools (see _seed_pools)
 
     def __repr__(self) -> str:
         return f"PinchPlanner(max_width={self.max_width_m:.3f} m, mu={self.config.friction_coefficient})"
@@ -226,6 +225,7 @@ class PinchPlanner(AntipodalPlanner):
             dilated = np.asarray(cv2.dilate(tm, kk), dtype=np.float32) if cfg.task_window_px > 0 else tm
             maps = (eroded, dilated)
         rng = np.random.default_rng(seed)
+        seeds = self._seed_pools(cloud, tm, scene.table_z_m)  # the same for every round of this plan
         pools: list[Arrays] = []
         kept: list[int] = []
         kept_pool: Arrays = {}
@@ -234,7 +234,7 @@ class PinchPlanner(AntipodalPlanner):
             n = cfg.samples_per_candidate * n_candidates
             n_cloud = int(round(cfg.cloud_fraction * n))
             # seeds from the map itself: a compatible band can be 3 pixels tall (a can's top seen from 70 degrees up)
-            parts = [b for b in (self._sample_cloud(scene, frame, cloud, rng, n_cloud, tm),
+            parts = [b for b in (self._sample_cloud(scene, frame, cloud, seeds, rng, n_cloud),
                                  self._sample(scene, rng, n - n_cloud) if n - n_cloud > 0 else None) if b is not None]
             if not parts:
                 continue
@@ -487,20 +487,18 @@ class PinchPlanner(AntipodalPlanner):
         cam = [M[:, i:i + 1, 0] * px + M[:, i:i + 1, 1] * py + M[:, i:i + 1, 2] * pz + oc[:, i:i + 1] for i in range(3)]
         return world, cam
 
-    def _sample_cloud(self, scene: SceneModel, frame: DepthFrame, cloud: CloudModel, rng: np.random.Generator, n: int,
-                      tmd: NDArray[np.float32] | None) -> Arrays | None:
-        """Grasps seeded on the cloud: width, friction and top tests passed, scored (not yet collision-checked)."""
+    def _sample_cloud(self, scene: SceneModel, frame: DepthFrame, cloud: CloudModel, seeds: _SeedPools,
+                      rng: np.random.Generator, n: int) -> Arrays | None:
+        """Grasps seeded on the cloud (drawn from ``seeds``): width, friction and top tests passed, scored (not yet
+        collision-checked)."""
         cfg = self.config
         cone = math.atan(cfg.friction_coefficient)
         emax = cfg.max_axis_elevation_rad
-        nz = cloud.normals_world[:, 2]
-        # a seed's normal must leave a closing axis within emax of the horizontal inside its friction cone
-        eligible = np.flatnonzero(np.abs(nz) < math.sin(min(math.pi / 2, emax + cone)))
-        if n <= 0 or len(eligible) == 0:
+        if n <= 0 or len(seeds.eligible[0]) == 0:
             if n > 0:
                 self._reject("no_normal", n)
             return None
-        pick = self._draw_seeds(cloud, eligible, rng, n, tmd, scene.table_z_m)
+        pick = self._draw_seeds(seeds, rng, n)
         p1 = cloud.points_world[pick]
         n1 = cloud.normals_world[pick]
         d0 = -n1
@@ -693,39 +691,35 @@ class PinchPlanner(AntipodalPlanner):
         f = np.array([0.0, 0.5, 1.0])[:, None] * res  # x and y as p + (f res) inward, the arithmetic of the (n, 3) expression
         return np.asarray(self._heights(scene, p[:, 0] + f * inward[:, 0], p[:, 1] + f * inward[:, 1]).max(axis=0))
 
-    def _draw_seeds(self, cloud: CloudModel, eligible: NDArray[np.int64], rng: np.random.Generator, n: int,
-                    tmd: NDArray[np.float32] | None, table_z: float) -> NDArray[np.int64]:
-        pools = self._seed_pools(cloud, eligible, tmd, table_z)
-
+    def _draw_seeds(self, seeds: _SeedPools, rng: np.random.Generator, n: int) -> NDArray[np.int64]:
         def draw(pool: tuple[NDArray[np.int64], NDArray[np.float64]], k: int) -> NDArray[np.int64]:
             idx, c = pool
             if k <= 0 or len(idx) == 0:
                 return np.zeros(0, dtype=np.int64)
             return np.asarray(idx[np.minimum(np.searchsorted(c, rng.uniform(0.0, c[-1], size=k)), len(idx) - 1)])
 
-        if tmd is None:
-            return draw(pools[0], n)
-        n_task = int(round(self.config.task_seed_fraction * n)) if len(pools[1][0]) else 0
-        return np.concatenate([draw(pools[1], n_task), draw(pools[0], n - n_task)]).astype(np.int64)
+        if seeds.compatible is None:
+            return draw(seeds.eligible, n)
+        n_task = int(round(self.config.task_seed_fraction * n)) if len(seeds.compatible[0]) else 0
+        return np.concatenate([draw(seeds.compatible, n_task), draw(seeds.eligible, n - n_task)]).astype(np.int64)
 
-    def _seed_pools(self, cloud: CloudModel, eligible: NDArray[np.int64], tmd: NDArray[np.float32] | None, table_z: float
-                    ) -> tuple[tuple[NDArray[np.int64], NDArray[np.float64]], ...]:
-        """The seeds' draw pools, (indices, cumulative weights): all eligible points and, with a map, the compatible
-        ones. The same for every round of a plan: kept for the plan's cloud and map (by identity)."""
-        memo = self._seed_memo
-        if memo is not None and memo[0] is cloud and memo[1] is tmd and memo[2] == table_z:
-            return memo[3]  # type: ignore[no-any-return]
+    def _seed_pools(self, cloud: CloudModel, tmd: NDArray[np.float32] | None, table_z: float) -> _SeedPools:
+        """The cloud points a seed can be drawn from and their draw weights, once per plan."""
+        cfg = self.config
+        # a seed's normal must leave a closing axis within max_axis_elevation_rad of the horizontal inside its friction cone
+        cone = math.atan(cfg.friction_coefficient)
+        nz = cloud.normals_world[:, 2]
+        eligible = np.flatnonzero(np.abs(nz) < math.sin(min(math.pi / 2, cfg.max_axis_elevation_rad + cone)))
         # weighted toward points well above the table: below ~3 cm the closing fingertips (up to 3 cm past the pads)
         # reach the table, so a low seed is mostly a wasted sample (a low object keeps its few feasible seeds)
         z = cloud.points_world[eligible, 2] - table_z
         w = np.clip((z - 0.01) / 0.03, 0.05, 1.0)
-        pools: tuple[tuple[NDArray[np.int64], NDArray[np.float64]], ...] = ((eligible, np.cumsum(w)),)
+        compatible = None
         if tmd is not None:
             u, v = cloud.pixels[eligible, 0], cloud.pixels[eligible, 1]
-            sel = tmd[v, u] >= self.config.task_threshold
-            pools += ((eligible[sel], np.cumsum(w[sel])),)
-        self._seed_memo = (cloud, tmd, table_z, pools)
-        return pools
+            sel = tmd[v, u] >= cfg.task_threshold
+            compatible = (eligible[sel], np.cumsum(w[sel]))
+        return _SeedPools(eligible=(eligible, np.cumsum(w)), compatible=compatible)
 
     def _far_normals(self, scene: SceneModel, frame: DepthFrame, cloud: CloudModel, p2: NDArray[np.float64],
                      d: NDArray[np.float64], n1: NDArray[np.float64], width: NDArray[np.float64],
@@ -813,6 +807,15 @@ class PinchPlanner(AntipodalPlanner):
             "center": center, "count": self.geometry.count_for_width(width), "q_friction": q_f, "q_centering": q_c,
             "q_width": q_w, "q_approach": q_a,
         }
+
+
+@dataclass(frozen=True)
+class _SeedPools:
+    """A plan's seed draw pools, each (cloud point indices, cumulative draw weights): every eligible point and, with a
+    task map, the compatible ones."""
+
+    eligible: tuple[NDArray[np.int64], NDArray[np.float64]]
+    compatible: tuple[NDArray[np.int64], NDArray[np.float64]] | None
 
 
 def _first_of_each(keys: NDArray[np.int64]) -> NDArray[np.int64]:
