@@ -49,7 +49,7 @@ from hal.types import DepthFrame
 from perception.gripper_model import PinchGeometry, pinch_geometry
 from perception.inpaint import inpaint_depth
 from perception.planner import GraspCandidate, GraspPlanner, check_n_candidates
-from perception.projection import check_depth_frame
+from perception.projection import backproject_planes, check_depth_frame
 
 log = logging.getLogger(__name__)
 
@@ -197,7 +197,7 @@ class AntipodalPlanner(GraspPlanner):
             dist = cv2.distanceTransform((~valid).astype(np.uint8), cv2.DIST_L2, 3)
             use = valid | (dist <= cfg.max_hole_fill_px)
         s = cfg.cloud_stride_px
-        cloud_c = _backproject_planes(filled, frame.intrinsics.K, s)  # (3, H', W')
+        cloud_c = backproject_planes(filled, frame.intrinsics, stride=s)  # (3, H', W')
         # the world height of every cloud pixel; x and y only where an object stands (the height map's points). Written out
         # per coordinate: the same arithmetic as einsum's (sequential, no FMA), several times faster than its (..., 3) loop
         R, tw = T_wc[:3, :3], T_wc[:3, 3]
@@ -656,19 +656,6 @@ class _SweepBlocks:
             lo, hi = c.min(axis=0), c.max(axis=0)
             corners.append([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         return cls(start=start.astype(np.int64), corners_t=np.ascontiguousarray(np.asarray(corners, dtype=np.float64).reshape(-1, 3).T))
-
-
-def _backproject_planes(depth: NDArray[np.float32], K: NDArray[np.float64], stride: int) -> NDArray[np.float64]:
-    """(3, H', W') :func:`perception.projection.backproject` (the same arithmetic) as x, y, z planes."""
-    h, w = depth.shape
-    vs = np.arange(0, h, stride, dtype=np.float64)
-    us = np.arange(0, w, stride, dtype=np.float64)
-    out = np.empty((3, len(vs), len(us)))
-    z = out[2]
-    z[...] = depth[::stride, ::stride]
-    np.multiply((vs[:, None] - K[1, 2]) / K[1, 1], z, out=out[1])
-    np.multiply((us[None, :] - K[0, 2] - K[0, 1] * (vs[:, None] - K[1, 2]) / K[1, 1]) / K[0, 0], z, out=out[0])
-    return out
 
 
 def _world_points(T: NDArray[np.float64], planes: NDArray[np.float64], flat_idx: NDArray[np.int64]) -> NDArray[np.float64]:

@@ -135,14 +135,21 @@ def project_points(points_cam: ArrayLike, intrinsics: CameraIntrinsics, *, min_d
 
 def backproject(depth_m: NDArray[np.floating], intrinsics: CameraIntrinsics, *, stride: int = 1) -> NDArray[np.float64]:
     """(H', W', 3) camera-frame points of a depth image (pinhole, no undistortion), every ``stride``-th pixel."""
+    return np.stack(list(backproject_planes(depth_m, intrinsics, stride=stride)), axis=-1)
+
+
+def backproject_planes(depth_m: NDArray[np.floating], intrinsics: CameraIntrinsics, *, stride: int = 1) -> NDArray[np.float64]:
+    """:func:`backproject` as (3, H', W') x, y, z planes (what per-coordinate code reads without a copy)."""
     K = intrinsics.K
     h, w = depth_m.shape
     vs = np.arange(0, h, stride, dtype=np.float64)
     us = np.arange(0, w, stride, dtype=np.float64)
-    z = np.asarray(depth_m[::stride, ::stride], dtype=np.float64)
-    y = (vs[:, None] - K[1, 2]) / K[1, 1] * z
-    x = (us[None, :] - K[0, 2] - K[0, 1] * (vs[:, None] - K[1, 2]) / K[1, 1]) / K[0, 0] * z
-    return np.stack([x, y, z], axis=-1)
+    out = np.empty((3, len(vs), len(us)))
+    z = out[2]
+    z[...] = depth_m[::stride, ::stride]
+    np.multiply((vs[:, None] - K[1, 2]) / K[1, 1], z, out=out[1])
+    np.multiply((us[None, :] - K[0, 2] - K[0, 1] * (vs[:, None] - K[1, 2]) / K[1, 1]) / K[0, 0], z, out=out[0])
+    return out
 
 
 MIN_DEPTH_M = 1e-4  # depths outside (MIN_DEPTH_M, MAX_DEPTH_M) count as invalid pixels whatever ``valid`` says
