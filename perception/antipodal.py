@@ -631,10 +631,6 @@ class _PointBoxes:
     def of(cls, geo: PinchGeometry) -> _PointBoxes:
         pts = geo.open_points_m.astype(np.float32)
         n_box = len(geo.open_corners_m) // 8
-        if len(geo.open_point_box) != len(pts) or n_box == 0:  # no box index: one box around all the points
-            lo, hi = pts.min(axis=0), pts.max(axis=0)
-            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-            return cls(points=(pts,), corners=corners.astype(np.float32))
         return cls(points=tuple(pts[geo.open_point_box == b] for b in range(n_box)),
                    corners=geo.open_corners_m.astype(np.float32))
 

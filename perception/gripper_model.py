@@ -44,10 +44,10 @@ class PinchGeometry:
     open_corners_m: NDArray[np.float64]  # (8 B, 3) corners of every collision box of the open gripper (table test)
     sweep_corners_m: NDArray[np.float64]  # (M, 8 Bd, 3) corners of the distal + medial boxes at each profile count
     link_names: tuple[str, ...]
-    sweep_box_links: tuple[str, ...] = ()  # (Bd,) the link of each distal / medial box, in the order of sweep_corners_m
+    sweep_box_links: tuple[str, ...]  # (Bd,) the link of each distal / medial box, in the order of sweep_corners_m
     # (K,) the collision box (index into open_corners_m's groups of 8) each open point lies on: the planner's collision test
     # clears a whole box at once when its corners' image footprint is certainly in front of the observed surface
-    open_point_box: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    open_point_box: NDArray[np.int64]
     # finger_points_at's points at every profile sample, per (per_axis, distal_only): built on first use
     _points_profile: dict[Any, tuple[NDArray[np.float64], NDArray[np.bool_]]] = field(default_factory=dict, repr=False)
 
@@ -80,8 +80,7 @@ class PinchGeometry:
         wts = np.stack([(a if sx else 1 - a) * (b if sy else 1 - b) * (c if sz else 1 - c)
                         for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)], axis=1)  # (G, 8)
         pts = np.einsum("gk,mbkj->mbgj", wts, corners).reshape(len(self.counts), -1, 3)
-        is_a = np.repeat(np.array([self.sweep_box_links[i].startswith("finger_a") for i in boxes], dtype=bool), len(a))
-        return pts, is_a
+        return pts, self.finger_of_points(per_axis=per_axis, distal_only=distal_only) == 0
 
     def finger_of_points(self, *, per_axis: int = 4, distal_only: bool = False) -> NDArray[np.int64]:
         """(P,) 0, 1 or 2: the finger (A, B, C) of each point of :meth:`finger_points_at` with the same arguments."""
