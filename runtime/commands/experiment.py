@@ -167,6 +167,8 @@ def _representations(args: argparse.Namespace) -> int:
         from hal.errors import ConfigError
 
         raise ConfigError("seeds", f"must be a comma-separated list of integers, got {args.seeds!r}")
+    # the task-map model of the predicted setting, opened (and checked) once, before any run
+    predicted_maps = task_map_source_from_args(args) if "predicted" in task_settings else None
     rows: list[dict[str, Any]] = []
     curves: dict[tuple[str, str], dict[str, list[tuple[float, float]]]] = {}
     for view in views:
@@ -176,7 +178,7 @@ def _representations(args: argparse.Namespace) -> int:
                 name = f"{view}-{rep}{_SUFFIX[setting]}"
                 enc = encoder_config_from_args(args, representation=rep, view=view, task_channel=task)
                 print(f"== {name}: encoding", file=sys.stderr, flush=True)
-                maps = task_map_source_from_args(args) if setting == "predicted" else None
+                maps = predicted_maps if setting == "predicted" else None
                 try:
                     data, run_test_groups = load_with_test_data(args, enc, task_maps=maps) if args.test_data else (
                         load_training_data(args.data, enc, group_by=args.group_by, task=args.task_filter,
