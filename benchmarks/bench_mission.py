@@ -18,9 +18,14 @@ devices per run, the same frame, planner seed and candidates):
 Task ``TASKS[i % 4]`` on scene ``i``. Task success: the committed lift held the object (the oracle) and the fingers
 touched only parts compatible with the task; counted over the scenes where the task is possible (an object in the scene
 has a compatible part; an object without a lid cannot be opened). Held: the committed lift held, over all valid scenes.
-Scenes where the simulation diverged in any run are left out of all. ``--objects-dir DIR``: scenes from a lab's URDF / mesh
-files (docs/objects.md; an unlabelled file makes only carry possible); the JSON adds objects_dir, objects_loaded and
-objects_rejected. Prints a table, then ends with one JSON line:
+Scenes where the simulation diverged in any run are left out of all. With ``--oracle-trials K`` the pinch oracle
+(hal.sim.grasp_oracle, exact shapes and poses, physics) first tries up to K pinches with both contacts on compatible parts
+on every possible scene: the scenes where one did the task are "oracle-possible" (a lower bound: the hand can do the task
+there), and the JSON adds ``oracle_trials``, ``task_oracle_possible_trials`` (overall and ``_by_task``) and per strategy
+``<s>_task_success_oracle_possible`` with ``strategies.<s>.per_task_oracle_possible``: the figure without the scenes
+where no tried pinch of this hand did the task (a 30 mm cap passes between B and C; the part labels still count it).
+``--objects-dir DIR``: scenes from a lab's URDF / mesh files (docs/objects.md; an unlabelled file makes only carry
+possible); the JSON adds objects_dir, objects_loaded and objects_rejected. Prints a table, then ends with one JSON line:
 ``trials``, per strategy ``<s>_task_success``, ``<s>_held``, and ``strategies.<s>`` with ``per_task``.
 """
 
@@ -77,6 +82,8 @@ def main() -> int:
     ap.add_argument("--ranker-model", default=None, metavar="MODEL.onnx",
                     help="a depth-only model that ranks the candidates before closing in every strategy (the daemon's ranker; "
                          "e.g. models/vtgrasp-ranker.onnx); default: the planner's order")
+    ap.add_argument("--oracle-trials", type=int, default=0, metavar="K",
+                    help="pinch-oracle trials per scene on the task's compatible parts (0: no oracle; see above)")
     ap.add_argument("--regime", default="nominal", help="simulation regime (hal.sim.regime; docs/regime.md): nominal or realistic")
     add_rig_arguments(ap)
     ap.add_argument("--objects-dir", default=None, metavar="DIR",
@@ -116,6 +123,13 @@ def main() -> int:
         task = TASKS[i % len(TASKS)]
         row: dict[str, Any] = {"seed": seed, "task": task}
         try:
+            if args.oracle_trials > 0:  # first: it resets the world itself, and every strategy starts from the seed again
+                rig.world.reset(seed)
+                verdict = rig.task_oracle(seed, task, args.oracle_trials) if rig.task_possible(task) else None
+                row["oracle"] = {"possible": bool(verdict is not None and verdict.task_holdable.get(task)),
+                                 "pairs": 0 if verdict is None else verdict.pairs,
+                                 "trials": 0 if verdict is None else len(verdict.trials),
+                                 "invalid": None if verdict is None else verdict.invalid}  # diverged: no verdict, not possible
             for s in strategies:
                 sel, maps = plans[s]
                 res, possible = rig.run_with(seed, task, sel, scorer, maps, ranker)
@@ -153,6 +167,20 @@ def main() -> int:
         doc[f"{s}_task_success"] = ts
         doc[f"{s}_held"] = held
         print(f"  {s:22s} {ts!s:>12s} {held!s:>6s}  " + "  ".join(f"{per[t]!s:>8s}" for t in TASKS))
+    if args.oracle_trials > 0:
+        doable = [r for r in possible if r["oracle"]["possible"]]
+        doc["oracle_trials"] = args.oracle_trials
+        doc["task_oracle_possible_trials"] = len(doable)
+        doc["task_oracle_possible_by_task"] = {t: len([r for r in doable if r["task"] == t]) for t in TASKS}
+        doc["oracle_invalid_trials"] = len([r for r in possible if r["oracle"]["invalid"]])
+        print(f"\n  oracle-possible scenes (a pinch of the {args.oracle_trials} tried did the task): {len(doable)} of "
+              f"{len(possible)}; " + ", ".join(f"{t} {doc['task_oracle_possible_by_task'][t]}" for t in TASKS))
+        for s in strategies:
+            ts = rate([r[s]["task"] for r in doable])
+            per = {t: rate([r[s]["task"] for r in doable if r["task"] == t]) for t in TASKS}
+            doc["strategies"][s]["per_task_oracle_possible"] = per
+            doc[f"{s}_task_success_oracle_possible"] = ts
+            print(f"  {s:22s} {ts!s:>12s} {'':>6s}  " + "  ".join(f"{per[t]!s:>8s}" for t in TASKS))
     base = doc.get("task_blind_task_success")
     for s in strategies:
         v = doc.get(f"{s}_task_success")

@@ -131,6 +131,7 @@ class TrialRig:
         self.extrinsics_error_m = extrinsics_error_m
         self.extrinsics_error_rad = extrinsics_error_rad
         self.device_errors: list[str] = []  # one entry per run ended by a device error (reported as device_error_runs)
+        self._oracle_geometry: Any = None  # the pinch oracle's gripper model, built on first use (task_oracle)
 
     def believed_pose(self, T_world_camera: Any, seed: int) -> Any:
         """The camera pose the robot believes (hand-eye calibration error): the true pose moved by a fixed distance and
@@ -184,13 +185,33 @@ class TrialRig:
         """The scene now loaded has an object with a part compatible with ``task``."""
         return any(o.spec.supports(task) for o in self.world.objects)
 
+    def task_oracle(self, seed: int, task: str, trials: int) -> Any:
+        """Whether ``task`` can succeed on scene ``seed`` with this hand: the pinch oracle (hal.sim.grasp_oracle) on the
+        true shapes tries up to ``trials`` pinches with both contacts on compatible parts, in physics, on this rig's own
+        world (its hand connected only meanwhile). Its SceneVerdict; ``task_holdable[task]`` is the answer, a lower bound."""
+        from hal.sim.grasp_oracle import GraspOracle, GraspOracleConfig
+        from hal.sim.trial import SimRig
+        from perception.gripper_model import oracle_geometry
+
+        if self._oracle_geometry is None:
+            self._oracle_geometry = oracle_geometry()
+        self.world.reset(seed)  # a scene for the devices to bind to (evaluate starts from it again)
+        rig = SimRig(world=self.world, camera=False).connect()
+        try:
+            oracle = GraspOracle(rig, self._oracle_geometry, GraspOracleConfig(max_trials=trials))
+            return oracle.evaluate(seed, task=task)
+        finally:
+            rig.close()
+
     def close(self) -> None:
         self.world.close()
 
 
 def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[float], max_attempts: int,
-               label: str, on_exhausted: str = "best", touch_retry: bool = False, ranker: Any = None) -> dict[str, Any]:
-    """Per scene: the vision run, then one touch run per threshold ("next in the list" after a rejection), and with
+               label: str, on_exhausted: str = "best", touch_retry: bool = False, ranker: Any = None,
+               oracle_trials: int = 0) -> dict[str, Any]:
+    """Per scene (with ``oracle_trials``, first whether the pinch oracle can do the task there, TrialRig.task_oracle): the
+    vision run, then one touch run per threshold ("next in the list" after a rejection), and with
     ``touch_retry`` one more per threshold with the touch-guided retry (policy.touch_retry); with ``ranker`` (a depth-only
     model) one more vision run whose candidates that model ranks before closing (the GQ-CNN-style baseline) and one more
     touch run per threshold on that ranking. Returns the rows and the touch decision latencies."""
@@ -203,6 +224,10 @@ def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[f
         task = TASKS[i % len(TASKS)]
         row: dict[str, Any] = {"seed": seed, "task": task}
         try:
+            if oracle_trials > 0:  # before the runs: it resets the world itself, and each run starts from the seed again
+                trig.world.reset(seed)
+                verdict = trig.task_oracle(seed, task, oracle_trials) if trig.task_possible(task) else None
+                row["oracle_possible"] = bool(verdict is not None and not verdict.invalid and verdict.task_holdable.get(task))
             res = trig.run(seed, task, {"strategy": "vision"}, scorer)
             row["vision"] = bool(res.oracle_success) if res.committed else False
             row["vision_task"] = bool(res.task_success)
@@ -367,6 +392,9 @@ def main() -> int:
                     help="simulation regime of the trials and the status daemon (hal.sim.regime, docs/regime.md)")
     ap.add_argument("--objects-dir", default=None, metavar="DIR",
                     help="trial scenes from this folder of URDF / OBJ / STL / GLB files, every file of it (docs/objects.md)")
+    ap.add_argument("--oracle-trials", type=int, default=0, metavar="K",
+                    help="pinch-oracle trials per trial scene on the task's compatible parts: the task rates are also given "
+                         "over the scenes where one did the task (…_oracle_possible); 0: no oracle")
     ap.add_argument("--status-grasps", type=int, default=4)
     ap.add_argument("--status-rate-hz", type=float, default=100.0)
     ap.add_argument("--work-dir", default=None, help="where collected data and trained models go (default: a temp dir)")
@@ -423,7 +451,7 @@ def main() -> int:
         chosen = thresholds[0]
     t0 = time.perf_counter()
     trials = run_trials(trig, scorer, list(range(args.seed0, args.seed0 + args.trials)), [chosen], args.max_attempts, "trials",
-                        args.on_exhausted, touch_retry=not args.no_touch_retry, ranker=ranker)
+                        args.on_exhausted, touch_retry=not args.no_touch_retry, ranker=ranker, oracle_trials=args.oracle_trials)
     if args.rows_out:
         Path(args.rows_out).write_text("".join(json.dumps(r) + "\n" for r in trials["rows"]))
     trig.close()
@@ -498,6 +526,21 @@ def main() -> int:
                        "task_success_rate_touch_learned_by_task": {t: round(task_rate(rs, f"touch_learned_task@{chosen}"), 4)
                                                                     for t, rs in by_task.items()},
                        "ranker_model": args.ranker_model}
+    oracle_doc: dict[str, Any] = {}
+    if args.oracle_trials > 0:
+        doable = [r for r in possible if r.get("oracle_possible")]
+        keys = {"vision": "vision_task", "touch": f"touch_task@{chosen}"}
+        if ranker is not None:
+            keys.update(vision_learned="vision_learned_task", touch_learned=f"touch_learned_task@{chosen}")
+        oracle_doc = {"oracle_trials": args.oracle_trials, "task_oracle_possible_scenes": len(doable),
+                      "task_oracle_possible_scenes_by_task": {t: len([r for r in doable if r["task"] == t]) for t in TASKS}}
+        for name, key in keys.items():
+            oracle_doc[f"task_success_rate_{name}_oracle_possible"] = round(task_rate(doable, key), 4)
+            oracle_doc[f"task_success_rate_{name}_oracle_possible_by_task"] = {
+                t: round(task_rate([r for r in doable if r["task"] == t], key), 4) for t in TASKS}
+        print(f"  over the {len(doable)} scenes where the pinch oracle did the task ({args.oracle_trials} trials; by task "
+              f"{oracle_doc['task_oracle_possible_scenes_by_task']}): task success "
+              + ", ".join(f"{name} {oracle_doc[f'task_success_rate_{name}_oracle_possible']:.3f}" for name in keys))
     held = [r["vision_held_contacts"] for r in ok if r.get("vision_held_contacts") is not None]
     contact_rate = sum(1 for c in held if c > 0) / len(held) if held else float("nan")
     print(f"  taxel coverage: {sum(1 for c in held if c > 0)} of {len(held)} held vision grasps touched a taxel ({contact_rate:.3f})")
@@ -540,7 +583,7 @@ def main() -> int:
         "task_possible_scenes_by_task": {t: len(rs) for t, rs in by_task.items()},
         "gain_ci95": [round(100 * gain_ci[0], 2), round(100 * gain_ci[1], 2)],  # touch - vision, points
         "taxel_contact_rate_held": round(contact_rate, 4), "held_vision_grasps": len(held),
-        **retry_doc, **learned_doc,
+        **retry_doc, **learned_doc, **oracle_doc,
     }
     if objects:
         doc.update({"objects_dir": objects["objects_dir"], "objects_loaded": objects["objects_loaded"],

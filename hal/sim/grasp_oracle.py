@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hal.config import check_int, check_positive, check_range
-from hal.errors import DeviceTimeoutError
+from hal.errors import ConfigError, DeviceTimeoutError
 from hal.geometry import Pose
 from hal.sim.objects import ObjectSpec
 from hal.sim.oracle import Oracle
@@ -326,13 +326,25 @@ class GraspOracle:
         tasks = {t: bool(held and self.oracle.task_success(t, contacts, k)) for t in TASKS}
         return TrialOutcome(grasp=grasp, held=held, task_success=tasks)
 
-    def evaluate(self, seed: int, *, objects: Any = None, stop_on_hold: bool = True) -> SceneVerdict:
+    def evaluate(self, seed: int, *, objects: Any = None, stop_on_hold: bool = True, task: str | None = None
+                 ) -> SceneVerdict:
         """Sample on ``seed``'s scene (``objects`` as given to :meth:`SimWorld.reset`, None: drawn from the seed), then try
-        the best distinct pinches (round-robin over objects, best first)."""
+        the best distinct pinches (round-robin over objects, best first).
+
+        With ``task``: "can this task succeed here?". Only the pinches whose two contacts lie on parts compatible with it
+        are tried (``pairs`` counts those), and the trials stop at the first that does it (held, every contact on a
+        compatible part): ``task_holdable[task]``. False means none of the ``max_trials`` tried did, a lower bound on
+        what this hand can do, as ``holdable`` is."""
+        if task is not None and task not in TASKS:
+            raise ConfigError("task", f"must be one of {list(TASKS)}, got {task!r}")
         world = self.rig.world
         world.reset(seed, objects=objects)
         grasps = self.sample(seed=seed)
+        if task is not None:
+            grasps = [g for g in grasps if g.task_compatible[task]]
         verdict = SceneVerdict(seed=seed, holdable=False, pairs=len(grasps))
+        if task is not None:
+            verdict.task_holdable[task] = False
         for g in self._trial_order(grasps)[: self.config.max_trials]:
             try:
                 out = self.trial(seed, g, objects=objects)
@@ -343,7 +355,7 @@ class GraspOracle:
             verdict.holdable |= out.held
             for t, ok in out.task_success.items():
                 verdict.task_holdable[t] = verdict.task_holdable.get(t, False) or ok
-            if out.held and stop_on_hold:
+            if (out.task_success[task] if task is not None else out.held and stop_on_hold):
                 break
         world.reset(seed, objects=objects)  # leave the scene as the camera saw it
         return verdict

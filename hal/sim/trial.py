@@ -45,10 +45,16 @@ class SimRig:
 
     def __init__(self, world_config: SimWorldConfig | None = None, *, camera: bool = True,
                  gripper: dict[str, Any] | None = None, arm: dict[str, Any] | None = None,
-                 tactile: dict[str, Any] | None = None, camera_config: dict[str, Any] | None = None) -> None:
-        wc = world_config if world_config is not None else SimWorldConfig(render=camera)
-        self.world = SimWorld(wc)
-        self.world.reset(0)
+                 tactile: dict[str, Any] | None = None, camera_config: dict[str, Any] | None = None,
+                 world: SimWorld | None = None) -> None:
+        """``world``: devices on this existing world (its owner closes it; ``world_config`` must then be None), e.g. the
+        pinch oracle's hand on a benchmark's world, connected only while it tries its pinches."""
+        if world is not None and world_config is not None:
+            raise ValueError("give either world_config or an existing world, not both")
+        if world is None:
+            world = SimWorld(world_config if world_config is not None else SimWorldConfig(render=camera))
+            world.reset(0)
+        self.world = world
         self.gripper: SimGripper = create("gripper", {"type": "sim", **(gripper or {})}, world=self.world)
         self.arm: SimArm = create("arm", {"type": "sim", **(arm or {})}, world=self.world)
         self.tactile: SimTactileArray = create("tactile", {"type": "sim", **(tactile or {})}, world=self.world)

@@ -75,3 +75,46 @@ def test_config_is_validated():
         GraspOracleConfig(max_trials=0)
     with pytest.raises(ConfigError, match="friction_margin"):
         GraspOracleConfig(friction_margin=0.0)
+
+
+def test_a_task_verdict_tries_only_the_pinches_on_compatible_parts_and_stops_when_one_does_the_task(rig):
+    spec = make_object("box", 7)  # body and lid: "open" is compatible only on the lid
+    objects = _only(rig, spec)
+    oracle = GraspOracle(rig, oracle_geometry(), GraspOracleConfig(max_trials=4))
+    on_lid = [g for g in oracle.sample(seed=3) if g.task_compatible["open"]]
+    assert on_lid and all(g.parts == ("lid", "lid") for g in on_lid)
+    v = oracle.evaluate(3, objects=objects, task="open")
+    assert v.pairs == len(on_lid) and 1 <= len(v.trials) <= 4 and v.invalid is None
+    assert all(t.grasp.task_compatible["open"] for t in v.trials)
+    done = [t.task_success["open"] for t in v.trials]
+    assert v.task_holdable["open"] == any(done)
+    assert not any(done[:-1])  # the trials stop at the first that does the task
+    if len(v.trials) < 4:
+        assert done[-1]
+
+
+def test_a_task_no_part_suits_has_no_pinch_to_try_and_a_bad_task_is_refused(rig):
+    spec = make_object("box", 7)
+    lidless = ObjectSpec(family="box", shape_id=7, parts=tuple(p for p in spec.parts if p.name != "lid"),
+                         mass_kg=spec.mass_kg, friction=spec.friction, rest_rotations=spec.rest_rotations)
+    objects = _only(rig, lidless)
+    oracle = GraspOracle(rig, oracle_geometry())
+    v = oracle.evaluate(3, objects=objects, task="open")
+    assert v.pairs == 0 and v.trials == [] and v.task_holdable == {"open": False}
+    with pytest.raises(ConfigError, match="task"):
+        oracle.evaluate(3, objects=objects, task="fly")
+
+
+def test_the_oracle_hand_can_share_a_world_another_rig_owns(rig):
+    with pytest.raises(ValueError, match="not both"):
+        SimRig(SimWorldConfig(render=False), camera=False, world=rig.world)
+    objects = _only(rig, make_object("box", 7))
+    guest = SimRig(world=rig.world, camera=False).connect()
+    try:
+        assert guest.world is rig.world
+        v = GraspOracle(guest, oracle_geometry(), GraspOracleConfig(max_trials=1)).evaluate(3, objects=objects)
+        assert len(v.trials) == 1
+    finally:
+        guest.close()
+    assert rig.world.objects  # closing the guest's devices leaves the owner's world as it was
+    rig.world.reset(3, objects=objects)
