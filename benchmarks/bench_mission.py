@@ -44,6 +44,7 @@ sys.path.insert(0, str(REPO))
 
 from benchmarks.bench_runtime import TrialRig, add_rig_arguments, planner_options  # noqa: E402  (the trial rig, owned there)
 from hal.tasks import TASKS  # noqa: E402
+from policy.selection import TASK_BLENDS, SelectionConfig  # noqa: E402
 from runtime.daemon.config import DEFAULT_MODEL_PATH, DEFAULT_TASKMAP_PATH  # noqa: E402
 
 STRATEGIES = ("task_blind", "predicted_map", "ground_truth_map", "touch_predicted_map")
@@ -75,7 +76,10 @@ def main() -> int:
     ap.add_argument("--taskmap", default=str(DEFAULT_TASKMAP_PATH), help="task-map model (vtgrasp taskmap export)")
     ap.add_argument("--model", default=str(DEFAULT_MODEL_PATH), help="grasp-success model of the touch strategy")
     ap.add_argument("--objects", default="3,5", help="objects per scene, LOW,HIGH")
-    ap.add_argument("--task-weight", type=float, default=0.5, help="selection.task_weight of the map strategies")
+    ap.add_argument("--task-weight", type=float, default=SelectionConfig().task_weight,
+                    help="selection.task_weight of the map strategies (default: the daemon's)")
+    ap.add_argument("--task-blend", default=SelectionConfig().task_blend, choices=TASK_BLENDS,
+                    help="selection.task_blend of the map strategies (default: the daemon's)")
     ap.add_argument("--max-attempts", type=int, default=3)
     ap.add_argument("--task-threshold", type=float, default=0.5)
     ap.add_argument("--strategies", default=",".join(STRATEGIES))
@@ -111,9 +115,10 @@ def main() -> int:
     w = args.task_weight
     plans: dict[str, tuple[dict[str, Any], str]] = {
         "task_blind": ({"strategy": "vision"}, "none"),
-        "predicted_map": ({"strategy": "vision", "task_weight": w}, "predicted"),
-        "ground_truth_map": ({"strategy": "vision", "task_weight": w}, "ground_truth"),
-        "touch_predicted_map": ({"strategy": "touch", "task_weight": w, "max_attempts": args.max_attempts,
+        "predicted_map": ({"strategy": "vision", "task_weight": w, "task_blend": args.task_blend}, "predicted"),
+        "ground_truth_map": ({"strategy": "vision", "task_weight": w, "task_blend": args.task_blend}, "ground_truth"),
+        "touch_predicted_map": ({"strategy": "touch", "task_weight": w, "task_blend": args.task_blend,
+                                 "max_attempts": args.max_attempts,
                                  "task_threshold": args.task_threshold, "on_exhausted": "best"}, "predicted"),
     }
     rows: list[dict[str, Any]] = []
@@ -149,7 +154,8 @@ def main() -> int:
     valid = [r for r in rows if "invalid" not in r]
     possible = [r for r in valid if r["possible"]]
     doc: dict[str, Any] = {"trials": len(valid), "invalid_trials": len(rows) - len(valid), "task_possible_trials": len(possible),
-                           "seed_base": args.seed_base, "objects": [lo, hi], "task_weight": w, "taskmap": args.taskmap,
+                           "seed_base": args.seed_base, "objects": [lo, hi], "task_weight": w,
+                           "task_blend": args.task_blend, "taskmap": args.taskmap,
                            "model": args.model, "ranker_model": args.ranker_model, "planner": type(rig.planner).__name__,
                            "regime": args.regime, "planner_options": planner_options(args.planner_option),
                            "device_error_runs": len(rig.device_errors),

@@ -17,7 +17,7 @@ model; the model, when there is one, still scores it so the log has its predicti
 
 Planning and ranking: the planner is given the task heat map when there is one (task-conditioned sampling: contacts are
 drawn from the task's compatible regions first); the ranking is the planner's geometric score (or a ranking model's
-P(success)) blended with the map (``task_weight``): the planner's own reading of the map over what the closed fingers
+P(success)) blended with the map (``task_weight``, ``task_blend``): the planner's own reading of the map over what the closed fingers
 would touch where it gives one (``quality["task"]``, the pinch planner's footprint), else the map's value at the two
 contact points, projected into the frame. When the planner offers nothing,
 the result's reason and ``planner_rejections`` say why (the planner's counts of grasps thrown away per test). Candidates
@@ -59,6 +59,7 @@ log = logging.getLogger(__name__)
 
 STRATEGIES = ("touch", "vision")
 ON_EXHAUSTED = ("fail", "best")
+TASK_BLENDS = ("sum", "product")
 OUTCOMES = ("success", "failure", "aborted", "error")
 
 
@@ -71,7 +72,13 @@ class SelectionConfig:
     max_attempts: int = 3  # closed grasps tried per request before giving up (touch strategy)
     threshold: float | None = None  # commit when P(success) >= this; None = the threshold stored in the model
     task_threshold: float = 0.5  # with a task-head model and a task: also P(task success) >= this
-    task_weight: float = 0.5  # ranking = (1 - w) * planner score + w * task-map score, when a task map is available
+    # with a task map, how its score t over a candidate meets the grasp score b (the planner's, or the ranker's P(success)):
+    # "product", b (1 - w + w t), the map scales the grasp score (at w = 1 the expected task success when b is P(success)
+    # and t the chance that only compatible parts are touched); or "sum", (1 - w) b + w t, the ranking until 2026-12-23.
+    # product at 0.7 was chosen on 200 validation scenes (docs/benchmarks.md): the task success of sum at 0.5 (one scene
+    # either way) and 5-7 points more held, because a sure grasp off the task's parts no longer loses to a doubtful one on them
+    task_weight: float = 0.7
+    task_blend: str = "product"
     task_map_window_px: int = 4  # the task map is read as its maximum within this many pixels of each projected contact
     retry_separation_m: float = 0.015  # skip candidates whose grasp centre is this close to a rejected one's (0: never)
     max_skipped_candidates: int = 8  # approach failures (unreachable, blocked) tolerated per request before giving up
@@ -93,6 +100,7 @@ class SelectionConfig:
             check_range("threshold", self.threshold, 0.0, 1.0)
         check_range("task_threshold", self.task_threshold, 0.0, 1.0)
         check_range("task_weight", self.task_weight, 0.0, 1.0)
+        check_choice("task_blend", self.task_blend, TASK_BLENDS)
         check_positive("retry_separation_m", self.retry_separation_m, allow_zero=True)
         check_choice("on_exhausted", self.on_exhausted, ON_EXHAUSTED)
         check_range("min_fallback_probability", self.min_fallback_probability, 0.0, 1.0)
@@ -342,8 +350,12 @@ def rank_candidates(candidates: list[GraspCandidate], frame: DepthFrame, task_ma
                 for k, i in enumerate(order)]
     ts = task_scores(candidates, frame, task_map, window_px=config.task_map_window_px)
     w = config.task_weight
-    scores = [(1.0 - w) * b + w * float(t) for b, t in zip(base, ts, strict=True)]
-    order = sorted(range(len(candidates)), key=lambda i: (-scores[i], i))
+    if config.task_blend == "product":
+        scores = [b * (1.0 - w + w * float(t)) for b, t in zip(base, ts, strict=True)]
+    else:
+        scores = [(1.0 - w) * b + w * float(t) for b, t in zip(base, ts, strict=True)]
+    # ties (every candidate off the task's parts, in a product at w = 1) fall back on the grasp score
+    order = sorted(range(len(candidates)), key=lambda i: (-scores[i], -base[i], i))
     return [RankedCandidate(rank=k, candidate=candidates[i], planner_rank=i, task_score=float(ts[i]), rank_score=scores[i])
             for k, i in enumerate(order)]
 

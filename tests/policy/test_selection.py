@@ -72,10 +72,30 @@ def test_a_ranking_models_scores_replace_the_planners_and_still_blend_with_the_t
     assert [r.planner_rank for r in ranked] == [1, 0] and ranked[0].rank_score == pytest.approx(0.8)
     task_map = np.zeros((48, 64), np.float32)
     task_map[:, :32] = 1.0  # the task wants the left one: 0.5 * 0.2 + 0.5 * 1 > 0.5 * 0.8 + 0.5 * 0
-    blended = rank_candidates(cands, frame, task_map, SelectionConfig(task_weight=0.5), grasp_scores=learned)
+    blended = rank_candidates(cands, frame, task_map, SelectionConfig(task_weight=0.5, task_blend="sum"), grasp_scores=learned)
     assert [r.planner_rank for r in blended] == [0, 1]
     with pytest.raises(ValueError, match="1 grasp scores for 2 candidates"):
         rank_candidates(cands, frame, None, SelectionConfig(), grasp_scores=learned[:1])
+
+
+def test_a_product_blend_lets_the_task_map_scale_the_grasp_score() -> None:
+    frame = _frame()
+    cands = [_candidate(-0.2, 0.9), _candidate(0.2, 0.6), _candidate(0.25, 0.3)]
+    learned = np.array([0.95, 0.3, 0.2])  # a sure grasp off the task's parts, two doubtful ones on them
+    task_map = np.zeros((48, 64), np.float32)
+    task_map[:, 32:] = 1.0
+    summed = rank_candidates(cands, frame, task_map, SelectionConfig(task_weight=0.5, task_blend="sum"), grasp_scores=learned)
+    assert [r.planner_rank for r in summed] == [1, 2, 0]  # 0.65, 0.6 against 0.475
+    half = rank_candidates(cands, frame, task_map, SelectionConfig(task_weight=0.5, task_blend="product"),
+                           grasp_scores=learned)
+    assert [r.planner_rank for r in half] == [0, 1, 2]  # the map halves the sure grasp's 0.95: 0.475 still leads 0.3
+    assert half[0].rank_score == pytest.approx(0.95 * 0.5)
+    full = rank_candidates(cands, frame, task_map, SelectionConfig(task_weight=1.0, task_blend="product"),
+                           grasp_scores=learned)
+    assert [r.planner_rank for r in full] == [1, 2, 0] and full[2].rank_score == pytest.approx(0.0)
+    nowhere = rank_candidates(cands, frame, np.zeros((48, 64), np.float32),
+                              SelectionConfig(task_weight=1.0, task_blend="product"), grasp_scores=learned)
+    assert [r.planner_rank for r in nowhere] == [0, 1, 2]  # every product 0: the grasp score decides
 
 
 def test_contacts_outside_the_image_score_zero() -> None:
@@ -85,7 +105,7 @@ def test_contacts_outside_the_image_score_zero() -> None:
 
 
 @pytest.mark.parametrize("field,value", [("strategy", "greedy"), ("max_attempts", 0), ("threshold", 1.5),
-                                         ("task_weight", -0.1), ("n_candidates", True)])
+                                         ("task_weight", -0.1), ("task_blend", "max"), ("n_candidates", True)])
 def test_selection_config_names_the_bad_field(field: str, value: Any) -> None:
     with pytest.raises(ConfigError) as info:
         SelectionConfig(**{field: value})
