@@ -3,7 +3,7 @@ outcomes (how the planner's task footprint and the task weight were chosen, on v
 
     .venv/bin/python benchmarks/bench_candidates.py [--scenes 60] [--seed-base 40000] [--candidates 16]
         [--regime realistic] [--maps ground_truth|predicted] [--ranker-model models/vtgrasp-ranker.onnx]
-        [--planner-option KEY=VALUE ...] [--task-weight 0.5] [--rows-out FILE.jsonl]
+        [--planner-option KEY=VALUE ...] [--task-weight W] [--task-blend product|sum] [--rows-out FILE.jsonl]
 
 Per scene ``i`` (seed ``seed_base + i``, task ``TASKS[i % 4]`` as in bench_runtime, held-out shapes, 3-5 objects): one
 frame, the task map (the simulator's ground truth, or the shipped task-map model's), the planner's candidates with it;
@@ -37,6 +37,7 @@ sys.path.insert(0, str(REPO))
 from benchmarks.bench_runtime import TrialRig, add_rig_arguments, planner_options  # noqa: E402
 from hal.tasks import TASKS  # noqa: E402
 from perception.planner import GraspCandidate, GraspPlanner  # noqa: E402
+from policy.selection import TASK_BLENDS, SelectionConfig  # noqa: E402
 from runtime.daemon.config import DEFAULT_MODEL_PATH, DEFAULT_TASKMAP_PATH  # noqa: E402
 
 
@@ -55,8 +56,8 @@ class OneCandidate(GraspPlanner):
 
 
 def scene_row(rig: TrialRig, seed: int, task: str, n_candidates: int, taskmap: Any, scorer: Any, ranker: Any,
-              task_weight: float) -> dict[str, Any]:
-    from policy.selection import SelectionConfig, SimGroundTruth, rank_candidates
+              task_weight: float, task_blend: str) -> dict[str, Any]:
+    from policy.selection import SimGroundTruth, rank_candidates
 
     rig.world.reset(seed)
     dev = rig.devices()
@@ -74,7 +75,7 @@ def scene_row(rig: TrialRig, seed: int, task: str, n_candidates: int, taskmap: A
         res = rig.run(seed, task, {"strategy": "vision"}, scorer, task_maps=None, planner=OneCandidate(c))
         outcomes.append({"held": bool(res.committed and res.oracle_success), "task": bool(res.task_success),
                          "pads": pads[len(outcomes)]})
-    cfg = SelectionConfig(task_weight=task_weight)
+    cfg = SelectionConfig(task_weight=task_weight, task_blend=task_blend)
     ranked = {"planner": list(range(len(candidates))),
               "selection": [r.planner_rank for r in rank_candidates(candidates, frame, task_map, cfg)]}
     if ranker is not None and candidates:
@@ -111,7 +112,8 @@ def main() -> int:
     ap.add_argument("--taskmap", default=str(DEFAULT_TASKMAP_PATH), help="task-map model of --maps predicted")
     ap.add_argument("--model", default=str(DEFAULT_MODEL_PATH), help="grasp model (the loop needs one; vision never asks it)")
     ap.add_argument("--ranker-model", default=None, metavar="MODEL.onnx")
-    ap.add_argument("--task-weight", type=float, default=0.5)
+    ap.add_argument("--task-weight", type=float, default=SelectionConfig().task_weight, help="default: the daemon's")
+    ap.add_argument("--task-blend", default=SelectionConfig().task_blend, choices=TASK_BLENDS, help="default: the daemon's")
     add_rig_arguments(ap, rows="every scene's row (each candidate's outcome and pads, every ranking's order)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -132,7 +134,7 @@ def main() -> int:
         for i in range(args.scenes):
             seed = args.seed_base + i
             rows.append(scene_row(rig, seed, TASKS[i % len(TASKS)], args.candidates, taskmap, scorer, ranker,
-                                  args.task_weight))
+                                  args.task_weight, args.task_blend))
             if (i + 1) % 10 == 0 or i + 1 == args.scenes:
                 print(f"  {i + 1}/{args.scenes} scenes ({time.perf_counter() - t0:.0f} s)", flush=True)
     finally:
@@ -143,6 +145,7 @@ def main() -> int:
     names = [n for n in ("planner", "selection", "ranker_selection") if rows and n in rows[0]]
     doc: dict[str, Any] = {"scenes": len(rows), "task_possible_scenes": len(possible), "seed_base": args.seed_base,
                            "regime": args.regime, "maps": args.maps, "task_weight": args.task_weight,
+                           "task_blend": args.task_blend,
                            "planner_options": planner_options(args.planner_option), "ranker_model": args.ranker_model,
                            "attempts": sum(len(r["outcomes"]) for r in rows)}
 
