@@ -19,7 +19,11 @@ held-out seeded scenes in the same run; decision latency; status-endpoint latenc
 
 Task success (sim oracle: held *and* gripped only on task-compatible parts, ``SelectionResult.task_success``) per strategy:
 scene i asks task ``TASKS[i % 4]``; a scene makes its task possible when one of its objects has a part compatible with it
-(:meth:`hal.sim.objects.ObjectSpec.supports`): the task rates are over those scenes, overall and per task.
+(:meth:`hal.sim.objects.ObjectSpec.supports`): the task rates are over those scenes, overall and per task. The part labels
+say nothing of the hand (a bottle's cap is labelled ``open`` and passes between B and C): with ``--oracle-trials K`` the pinch
+oracle (:meth:`hal.sim.grasp_oracle.GraspOracle.evaluate` with ``task``) first tries up to K pinches on the compatible parts
+of each trial scene, and the JSON adds task_oracle_possible_scenes (+ _by_task) and task_success_rate_<strategy>_oracle_possible
+(+ _by_task): the rates over the scenes where one of those pinches did the task.
 
 ``--objects-dir DIR`` (docs/objects.md): the trials and the status daemon draw their objects from a lab's URDF / mesh files
 (every file of the folder: the model was not trained on any), and the JSON line adds objects_dir, objects_loaded and

@@ -48,6 +48,7 @@ def test_a_complete_config_loads_with_paths_relative_to_the_file(tmp_path: Path)
     cfg = load_config(write(tmp_path, ROBOT))
     assert cfg.model.path == str(tmp_path / "models/my.onnx") and cfg.log.dir == str(tmp_path / "grasps")
     assert cfg.selection.threshold == 0.6 and cfg.executor.lift_height_m == 0.3 and cfg.executor.mode.name == "PINCH"
+    assert (cfg.selection.task_blend, cfg.selection.task_weight) == ("product", 0.7)  # the validated ranking by default
     assert cfg.api.host == "127.0.0.1" and cfg.api.port == 8080  # loopback by default
     assert cfg.validate_device("gripper").poll_hz == 50
     assert cfg.camera_override.pose()[2, 3] == 0.8 and cfg.source == "sim" and not cfg.all_sim and cfg.uses_sim
@@ -81,6 +82,7 @@ def _with(path: str, value: Any) -> dict[str, Any]:
     ("api.bind", "0.0.0.0:8080", "api.token"),  # off loopback without a token
     ("api.token", "short", "api.token"),
     ("selection.strategy", "greedy", "selection.strategy"),
+    ("selection.task_blend", "max", "selection.task_blend"),
     ("executor.lift_height_m", 3.0, "executor.lift_height_m"),
     ("health.probe_period_s", 0, "health.probe_period_s"),
     ("health.stale_after_s", 0.2, "health.stale_after_s"),  # below the probe period
