@@ -128,13 +128,8 @@ def main() -> int:
         task = TASKS[i % len(TASKS)]
         row: dict[str, Any] = {"seed": seed, "task": task}
         try:
-            if args.oracle_trials > 0:  # first: it resets the world itself, and every strategy starts from the seed again
-                rig.world.reset(seed)
-                verdict = rig.task_oracle(seed, task, args.oracle_trials) if rig.task_possible(task) else None
-                row["oracle"] = {"possible": bool(verdict is not None and verdict.task_holdable.get(task)),
-                                 "pairs": 0 if verdict is None else verdict.pairs,
-                                 "trials": 0 if verdict is None else len(verdict.trials),
-                                 "invalid": None if verdict is None else verdict.invalid}  # diverged: no verdict, not possible
+            if args.oracle_trials > 0:
+                row["oracle"] = rig.task_oracle(seed, task, args.oracle_trials)
             for s in strategies:
                 sel, maps = plans[s]
                 res, possible = rig.run_with(seed, task, sel, scorer, maps, ranker)

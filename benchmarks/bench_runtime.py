@@ -189,23 +189,28 @@ class TrialRig:
         """The scene now loaded has an object with a part compatible with ``task``."""
         return any(o.spec.supports(task) for o in self.world.objects)
 
-    def task_oracle(self, seed: int, task: str, trials: int) -> Any:
+    def task_oracle(self, seed: int, task: str, trials: int) -> dict[str, Any]:
         """Whether ``task`` can succeed on scene ``seed`` with this hand: the pinch oracle (hal.sim.grasp_oracle) on the
         true shapes tries up to ``trials`` pinches with both contacts on compatible parts, in physics, on this rig's own
-        world (its hand connected only meanwhile). Its SceneVerdict; ``task_holdable[task]`` is the answer, a lower bound."""
+        world (its hand connected only meanwhile); a scene where no object has a compatible part is not tried.
+        ``{"possible", "pairs", "trials", "invalid"}``: possible is a lower bound (a diverged simulation: False, with
+        ``invalid`` saying why). Every run after it starts from the seed again, as every run does."""
         from hal.sim.grasp_oracle import GraspOracle, GraspOracleConfig
         from hal.sim.trial import SimRig
         from perception.gripper_model import oracle_geometry
 
+        self.world.reset(seed)  # the scene task_possible reads, and the one the oracle's devices bind to
+        if not self.task_possible(task):
+            return {"possible": False, "pairs": 0, "trials": 0, "invalid": None}
         if self._oracle_geometry is None:
             self._oracle_geometry = oracle_geometry()
-        self.world.reset(seed)  # a scene for the devices to bind to (evaluate starts from it again)
         rig = SimRig(world=self.world, camera=False).connect()
         try:
-            oracle = GraspOracle(rig, self._oracle_geometry, GraspOracleConfig(max_trials=trials))
-            return oracle.evaluate(seed, task=task)
+            verdict = GraspOracle(rig, self._oracle_geometry, GraspOracleConfig(max_trials=trials)).evaluate(seed, task=task)
         finally:
             rig.close()
+        return {"possible": bool(verdict.invalid is None and verdict.task_holdable[task]), "pairs": verdict.pairs,
+                "trials": len(verdict.trials), "invalid": verdict.invalid}
 
     def close(self) -> None:
         self.world.close()
@@ -228,10 +233,8 @@ def run_trials(trig: TrialRig, scorer: Any, seeds: list[int], thresholds: list[f
         task = TASKS[i % len(TASKS)]
         row: dict[str, Any] = {"seed": seed, "task": task}
         try:
-            if oracle_trials > 0:  # before the runs: it resets the world itself, and each run starts from the seed again
-                trig.world.reset(seed)
-                verdict = trig.task_oracle(seed, task, oracle_trials) if trig.task_possible(task) else None
-                row["oracle_possible"] = bool(verdict is not None and not verdict.invalid and verdict.task_holdable.get(task))
+            if oracle_trials > 0:
+                row["oracle_possible"] = trig.task_oracle(seed, task, oracle_trials)["possible"]
             res = trig.run(seed, task, {"strategy": "vision"}, scorer)
             row["vision"] = bool(res.oracle_success) if res.committed else False
             row["vision_task"] = bool(res.task_success)
