@@ -43,6 +43,11 @@ adds the grasps a 2.5D height map cannot represent:
    held 14 % of the time. Each distal pad is swept from its touching pose toward the grasp centre through the seen
    occupancy; a grasp is kept when A meets the object and B or C does (``"one"``; ``"both"`` asks for all three), and one
    that meets it with a single B/C pad (held 56 % against 83 % with both) has its score scaled by ``single_pad_factor``.
+8. **A top-band round for a short plan** (``top_band_below``): the closing fingertips sweep 3 cm below the pads, so on a
+   low object (a wide bowl 46 mm tall) most pinches reach the table. When the rounds above found fewer than
+   ``top_band_below`` candidates, one more round seeds every cloud contact in the top band of its wall
+   (``top_band_depth_m`` below its column's top) and approaches straight down with a horizontal closing axis, the pose
+   that reaches least far below its pads; a plan that was full is left as it was.
 """
 
 from __future__ import annotations
@@ -103,6 +108,13 @@ class PinchPlannerConfig(AntipodalPlannerConfig):
     pad_min_points: int = 2  # points of a pad's volume inside the seen occupancy for it to meet the object
     single_pad_factor: float = 0.7  # the score of a grasp whose pads meet the object with A and only one of B, C (0.4-0.7
     # gave the same top candidates on the validation scenes of docs/benchmarks.md)
+    # the top-band round: when the sampling rounds found fewer than this many candidates, one more round draws every cloud
+    # contact in the top band of its wall, ``top_band_depth_m`` below the column's top, approached straight down with a
+    # horizontal closing axis. The closing fingertips sweep 3 cm below the pads, and a tilt of 0.05 rad lowers the open
+    # hand's outer fingers (6 cm out) by another 3 mm: on a 46 mm bowl only a rim pinch near the top and straight down
+    # clears the table. 0: never
+    top_band_below: int = 8
+    top_band_depth_m: tuple[float, float] = (0.004, 0.009)
     task_backoff_m: tuple[float, ...] = (0.004, 0.008, 0.012, 0.016)  # wrist back-offs along the approach tried when a
     # compatible seed's pads also touch an incompatible part (a pad 2 cm long on an 8 mm can top or lid reaches the body)
 
@@ -127,6 +139,10 @@ class PinchPlannerConfig(AntipodalPlannerConfig):
         check_range("single_pad_factor", self.single_pad_factor, 0.0, 1.0)
         for v in self.task_backoff_m:
             check_range("task_backoff_m", v, 0.0, 0.05)
+        check_int("top_band_below", self.top_band_below, low=0)
+        lo, hi = self.top_band_depth_m
+        check_range("top_band_depth_m[0]", lo, 0.0, 0.05)
+        check_range("top_band_depth_m[1]", hi, lo, 0.05)
 
     def to_dict(self) -> dict[str, Any]:
         return {"type": "pinch", **config_to_dict(self)}
@@ -230,11 +246,17 @@ class PinchPlanner(AntipodalPlanner):
         kept: list[int] = []
         kept_pool: Arrays = {}
         n_total = 0
-        for _ in range(cfg.max_rounds):
+        for r in range(cfg.max_rounds + 1):
+            if r == cfg.max_rounds:  # the top-band round, only where the others left the scene short
+                if n_total >= min(n_candidates, cfg.top_band_below):
+                    break
+                band: tuple[float, float] | None = cfg.top_band_depth_m
+            else:
+                band = None
             n = cfg.samples_per_candidate * n_candidates
-            n_cloud = int(round(cfg.cloud_fraction * n))
+            n_cloud = n if band is not None else int(round(cfg.cloud_fraction * n))
             # seeds from the map itself: a compatible band can be 3 pixels tall (a can's top seen from 70 degrees up)
-            parts = [b for b in (self._sample_cloud(scene, frame, cloud, seeds, rng, n_cloud),
+            parts = [b for b in (self._sample_cloud(scene, frame, cloud, seeds, rng, n_cloud, top_band=band),
                                  self._sample(scene, rng, n - n_cloud) if n - n_cloud > 0 else None) if b is not None]
             if not parts:
                 continue
@@ -488,9 +510,10 @@ class PinchPlanner(AntipodalPlanner):
         return world, cam
 
     def _sample_cloud(self, scene: SceneModel, frame: DepthFrame, cloud: CloudModel, seeds: _SeedPools,
-                      rng: np.random.Generator, n: int) -> Arrays | None:
+                      rng: np.random.Generator, n: int, *, top_band: tuple[float, float] | None = None) -> Arrays | None:
         """Grasps seeded on the cloud (drawn from ``seeds``): width, friction and top tests passed, scored (not yet
-        collision-checked)."""
+        collision-checked). With ``top_band`` (depths below the column's top) every seed on a wall is moved up or down
+        it into that band, as the seeds on a rim's or lid's edge always are."""
         cfg = self.config
         cone = math.atan(cfg.friction_coefficient)
         emax = cfg.max_axis_elevation_rad
@@ -522,7 +545,8 @@ class PinchPlanner(AntipodalPlanner):
         # its wall to a contact depth drawn in grasp_depth_range_m (at most 1.5 cm), the wall taken as vertical there:
         # foreshortened side walls leave the edges most of the seeds, and a pad on an edge holds nothing
         lo_d, hi_d = cfg.grasp_depth_range_m
-        top = ok & (p1[:, 2] > z_top1 - lo_d)
+        band_lo, band_hi = (lo_d, max(lo_d, min(hi_d, 0.015))) if top_band is None else top_band
+        top = ok & (p1[:, 2] > z_top1 - lo_d) if top_band is None else ok.copy()
         h1 = np.linalg.norm(n1[:, :2], axis=1)
         movable = top & (h1 > 0.3)
         self._reject("top", np.sum(top & ~movable))
@@ -530,7 +554,7 @@ class PinchPlanner(AntipodalPlanner):
         if np.any(movable):
             mv = np.flatnonzero(movable)
             p1 = p1.copy()
-            p1[mv, 2] = z_top1[mv] - rng.uniform(lo_d, max(lo_d, min(hi_d, 0.015)), len(mv))
+            p1[mv, 2] = z_top1[mv] - rng.uniform(band_lo, band_hi, len(mv))
             # the wall's normal there: the height map's gradient (the edge's own normal mixes in the top, and at a corner
             # the neighbouring side); the closing axis along it, jittered, and the friction test against it
             g = self._grad_at(scene, p1[mv, :2])
@@ -585,7 +609,8 @@ class PinchPlanner(AntipodalPlanner):
         if len(idx) == 0:
             return None
         p1, d, ang1, ang2, width, p2, assumed = p1[idx], d[idx], ang1[idx], ang2[idx], width[idx], p2[idx], assumed[idx]
-        return self._poses(scene, rng, p1, p2, d, width, np.maximum(ang1, ang2), assumed)
+        return self._poses(scene, rng, p1, p2, d, width, np.maximum(ang1, ang2), assumed,
+                           max_tilt_rad=cfg.max_tilt_rad if top_band is None else 0.0)
 
     def _march_cloud(self, scene: SceneModel, frame: DepthFrame, start: NDArray[np.float64], d: NDArray[np.float64],
                      T_cw: NDArray[np.float64], n_steps: int, k_entry_max: int
@@ -762,13 +787,14 @@ class PinchPlanner(AntipodalPlanner):
 
     def _poses(self, scene: SceneModel, rng: np.random.Generator, p_bc: NDArray[np.float64], p_a: NDArray[np.float64],
                d: NDArray[np.float64], width: NDArray[np.float64], worst_angle: NDArray[np.float64],
-               assumed: NDArray[np.bool_]) -> Arrays | None:
-        """Wrist poses (tilted about the closing axis), scores, and the arrays the antipodal planner's steps use."""
+               assumed: NDArray[np.bool_], *, max_tilt_rad: float) -> Arrays | None:
+        """Wrist poses (tilted about the closing axis up to ``max_tilt_rad``), scores, and the arrays the antipodal
+        planner's steps use."""
         cfg = self.config
         m = len(d)
         # tilts drawn toward straight down (u^2): a tilt about the closing axis lowers the fingers' spread (wrist z) toward
         # the table, which low contacts (a bowl's rim at 4 cm, a lying handle) cannot afford
-        tilt = cfg.max_tilt_rad * rng.uniform(0.0, 1.0, size=m) ** 2 * rng.choice([-1.0, 1.0], size=m)
+        tilt = max_tilt_rad * rng.uniform(0.0, 1.0, size=m) ** 2 * rng.choice([-1.0, 1.0], size=m)
         down = np.array([0.0, 0.0, -1.0])
         dp = down[None, :] - (d @ down)[:, None] * d
         dn = np.linalg.norm(dp, axis=1)

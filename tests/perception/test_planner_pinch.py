@@ -337,3 +337,47 @@ def test_pads_that_straddle_a_thin_object_are_refused_and_counted():
     assert len(both.plan(frame, n_candidates=16, seed=4)) == 16
     with pytest.raises(ConfigError, match="pad_check"):
         PinchPlannerConfig(pad_check="two")
+
+
+def _tube(height_m: float) -> tuple[Box, ...]:
+    """A square tube 17 cm across with 5 mm walls (a wide bowl's wall without the curve), ``height_m`` tall."""
+    return tuple(
+        Box(center_m=(c[0], c[1], height_m / 2), size_m=(s[0], s[1], height_m))
+        for c, s in (((0.0825, 0.0), (0.005, 0.17)), ((-0.0825, 0.0), (0.005, 0.17)),
+                     ((0.0, 0.0825), (0.16, 0.005)), ((0.0, -0.0825), (0.16, 0.005)))
+    )
+
+
+def test_a_low_rim_short_of_candidates_gets_a_top_band_round_straight_down(dense_gripper_points):
+    # 44 mm tall: the closing fingertips sweep 3 cm below the pads, so only a pinch near the rim, straight down, clears the
+    # table; the ordinary rounds find few of those
+    tube = _tube(0.044)
+    frame = _frame(Scene(objects=tube), elevation_deg=75.0)
+    without = PinchPlanner(PinchPlannerConfig(friction_coefficient=MU, top_band_below=0)).plan(frame, n_candidates=16, seed=0)
+    planner = PinchPlanner(PinchPlannerConfig(friction_coefficient=MU))
+    cands = planner.plan(frame, n_candidates=16, seed=0)
+    assert len(without) < 8 <= len(cands), planner.last_rejections
+    added = [c for c in cands if not any(np.allclose(c.T_world_wrist, w.T_world_wrist) for w in without)]
+    assert len(added) >= len(cands) - len(without)
+    for c in added:
+        assert c.approach_world[2] == pytest.approx(-1.0, abs=1e-6)  # straight down, the closing axis horizontal
+        assert abs(c.closing_axis_world[2]) < 1e-6
+        for p in (c.contact_a_world, c.contact_bc_world):
+            assert 0.044 - 0.012 < p[2] < 0.044  # in the top band, below the rim's edge
+        assert min(_sdf(w, c.grasp_center_world)[0] for w in tube) < 0.001  # the pads straddle a wall
+        for back in (0.0, 0.05, 0.10):  # the open gripper hits no wall, nor the table
+            pw = dense_gripper_points @ c.T_world_wrist[:3, :3].T + c.T_world_wrist[:3, 3] - back * c.approach_world
+            assert min(float(_sdf(w, pw).min()) for w in tube) > -0.007
+            assert pw[:, 2].min() > 0.0
+
+
+def test_the_top_band_round_leaves_a_full_plan_as_it_was():
+    box = Box(center_m=(0.01, -0.02, 0.05), size_m=(0.06, 0.08, 0.10), yaw_rad=0.3)
+    frame = _frame(Scene(objects=(box,)))
+    plans = [PinchPlanner(PinchPlannerConfig(friction_coefficient=MU, top_band_below=k)).plan(frame, n_candidates=16, seed=1)
+             for k in (0, 8, 16)]
+    assert len(plans[0]) == 16
+    for other in plans[1:]:
+        assert [c.T_world_wrist.tolist() for c in other] == [c.T_world_wrist.tolist() for c in plans[0]]
+    with pytest.raises(ConfigError, match="top_band_depth_m"):
+        PinchPlannerConfig(top_band_depth_m=(0.01, 0.005))
