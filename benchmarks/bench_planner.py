@@ -3,7 +3,7 @@ both against the ground-truth pinch oracle on the true shapes.
 
     .venv/bin/python benchmarks/bench_planner.py --scenes 200 --seed 50000 [--objects 1,4] [--split test]
                                                 [--candidates 16] [--timing-candidates 200] [--oracle-trials 3]
-                                                [--pictures docs/planner]
+                                                [--pictures docs/planner] [--task-oracle-trials K [--task-oracle-tasks open]]
 
 Per scene (a seed; held-out shapes of every family with ``--split test``, D435 depth noise, the sim's head camera):
 
@@ -15,6 +15,10 @@ Per scene (a seed; held-out shapes of every family with ``--split test``, D435 d
    the top candidate is task-compatible when both its contacts lie on parts compatible with the task (true shapes).
 3. The oracle (:mod:`hal.sim.grasp_oracle`) samples pinches on the true shapes and tries up to ``--oracle-trials`` in physics:
    the scene is holdable when one holds.
+4. With ``--task-oracle-trials K``, per possible task of ``--task-oracle-tasks`` (default every task), the oracle tries up to K
+   pinches with both contacts on the task's parts: the task is *oracle-possible* when one holds and touches only such parts
+   (a bottle's cap is labelled ``open``, and no pinch of this hand holds one). The top candidate's compatibility is then also
+   given over those scenes: is a task the planner misses one the hand can do?
 
 ``--objects-dir DIR``: the scenes draw from a lab's URDF / mesh files (docs/objects.md; family "file"); the JSON adds
 objects_dir, objects_loaded and objects_rejected (with reasons).
@@ -23,7 +27,8 @@ Prints per-family and overall comparisons, then one JSON line: scenes, scenes_wi
 coverage_vs_oracle (of the scenes the oracle can hold, the share where the planner gives a candidate),
 median_candidates, task_compatible_top_rate (per task), old_scenes_with_candidate_rate, plan_ms_median, old_plan_ms_median,
 task_plan_ms_median and task_plan_no_footprint_ms_median (a task-conditioned plan with and without the task footprint),
-and the old planner's figures beside the new ones (old_*).
+and the old planner's figures beside the new ones (old_*); with ``--task-oracle-trials``, task_oracle_possible_scenes and
+task_compatible_top_rate_oracle_possible (per task, over the scenes where the oracle did the task).
 """
 
 from __future__ import annotations
@@ -90,6 +95,9 @@ def main() -> int:
     ap.add_argument("--candidates", type=int, default=16)
     ap.add_argument("--timing-candidates", type=int, default=200)
     ap.add_argument("--oracle-trials", type=int, default=3, help="physics trials per scene (0: no oracle)")
+    ap.add_argument("--task-oracle-trials", type=int, default=0, metavar="K",
+                    help="per possible task, up to K oracle pinches on its parts: is the task possible for this hand (0: no)")
+    ap.add_argument("--task-oracle-tasks", default=",".join(TASKS), help="the tasks --task-oracle-trials tries (comma list)")
     ap.add_argument("--pictures", default=None, help="write one picture of the candidates per family here (PNG)")
     ap.add_argument("--objects-dir", default=None, metavar="DIR",
                     help="scenes from this folder of URDF / OBJ / STL / GLB files, every file of it (docs/objects.md)")
@@ -114,6 +122,11 @@ def main() -> int:
     args.objects_report = {k: rep[k] for k in ("objects_dir", "objects_loaded", "objects_rejected") if k in rep}
     assert rig.camera is not None
     oracle = GraspOracle(rig, oracle_geometry(), GraspOracleConfig(max_trials=max(1, args.oracle_trials)))
+    task_oracle = GraspOracle(rig, oracle.geometry, GraspOracleConfig(max_trials=max(1, args.task_oracle_trials)))
+    oracle_tasks = [t for t in args.task_oracle_tasks.split(",") if t] if args.task_oracle_trials > 0 else []
+    for t in oracle_tasks:
+        if t not in TASKS:
+            ap.error(f"--task-oracle-tasks: {t!r} is not a task (one of {', '.join(TASKS)})")
     old, new = AntipodalPlanner(), PinchPlanner()
     no_footprint = PinchPlanner(PinchPlannerConfig(task_footprint=False))  # the cost of the task footprint, same map
     sep_m, sep_rad = new.config.separation_m, new.config.separation_rad
@@ -173,6 +186,12 @@ def main() -> int:
                 row.update(holdable=v.holdable, pairs=v.pairs, oracle_trials=len(v.trials), oracle_invalid=v.invalid)
             except SimulationDivergedError as exc:
                 row.update(holdable=False, pairs=0, oracle_trials=0, oracle_invalid=str(exc))
+        for task in oracle_tasks:
+            if task in tasks:  # a diverged simulation counts as not possible (a lower bound, as holdable is)
+                try:
+                    tasks[task]["oracle_possible"] = bool(task_oracle.evaluate(seed, task=task).task_holdable[task])
+                except SimulationDivergedError:
+                    tasks[task]["oracle_possible"] = False
         rows.append(row)
         if (i + 1) % 10 == 0 or i + 1 == args.scenes:
             print(f"  {i + 1}/{args.scenes} scenes ({time.perf_counter() - t_all:.0f} s): with a candidate: pinch "
@@ -206,6 +225,14 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> int:
         doc[f"{tag}task_compatible_top_rate"] = {
             t: round(rate([r["tasks"][t][who] for r in rows if t in r["tasks"]]), 4) for t in TASKS}
     doc["task_possible_scenes"] = {t: sum(t in r["tasks"] for r in rows) for t in TASKS}
+    if args.task_oracle_trials > 0:
+        able = {t: [r["tasks"][t] for r in rows if r["tasks"].get(t, {}).get("oracle_possible")] for t in TASKS}
+        tried = {t for r in rows for t, v in r["tasks"].items() if "oracle_possible" in v}
+        doc["task_oracle_trials"] = args.task_oracle_trials
+        doc["task_oracle_possible_scenes"] = {t: len(able[t]) for t in TASKS if t in tried}
+        for tag, who in (("", "new"), ("old_", "old")):
+            doc[f"{tag}task_compatible_top_rate_oracle_possible"] = {
+                t: round(rate([v[who] for v in able[t]]), 4) if able[t] else None for t in TASKS if t in tried}
     doc["plan_ms_median"] = round(median([r["new_ms"] for r in rows]), 2)
     doc["old_plan_ms_median"] = round(median([r["old_ms"] for r in rows]), 2)
     doc["plan_ms_ratio_new_over_old"] = round(median([r["new_ms"] / max(r["old_ms"], 1e-6) for r in rows]), 3)
@@ -243,6 +270,9 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> int:
     print(f"  median candidates: pinch {doc['median_candidates']}, antipodal {doc['old_median_candidates']} (of {args.candidates})")
     print(f"  top-ranked candidate task-compatible (ground-truth maps): pinch {doc['task_compatible_top_rate']}, "
           f"antipodal {doc['old_task_compatible_top_rate']} (possible scenes {doc['task_possible_scenes']})")
+    if args.task_oracle_trials > 0:
+        print(f"  ... over the scenes where the oracle did the task ({doc['task_oracle_possible_scenes']}): pinch "
+              f"{doc['task_compatible_top_rate_oracle_possible']}, antipodal {doc['old_task_compatible_top_rate_oracle_possible']}")
     print(f"  {args.timing_candidates} candidates, one core, median: pinch {doc['plan_ms_median']} ms, antipodal "
           f"{doc['old_plan_ms_median']} ms (ratio {doc['plan_ms_ratio_new_over_old']})")
     if task_ms:
