@@ -47,7 +47,8 @@ adds the grasps a 2.5D height map cannot represent:
    low object (a wide bowl 46 mm tall) most pinches reach the table. When the rounds above found fewer than
    ``top_band_below`` candidates, one more round seeds every cloud contact in the top band of its wall
    (``top_band_depth_m`` below its column's top) and approaches straight down with a horizontal closing axis, the pose
-   that reaches least far below its pads; a plan that was full is left as it was.
+   that reaches least far below its pads; its seeds come from the whole scene, with a task map too (the map still ranks
+   them). A plan that was full is left as it was.
 """
 
 from __future__ import annotations
@@ -521,7 +522,9 @@ class PinchPlanner(AntipodalPlanner):
             if n > 0:
                 self._reject("no_normal", n)
             return None
-        pick = self._draw_seeds(seeds, rng, n)
+        # the top-band round draws from the whole scene: a short task-conditioned plan has already spent its rounds on the
+        # task's regions (a bowl's body, whose pinches all reach the table), and the ranking still reads the map
+        pick = self._draw_seeds(seeds, rng, n, task_first=top_band is None)
         p1 = cloud.points_world[pick]
         n1 = cloud.normals_world[pick]
         d0 = -n1
@@ -716,14 +719,15 @@ class PinchPlanner(AntipodalPlanner):
         f = np.array([0.0, 0.5, 1.0])[:, None] * res  # x and y as p + (f res) inward, the arithmetic of the (n, 3) expression
         return np.asarray(self._heights(scene, p[:, 0] + f * inward[:, 0], p[:, 1] + f * inward[:, 1]).max(axis=0))
 
-    def _draw_seeds(self, seeds: _SeedPools, rng: np.random.Generator, n: int) -> NDArray[np.int64]:
+    def _draw_seeds(self, seeds: _SeedPools, rng: np.random.Generator, n: int, *, task_first: bool = True
+                    ) -> NDArray[np.int64]:
         def draw(pool: tuple[NDArray[np.int64], NDArray[np.float64]], k: int) -> NDArray[np.int64]:
             idx, c = pool
             if k <= 0 or len(idx) == 0:
                 return np.zeros(0, dtype=np.int64)
             return np.asarray(idx[np.minimum(np.searchsorted(c, rng.uniform(0.0, c[-1], size=k)), len(idx) - 1)])
 
-        if seeds.compatible is None:
+        if seeds.compatible is None or not task_first:
             return draw(seeds.eligible, n)
         n_task = int(round(self.config.task_seed_fraction * n)) if len(seeds.compatible[0]) else 0
         return np.concatenate([draw(seeds.compatible, n_task), draw(seeds.eligible, n - n_task)]).astype(np.int64)

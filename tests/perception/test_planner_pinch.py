@@ -381,3 +381,20 @@ def test_the_top_band_round_leaves_a_full_plan_as_it_was():
         assert [c.T_world_wrist.tolist() for c in other] == [c.T_world_wrist.tolist() for c in plans[0]]
     with pytest.raises(ConfigError, match="top_band_depth_m"):
         PinchPlannerConfig(top_band_depth_m=(0.01, 0.005))
+
+
+def test_the_top_band_round_draws_from_the_whole_scene_when_the_tasks_regions_gave_too_few():
+    # the task map marks only the lowest 2.5 cm of the tube's walls (as `pour` marks a bowl's body): the rounds spend most of
+    # their seeds there, where every pinch sweeps its fingertips into the table; the top-band round seeds the whole scene
+    tube = _tube(0.044)
+    frame = _frame(Scene(objects=tube), elevation_deg=75.0)
+    low = _map_above(frame, 0.005) * (1.0 - _map_above(frame, 0.025))
+    cfg = {"friction_coefficient": MU}
+    without = PinchPlanner(PinchPlannerConfig(**cfg, top_band_below=0)).plan(frame, n_candidates=16, seed=0, task_map=low)
+    planner = PinchPlanner(PinchPlannerConfig(**cfg))
+    cands = planner.plan(frame, n_candidates=16, seed=0, task_map=low)
+    # drawn as the other rounds draw (80 % on the map's region) the round fills 10 of 16; from the whole scene, all 16
+    assert len(without) < 8 and len(cands) == 16, planner.last_rejections
+    high = [c for c in cands if min(c.contact_a_world[2], c.contact_bc_world[2]) > 0.044 - 0.012]
+    assert len(high) >= 12  # rim pinches, off the map's region: the map still ranks them (quality["task"] is read)
+    assert all("task" in c.quality for c in cands)
