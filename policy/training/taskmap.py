@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -126,6 +127,12 @@ class TaskMapTrainConfig:
     weight_decay: float = 1e-4
     # training crop at the input resolution (multiples of 8): an object and its surroundings, a fifth of the frame's cost
     crop_hw: tuple[int, int] = (64, 96)
+    # shape augmentation, for shapes of families training never saw (a bowl is a mug twice as wide and half as tall): each
+    # crop is cut from a region ``zoom`` times its size and resized to it (objects look 1 / zoom times as wide), and the
+    # depth channel's relief about the frame's median is scaled by ``relief`` (objects look that many times as tall);
+    # both drawn uniformly in their range, log-uniformly for zoom. (1, 1) and (1, 1): off
+    zoom_range: tuple[float, float] = (1.0, 1.0)
+    relief_range: tuple[float, float] = (1.0, 1.0)
     val_frames: int = 40  # full validation frames scored after each epoch (they pick the epoch)
     seed: int = 0
     threads: int = 2
@@ -138,6 +145,10 @@ class TaskMapTrainConfig:
             raise ValueError("epochs, batch_size, max_minutes and lr must be positive")
         if any(v % 8 for v in self.crop_hw):
             raise ValueError(f"crop_hw must be multiples of 8, got {self.crop_hw}")
+        for name in ("zoom_range", "relief_range"):
+            lo, hi = getattr(self, name)
+            if not 0.2 <= lo <= hi <= 5.0:
+                raise ValueError(f"{name} must be (low, high) with 0.2 <= low <= high <= 5, got {(lo, hi)}")
 
 
 def channels(rgb: bool) -> list[str]:
@@ -166,19 +177,33 @@ def loss_fn(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 def _crops(x: np.ndarray[Any, Any], y: np.ndarray[Any, Any], idx: np.ndarray[Any, Any], crop_hw: tuple[int, int],
-           rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+           rng: np.random.Generator, *, zoom_range: tuple[float, float] = (1.0, 1.0),
+           relief_range: tuple[float, float] = (1.0, 1.0)) -> tuple[torch.Tensor, torch.Tensor]:
+    """A batch of training crops near random object pixels, mirrored at random, with the shape augmentation of
+    :class:`TaskMapTrainConfig` (``zoom_range``, ``relief_range``; input channel 0 is the relative depth)."""
     ch, cw = crop_hw
     oh, ow = ch // 2, cw // 2
     xs = np.empty((len(idx), x.shape[1], ch, cw), dtype=np.float32)
     ys = np.empty((len(idx), y.shape[1], oh, ow), dtype=np.float32)
     H, W = y.shape[-2:]
+    augment = zoom_range != (1.0, 1.0) or relief_range != (1.0, 1.0)
     for k, i in enumerate(idx):
+        zoom = float(np.exp(rng.uniform(np.log(zoom_range[0]), np.log(zoom_range[1])))) if augment else 1.0
+        # the region at the output's resolution (half the input's), at most the frame
+        rh, rw = min(H, max(2, int(round(oh * zoom)))), min(W, max(2, int(round(ow * zoom))))
         on = np.argwhere(y[i, -1] > 0)
         cy, cx = on[rng.integers(len(on))] if len(on) and rng.uniform() < 0.9 else (rng.integers(H), rng.integers(W))
-        cy = int(np.clip(cy + rng.integers(-oh // 3, oh // 3 + 1) - oh // 2, 0, H - oh))
-        cx = int(np.clip(cx + rng.integers(-ow // 3, ow // 3 + 1) - ow // 2, 0, W - ow))
-        xi = x[i, :, 2 * cy : 2 * cy + ch, 2 * cx : 2 * cx + cw]
-        yi = y[i, :, cy : cy + oh, cx : cx + ow].astype(np.float32) / 255.0
+        cy = int(np.clip(cy + rng.integers(-rh // 3, rh // 3 + 1) - rh // 2, 0, H - rh))
+        cx = int(np.clip(cx + rng.integers(-rw // 3, rw // 3 + 1) - rw // 2, 0, W - rw))
+        xi = x[i, :, 2 * cy : 2 * (cy + rh), 2 * cx : 2 * (cx + rw)]
+        yi = y[i, :, cy : cy + rh, cx : cx + rw].astype(np.float32) / 255.0
+        if (rh, rw) != (oh, ow):  # area means when shrinking (as the frames are downsampled), bilinear when enlarging
+            interp = cv2.INTER_AREA if rh > oh else cv2.INTER_LINEAR
+            xi = np.stack([cv2.resize(c, (cw, ch), interpolation=interp) for c in xi])
+            yi = np.stack([cv2.resize(c, (ow, oh), interpolation=interp) for c in yi])
+        if augment:
+            xi = np.array(xi)  # a copy: the crop may be a view of the data
+            xi[0] *= rng.uniform(*relief_range)
         if rng.uniform() < 0.5:
             xi, yi = xi[..., ::-1], yi[..., ::-1]
         xs[k], ys[k] = xi, yi
@@ -241,7 +266,8 @@ def train(data: TaskMapData, val: TaskMapData, config: TaskMapTrainConfig | None
             warm = min(1.0, (step + 1) / 20.0)  # a short warm-up: BatchNorm statistics settle before the full rate
             for g in opt.param_groups:
                 g["lr"] = cfg.lr * warm * 0.5 * (1.0 + np.cos(np.pi * frac))
-            xb, yb = _crops(x, y, order[s * cfg.batch_size : (s + 1) * cfg.batch_size], cfg.crop_hw, rng)
+            xb, yb = _crops(x, y, order[s * cfg.batch_size : (s + 1) * cfg.batch_size], cfg.crop_hw, rng,
+                             zoom_range=cfg.zoom_range, relief_range=cfg.relief_range)
             loss = loss_fn(net(xb), yb)
             opt.zero_grad()
             loss.backward()

@@ -54,6 +54,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--train-seed", type=int, default=0, help="initialisation, crops and batch order")
     t.add_argument("--widths", metavar="W4,W8", help="channels at 1/4 and 1/8 of the input (default: TaskMapNetConfig's)")
     t.add_argument("--dilations", metavar="D1,D2,...", help="the context convolutions' dilations at 1/8 (default: the config's)")
+    t.add_argument("--zoom", metavar="LO,HI", help="shape augmentation: crops cut from regions LO-HI times their size "
+                   "(objects look 1/zoom as wide; default: the config's)")
+    t.add_argument("--relief", metavar="LO,HI", help="shape augmentation: the depth relief scaled by LO-HI (default: the config's)")
     t.set_defaults(func=_train)
 
     e = s.add_parser("export", help="export a trained run to ONNX with its metadata (and held-out metrics)")
@@ -150,6 +153,24 @@ def _net_config(args: argparse.Namespace) -> Any:
     return TaskMapNetConfig(**fields)
 
 
+def _augment(args: argparse.Namespace) -> dict[str, Any]:
+    """``--zoom`` / ``--relief`` as TaskMapTrainConfig fields (only those given). Raises ConfigError."""
+    from hal.errors import ConfigError
+
+    out: dict[str, Any] = {}
+    for name, text in (("zoom", args.zoom), ("relief", args.relief)):
+        if not text:
+            continue
+        try:
+            lo, hi = (float(v) for v in text.split(","))
+        except ValueError:
+            lo = hi = float("nan")
+        if not 0.2 <= lo <= hi <= 5.0:
+            raise ConfigError(name, f"must be LO,HI with 0.2 <= LO <= HI <= 5, got {text!r}", hint="for example 0.7,1.4")
+        out[f"{name}_range"] = (lo, hi)
+    return out
+
+
 def _train(args: argparse.Namespace) -> int:
     from policy.training.scenes import SceneSpec
     from policy.training.taskmap import TaskMapTrainConfig, multiply_accumulates, save_checkpoint, train
@@ -157,13 +178,14 @@ def _train(args: argparse.Namespace) -> int:
     for name in ("scenes", "val_scenes", "epochs", "threads"):
         _positive(name, getattr(args, name))
     net = _net_config(args)  # checked before any scene is rendered
+    augment = _augment(args)
     run = Path(args.out)
     spec = SceneSpec(split="train")
     ranges = _ranges(args.seed_ranges) if args.seed_ranges else [(args.seed, args.scenes)]
     data = _concat([_chunks(run / "data", "train", s0, n, spec, rgb=args.rgb) for s0, n in ranges])
     val = _chunks(run / "data", "val", args.val_seed, args.val_scenes, spec, rgb=args.rgb)
     cfg = TaskMapTrainConfig(epochs=args.epochs, max_minutes=args.max_minutes, threads=args.threads, rgb=args.rgb,
-                             seed=args.train_seed, **({} if net is None else {"net": net}))
+                             seed=args.train_seed, **augment, **({} if net is None else {"net": net}))
     print(f"training on {len(data)} scenes (validation {len(val)}), digest {data.digest()[:16]}", file=sys.stderr, flush=True)
 
     def show(row: dict[str, float]) -> None:

@@ -55,15 +55,18 @@ def test_bad_model_is_a_usage_error(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "unknown ['teapot']" in capsys.readouterr().err
 
 
-def test_train_takes_the_network_width_and_context_and_refuses_bad_ones(tmp_path: Path,
-                                                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_train_takes_the_network_width_context_and_augmentation_and_refuses_bad_ones(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     run = tmp_path / "run"
     assert cli_main(["taskmap", "train", "--out", str(run), "--scenes", "2", "--val-scenes", "1", "--epochs", "1",
-                     "--threads", "1", "--widths", "8,16", "--dilations", "2,4,8"]) == 0
+                     "--threads", "1", "--widths", "8,16", "--dilations", "2,4,8", "--zoom", "0.6,1.4",
+                     "--relief", "0.7,1.2"]) == 0
     capsys.readouterr()
     doc = json.loads((run / "checkpoint.json").read_text())
     assert doc["net_config"]["widths"] == [8, 16] and doc["net_config"]["dilations"] == [2, 4, 8]
-    for flag, value in (("--widths", "8"), ("--widths", "8,x"), ("--dilations", "0,2")):
+    assert doc["train_config"]["zoom_range"] == [0.6, 1.4] and doc["train_config"]["relief_range"] == [0.7, 1.2]
+    for flag, value in (("--widths", "8"), ("--widths", "8,x"), ("--dilations", "0,2"), ("--zoom", "1.4,0.6"),
+                        ("--zoom", "0.5"), ("--relief", "0,1")):
         assert cli_main(["taskmap", "train", "--out", str(tmp_path / "bad"), "--scenes", "2", "--epochs", "1",
                          flag, value]) == 2
         assert flag.lstrip("-") in capsys.readouterr().err
