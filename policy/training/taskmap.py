@@ -10,6 +10,9 @@ Targets (:class:`policy.training.scenes.TaskMapData`): per output pixel the frac
 per task the fraction that is compatible. The task heads learn P(compatible | object): their loss is weighted by the
 object fraction, so the table teaches the object head only. Training crops (``crop_hw``, centred near a random object pixel,
 randomly mirrored) keep each step on the objects instead of the empty table; the full frame is used for validation.
+Each crop is also resized (``zoom_range``) and its depth relief scaled (``relief_range``): the held-out families are shapes of
+new proportions (a bowl is wider and lower than any mug), and a network that has seen the training shapes only at their own
+sizes reads them as something else.
 """
 
 from __future__ import annotations
@@ -130,9 +133,10 @@ class TaskMapTrainConfig:
     # shape augmentation, for shapes of families training never saw (a bowl is a mug twice as wide and half as tall): each
     # crop is cut from a region ``zoom`` times its size and resized to it (objects look 1 / zoom times as wide), and the
     # depth channel's relief about the frame's median is scaled by ``relief`` (objects look that many times as tall);
-    # both drawn uniformly in their range, log-uniformly for zoom. (1, 1) and (1, 1): off
-    zoom_range: tuple[float, float] = (1.0, 1.0)
-    relief_range: tuple[float, float] = (1.0, 1.0)
+    # both drawn uniformly in their range, log-uniformly for zoom. (1, 1) and (1, 1): off. The defaults were chosen on
+    # the closed loop over validation scenes among four settings (docs/benchmarks.md, "Shape augmentation")
+    zoom_range: tuple[float, float] = (0.67, 1.25)
+    relief_range: tuple[float, float] = (0.8, 1.25)
     val_frames: int = 40  # full validation frames scored after each epoch (they pick the epoch)
     seed: int = 0
     threads: int = 2
@@ -357,7 +361,10 @@ def export_onnx(net: TaskMapNet, checkpoint: Mapping[str, Any], out_path: str | 
         "training": {"data_sha256": checkpoint["data_sha256"], "scenes": checkpoint["scenes"],
                      "scene_spec": checkpoint.get("scene_spec"), "seeds": checkpoint.get("seeds"), "seed": tc["seed"],
                      "epochs_run": len(checkpoint["history"]), "best_epoch": checkpoint["best_epoch"],
-                     "wall_s": checkpoint.get("wall_s"), "val_loss": min(r["val_loss"] for r in checkpoint["history"])},
+                     "wall_s": checkpoint.get("wall_s"), "val_loss": min(r["val_loss"] for r in checkpoint["history"]),
+                     # a checkpoint from before the shape augmentation trained without it
+                     "augmentation": {"zoom_range": list(tc.get("zoom_range", (1.0, 1.0))),
+                                      "relief_range": list(tc.get("relief_range", (1.0, 1.0)))}},
         "metrics": dict(metrics or {}), "versions": versions(),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }

@@ -32,6 +32,8 @@ def test_train_export_evaluate(tmp_path: Path, capsys: pytest.CaptureFixture[str
     meta = read_taskmap_metadata(model)
     assert exported["graph_sha256"] == meta["graph_sha256"] and meta["training"]["data_sha256"] == trained["data_sha256"]
     assert meta["metrics"]["test"]["scenes"] == 1 and meta["training"]["scenes"] == 3
+    # trained with the default shape augmentation, and the file says so
+    assert meta["training"]["augmentation"] == {"zoom_range": [0.67, 1.25], "relief_range": [0.8, 1.25]}
 
     pics = tmp_path / "pics"
     assert cli_main(["taskmap", "evaluate", "--model", str(model), "--scenes", "2", "--seed", "300000", "--split", "test",
