@@ -154,7 +154,8 @@ def _net_config(args: argparse.Namespace) -> Any:
 
 
 def _augment(args: argparse.Namespace) -> dict[str, Any]:
-    """``--zoom`` / ``--relief`` as TaskMapTrainConfig fields (only those given). Raises ConfigError."""
+    """``--zoom`` / ``--relief`` as TaskMapTrainConfig fields (only those given; their bounds are the config's to check).
+    Raises ConfigError on a value that is not two numbers."""
     from hal.errors import ConfigError
 
     out: dict[str, Any] = {}
@@ -164,9 +165,7 @@ def _augment(args: argparse.Namespace) -> dict[str, Any]:
         try:
             lo, hi = (float(v) for v in text.split(","))
         except ValueError:
-            lo = hi = float("nan")
-        if not 0.2 <= lo <= hi <= 5.0:
-            raise ConfigError(name, f"must be LO,HI with 0.2 <= LO <= HI <= 5, got {text!r}", hint="for example 0.7,1.4")
+            raise ConfigError(name, f"must be LO,HI (two numbers), got {text!r}", hint="for example 0.7,1.4") from None
         out[f"{name}_range"] = (lo, hi)
     return out
 
@@ -177,15 +176,21 @@ def _train(args: argparse.Namespace) -> int:
 
     for name in ("scenes", "val_scenes", "epochs", "threads"):
         _positive(name, getattr(args, name))
-    net = _net_config(args)  # checked before any scene is rendered
+    net = _net_config(args)  # the configs are checked before any scene is rendered
     augment = _augment(args)
+    try:
+        cfg = TaskMapTrainConfig(epochs=args.epochs, max_minutes=args.max_minutes, threads=args.threads, rgb=args.rgb,
+                                 seed=args.train_seed, **augment, **({} if net is None else {"net": net}))
+    except ValueError as exc:  # the config's own bounds (the augmentation's ranges)
+        from hal.errors import ConfigError
+
+        field = next((f for f in augment if f in str(exc)), "taskmap train")
+        raise ConfigError(field, str(exc), hint="for example --zoom 0.7,1.4 --relief 0.8,1.25") from None
     run = Path(args.out)
     spec = SceneSpec(split="train")
     ranges = _ranges(args.seed_ranges) if args.seed_ranges else [(args.seed, args.scenes)]
     data = _concat([_chunks(run / "data", "train", s0, n, spec, rgb=args.rgb) for s0, n in ranges])
     val = _chunks(run / "data", "val", args.val_seed, args.val_scenes, spec, rgb=args.rgb)
-    cfg = TaskMapTrainConfig(epochs=args.epochs, max_minutes=args.max_minutes, threads=args.threads, rgb=args.rgb,
-                             seed=args.train_seed, **augment, **({} if net is None else {"net": net}))
     print(f"training on {len(data)} scenes (validation {len(val)}), digest {data.digest()[:16]}", file=sys.stderr, flush=True)
 
     def show(row: dict[str, float]) -> None:
