@@ -8,11 +8,14 @@ The model (trained by :mod:`policy.training.taskmap`, which needs torch; this mo
 convolutional network: depth (and colour when the model was trained with it) in, one heat map per task of
 :data:`hal.tasks.TASKS` and an object mask out, at a fraction of the camera's resolution. What it expects is in the file:
 
-- ``input``: the network's input size and channels (``depth``, ``valid``, optionally ``r``, ``g``, ``b``);
+- ``input``: the network's input size and channels (``depth``, ``valid``, optionally ``height``, optionally ``r``, ``g``,
+  ``b``);
 - ``normalisation``: how a frame becomes the input (:func:`prepare_input`, the same function training uses, so the two can
   never disagree): the frame is area-averaged down to the input size (invalid pixels left out), depth is taken relative to
   the median valid depth of the frame (the table, for a camera looking at one: the net sees shapes, not the camera's height)
-  and divided by ``depth_scale_m``; colour is scaled by ``rgb_mean`` / ``rgb_std``;
+  and divided by ``depth_scale_m``; ``height`` is each pixel's height above the frame's dominant plane (the table, fit to
+  the back-projected pixels with the camera intrinsics: :func:`table_height`), divided by ``depth_scale_m`` too; colour
+  is scaled by ``rgb_mean`` / ``rgb_std``;
 - ``tasks`` (must equal :data:`hal.tasks.TASKS`), ``training`` (data digest, scenes, families) and ``metrics``.
 
 The heat map returned for a task is P(compatible | object) x P(object), resized (bilinearly) to the frame: like the
@@ -39,7 +42,7 @@ from numpy.typing import NDArray
 from hal.config import check_int
 from hal.errors import ConfigError
 from hal.tasks import TASKS
-from hal.types import DepthFrame
+from hal.types import CameraIntrinsics, DepthFrame
 from policy.predictor import graph_sha256
 
 log = logging.getLogger(__name__)
@@ -52,7 +55,11 @@ INPUT_NAME = "x"
 OUTPUT_TASKS = "task_maps"
 OUTPUT_OBJECT = "object_mask"
 DEPTH_CHANNELS = ("depth", "valid")
+HEIGHT_CHANNELS = ("height",)
 RGB_CHANNELS = ("r", "g", "b")
+# the input channel sets a model may take, in this order: depth always, then the height above the table, then colour
+CHANNEL_SETS = (DEPTH_CHANNELS, DEPTH_CHANNELS + HEIGHT_CHANNELS, DEPTH_CHANNELS + RGB_CHANNELS,
+                DEPTH_CHANNELS + HEIGHT_CHANNELS + RGB_CHANNELS)
 FIELD = "task_map.model_path"
 
 
@@ -119,14 +126,64 @@ def downsample_frame(depth_m: NDArray[np.floating[Any]], valid: NDArray[np.bool_
     return depth, (n_valid / ones).astype(np.float32), col
 
 
+def input_intrinsics(intrinsics: CameraIntrinsics, height: int, width: int) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) of the frame area-averaged down to height x width: an input pixel's centre is the mean of the
+    centres of the frame pixels it averages (OpenCV convention, pixel centres at integers)."""
+    sx, sy = intrinsics.width / width, intrinsics.height / height
+    return (intrinsics.fx / sx, intrinsics.fy / sy, (intrinsics.cx + 0.5) / sx - 0.5, (intrinsics.cy + 0.5) / sy - 0.5)
+
+
+def table_height(depth: NDArray[np.float32], has: NDArray[np.bool_], intrinsics: tuple[float, float, float, float], *,
+                 stride: int = 4, iterations: int = 4, min_band_m: float = 0.003) -> NDArray[np.float32]:
+    """Each pixel's height in metres above the frame's dominant plane (0 where ``has`` is false).
+
+    The plane is fit to the back-projected pixels (every ``stride``-th row and column) and refit ``iterations`` times to
+    the points within three median deviations of the last fit (at least ``min_band_m``): objects, which stand off the
+    table, drop out after the first fit. Its normal points toward the camera, so objects are positive. Height, unlike
+    depth, is the same for an object wherever it stands in a tilted camera's view: a rim is a rim's height up."""
+    fx, fy, cx, cy = intrinsics
+    h, w = depth.shape
+    ray_x = (np.arange(w, dtype=np.float64) - cx) / fx  # the ray through pixel (v, u) is (ray_x[u], ray_y[v], 1)
+    ray_y = (np.arange(h, dtype=np.float64) - cy) / fy
+    ys, xs = np.nonzero(has[::stride, ::stride])
+    z = depth[::stride, ::stride][ys, xs].astype(np.float64)
+    pts = np.stack([ray_x[xs * stride] * z, ray_y[ys * stride] * z, z], axis=1)
+    if len(pts) < 3:
+        return np.zeros((h, w), dtype=np.float32)
+    keep = np.ones(len(pts), dtype=bool)
+    normal, centre = np.array([0.0, 0.0, -1.0]), pts.mean(axis=0)
+    for _ in range(iterations):
+        if np.count_nonzero(keep) < 3:
+            break
+        centre = pts[keep].mean(axis=0)
+        normal = np.linalg.svd(pts[keep] - centre, full_matrices=False)[2][2]
+        if normal @ centre > 0:  # toward the camera, at the origin
+            normal = -normal
+        r = (pts - centre) @ normal
+        keep = np.abs(r) < max(3.0 * float(np.median(np.abs(r[keep]))), min_band_m)
+    along = (normal[0] * ray_x[None, :] + normal[1] * ray_y[:, None] + normal[2]).astype(np.float32)
+    height = depth * along - np.float32(centre @ normal)
+    return np.where(has, height, np.float32(0.0)).astype(np.float32)
+
+
 def normalise(depth: NDArray[np.float32], valid_fraction: NDArray[np.float32], rgb: NDArray[np.float32] | None,
-              channels: Sequence[str], norm: Mapping[str, Any]) -> NDArray[np.float32]:
-    """The network input (C, h, w) from downsampled arrays: see the module docstring."""
+              channels: Sequence[str], norm: Mapping[str, Any],
+              intrinsics: tuple[float, float, float, float] | None = None) -> NDArray[np.float32]:
+    """The network input (C, h, w) from downsampled arrays: see the module docstring. ``intrinsics`` (those of the
+    downsampled arrays, :func:`input_intrinsics`) are needed for the ``height`` channel only."""
     has = valid_fraction > 0.5
     ref = float(np.median(depth[has])) if np.any(has) else 0.0
-    d = np.where(has, (depth - ref) / float(norm["depth_scale_m"]), 0.0)
+    scale = float(norm["depth_scale_m"])
+    d = np.where(has, (depth - ref) / scale, 0.0)
     out = [d.astype(np.float32), valid_fraction.astype(np.float32)]
-    if tuple(channels[len(DEPTH_CHANNELS):]) == RGB_CHANNELS:
+    rest = tuple(channels[len(DEPTH_CHANNELS):])
+    if rest[: len(HEIGHT_CHANNELS)] == HEIGHT_CHANNELS:
+        if intrinsics is None:
+            raise ConfigError("task_map", "the task-map model's height channel needs the camera intrinsics, none were given",
+                              hint="pass the frame's intrinsics (policy.taskmap.input_intrinsics)")
+        out.append(table_height(depth, has, intrinsics) / scale)
+        rest = rest[len(HEIGHT_CHANNELS):]
+    if rest == RGB_CHANNELS:
         if rgb is None:
             raise ConfigError("task_map", "the task-map model needs colour (its channels include r, g, b), the frame has none",
                               hint="use a depth-only task-map model, or a camera with colour")
@@ -140,10 +197,10 @@ def prepare_input(frame: DepthFrame, metadata: Mapping[str, Any]) -> NDArray[np.
     """One frame -> the (C, h, w) input the model described by ``metadata`` takes."""
     inp = metadata["input"]
     channels = list(inp["channels"])
-    want_rgb = len(channels) > len(DEPTH_CHANNELS)
-    depth, vf, rgb = downsample_frame(frame.depth_m, frame.valid, frame.rgb if want_rgb else None,
-                                      int(inp["height_px"]), int(inp["width_px"]))
-    return normalise(depth, vf, rgb, channels, metadata["normalisation"])
+    want_rgb = channels[-len(RGB_CHANNELS):] == list(RGB_CHANNELS)
+    h, w = int(inp["height_px"]), int(inp["width_px"])
+    depth, vf, rgb = downsample_frame(frame.depth_m, frame.valid, frame.rgb if want_rgb else None, h, w)
+    return normalise(depth, vf, rgb, channels, metadata["normalisation"], input_intrinsics(frame.intrinsics, h, w))
 
 
 def resize_matrix(n_src: int, n_dst: int) -> NDArray[np.float32]:
@@ -178,7 +235,7 @@ def check_metadata(meta: Any, path: Path) -> dict[str, Any]:
         raise TaskMapModelMismatchError(path, f"the model predicts tasks {list(meta['tasks'])}, this vtgrasp has {list(TASKS)}",
                                         hint="use a task-map model trained for these tasks: " + REBUILD_HINT)
     channels = tuple(meta["input"].get("channels", ()))
-    if channels not in (DEPTH_CHANNELS, DEPTH_CHANNELS + RGB_CHANNELS):
+    if channels not in CHANNEL_SETS:
         raise TaskMapModelMismatchError(path, f"unknown input channels {list(channels)}", hint=REBUILD_HINT)
     return meta
 
@@ -283,7 +340,7 @@ class OnnxTaskMapSource:
 
     @property
     def uses_rgb(self) -> bool:
-        return len(self.metadata["input"]["channels"]) > len(DEPTH_CHANNELS)
+        return tuple(self.metadata["input"]["channels"][-len(RGB_CHANNELS):]) == RGB_CHANNELS
 
     def predict(self, frame: DepthFrame) -> TaskMapPrediction:
         key = (int(frame.seq), float(frame.timestamp_s), id(frame.depth_m))
@@ -324,8 +381,10 @@ __all__ = [
     "TaskMapModelMismatchError",
     "TaskMapPrediction",
     "downsample_frame",
+    "input_intrinsics",
     "normalise",
     "prepare_input",
     "read_taskmap_metadata",
     "resize_matrix",
+    "table_height",
 ]

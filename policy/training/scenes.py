@@ -26,7 +26,7 @@ from hal.sim.world import SimWorld
 from hal.tasks import TASKS
 from hal.types import DepthFrame
 from policy.metrics import roc_auc
-from policy.taskmap import area_sum, downsample_frame
+from policy.taskmap import area_sum, downsample_frame, input_intrinsics
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +100,9 @@ class TaskMapData:
     rgb: NDArray[np.uint8] | None  # (N, h, w, 3) or None
     target: NDArray[np.uint8]  # (N, T + 1, h_out, w_out) compatible fraction per task, object fraction last, x 255
     seeds: NDArray[np.int64]
+    # (N, 4) fx, fy, cx, cy of the downsampled depth (policy.taskmap.input_intrinsics): what the height channel needs;
+    # None in chunks rendered before it was kept
+    camera: NDArray[np.float64] | None = None
 
     def __len__(self) -> int:
         return int(self.depth.shape[0])
@@ -107,7 +110,8 @@ class TaskMapData:
     def digest(self) -> str:
         """SHA-256 of the arrays: the training data's identity, recorded in the exported model."""
         h = hashlib.sha256()
-        for a in (self.depth, self.valid, self.target, self.seeds, *(() if self.rgb is None else (self.rgb,))):
+        for a in (self.depth, self.valid, self.target, self.seeds, *(() if self.rgb is None else (self.rgb,)),
+                  *(() if self.camera is None else (self.camera,))):
             h.update(np.ascontiguousarray(a).tobytes())
         return h.hexdigest()
 
@@ -115,13 +119,15 @@ class TaskMapData:
         arrays = {"depth": self.depth, "valid": self.valid, "target": self.target, "seeds": self.seeds}
         if self.rgb is not None:
             arrays["rgb"] = self.rgb
+        if self.camera is not None:
+            arrays["camera"] = self.camera
         np.savez(path, **arrays)  # type: ignore[arg-type]
 
     @classmethod
     def load(cls, path: Any) -> TaskMapData:
         with np.load(path) as z:
             return cls(depth=z["depth"], valid=z["valid"], rgb=z["rgb"] if "rgb" in z else None, target=z["target"],
-                       seeds=z["seeds"])
+                       seeds=z["seeds"], camera=z["camera"] if "camera" in z else None)
 
 
 def scene_arrays(scene: RenderedScene, input_hw: tuple[int, int], output_hw: tuple[int, int], *, rgb: bool) -> tuple[Any, ...]:
@@ -133,15 +139,16 @@ def scene_arrays(scene: RenderedScene, input_hw: tuple[int, int], output_hw: tup
     target = np.clip(np.round(np.stack(maps) * 255.0), 0, 255).astype(np.uint8)
     vq = np.clip(np.round(vf * 255.0), 0, 255).astype(np.uint8)
     cq = None if col is None else np.clip(np.round(col), 0, 255).astype(np.uint8)
-    return depth.astype(np.float16), vq, cq, target
+    return depth.astype(np.float16), vq, cq, target, np.asarray(input_intrinsics(f.intrinsics, *input_hw))
 
 
 def build_data(seeds: Sequence[int], spec: SceneSpec, input_hw: tuple[int, int], output_hw: tuple[int, int], *,
                rgb: bool = False, progress: Any = None) -> TaskMapData:
     """Render ``seeds`` and keep the training arrays. ``progress(i, n)`` is called after each scene."""
-    ds, vs, cs, ts, ss = [], [], [], [], []
+    ds, vs, cs, ts, ss, ks = [], [], [], [], [], []
     for i, scene in enumerate(render_scenes(seeds, spec)):
-        d, v, c, t = scene_arrays(scene, input_hw, output_hw, rgb=rgb)
+        d, v, c, t, k = scene_arrays(scene, input_hw, output_hw, rgb=rgb)
+        ks.append(k)
         ds.append(d)
         vs.append(v)
         cs.append(c)
@@ -152,7 +159,7 @@ def build_data(seeds: Sequence[int], spec: SceneSpec, input_hw: tuple[int, int],
     if not ds:
         raise ValueError("no scene could be rendered")
     return TaskMapData(depth=np.stack(ds), valid=np.stack(vs), rgb=np.stack(cs) if rgb else None, target=np.stack(ts),
-                       seeds=np.asarray(ss, dtype=np.int64))
+                       seeds=np.asarray(ss, dtype=np.int64), camera=np.stack(ks))
 
 
 # ------------------------------------------------------------------------------------------------------------------------------

@@ -34,9 +34,11 @@ from torch import nn
 from hal.tasks import TASKS
 from policy.predictor import graph_sha256
 from policy.taskmap import (
+    CHANNEL_SETS,
     DEPTH_CHANNELS,
     FORMAT,
     FORMAT_VERSION,
+    HEIGHT_CHANNELS,
     INPUT_NAME,
     METADATA_KEY,
     OUTPUT_OBJECT,
@@ -60,7 +62,7 @@ DEFAULT_NORMALISATION: dict[str, Any] = {
 
 @dataclass(frozen=True, kw_only=True)
 class TaskMapNetConfig:
-    in_channels: int = 2  # depth, valid (+ r, g, b)
+    in_channels: int = 2  # depth, valid (+ height) (+ r, g, b)
     widths: tuple[int, int] = (24, 48)  # at 1/4 and 1/8 of the input
     dilations: tuple[int, ...] = (2, 4)  # the context convolutions at 1/8
     # the input is folded into channels 4x4 (space to depth: no convolution runs at the input's resolution, where one
@@ -69,8 +71,8 @@ class TaskMapNetConfig:
     depth_to_space: int = 2
 
     def __post_init__(self) -> None:
-        if self.in_channels not in (len(DEPTH_CHANNELS), len(DEPTH_CHANNELS) + len(RGB_CHANNELS)):
-            raise ValueError(f"in_channels must be 2 (depth) or 5 (depth + rgb), got {self.in_channels}")
+        if self.in_channels not in {len(c) for c in CHANNEL_SETS}:
+            raise ValueError(f"in_channels must be 2 (depth), 3 (+ height), 5 (+ rgb) or 6 (+ both), got {self.in_channels}")
 
     @property
     def output_stride(self) -> int:
@@ -141,6 +143,9 @@ class TaskMapTrainConfig:
     seed: int = 0
     threads: int = 2
     rgb: bool = False
+    # the height above the table as a third input channel (policy.taskmap.table_height): a rim, neck or lid is where an
+    # object's top is, whatever the shape and wherever the tilted camera sees it
+    height: bool = False
     net: TaskMapNetConfig = field(default_factory=TaskMapNetConfig)
     normalisation: Mapping[str, Any] = field(default_factory=lambda: dict(DEFAULT_NORMALISATION))
 
@@ -155,18 +160,24 @@ class TaskMapTrainConfig:
                 raise ValueError(f"{name} must be (low, high) with 0.2 <= low <= high <= 5, got {(lo, hi)}")
 
 
-def channels(rgb: bool) -> list[str]:
-    return list(DEPTH_CHANNELS + (RGB_CHANNELS if rgb else ()))
+def channels(rgb: bool, height: bool = False) -> list[str]:
+    return list(DEPTH_CHANNELS + (HEIGHT_CHANNELS if height else ()) + (RGB_CHANNELS if rgb else ()))
 
 
-def inputs(data: TaskMapData, norm: Mapping[str, Any], rgb: bool) -> np.ndarray[Any, Any]:
+def inputs(data: TaskMapData, norm: Mapping[str, Any], rgb: bool, height: bool = False) -> np.ndarray[Any, Any]:
     """(N, C, h, w) float32 network inputs, through the robot side's own normalise()."""
     if rgb and data.rgb is None:
         raise ValueError("the data were rendered without colour; render them with rgb=True")
-    out = np.empty((len(data), 5 if rgb else 2, *data.depth.shape[1:]), dtype=np.float32)
+    if height and data.camera is None:
+        raise ValueError("the data were rendered before their camera intrinsics were kept, which the height channel needs; "
+                         "render them again (delete the run's data/ folder)")
+    names = channels(rgb, height)
+    out = np.empty((len(data), len(names), *data.depth.shape[1:]), dtype=np.float32)
     for i in range(len(data)):
         col = data.rgb[i].astype(np.float32) if rgb and data.rgb is not None else None
-        out[i] = normalise(data.depth[i].astype(np.float32), data.valid[i].astype(np.float32) / 255.0, col, channels(rgb), norm)
+        intr = None if data.camera is None else tuple(float(v) for v in data.camera[i])
+        out[i] = normalise(data.depth[i].astype(np.float32), data.valid[i].astype(np.float32) / 255.0, col, names, norm,
+                           intr)  # type: ignore[arg-type]
     return out
 
 
@@ -182,9 +193,10 @@ def loss_fn(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 def _crops(x: np.ndarray[Any, Any], y: np.ndarray[Any, Any], idx: np.ndarray[Any, Any], crop_hw: tuple[int, int],
            rng: np.random.Generator, *, zoom_range: tuple[float, float] = (1.0, 1.0),
-           relief_range: tuple[float, float] = (1.0, 1.0)) -> tuple[torch.Tensor, torch.Tensor]:
+           relief_range: tuple[float, float] = (1.0, 1.0), relief_channels: tuple[int, ...] = (0,)) -> tuple[torch.Tensor, torch.Tensor]:
     """A batch of training crops near random object pixels, mirrored at random, with the shape augmentation of
-    :class:`TaskMapTrainConfig` (``zoom_range``, ``relief_range``; input channel 0 is the relative depth)."""
+    :class:`TaskMapTrainConfig` (``zoom_range``, ``relief_range``; ``relief_channels``: the input channels the relief
+    scales, the relative depth and the height when the input has it)."""
     ch, cw = crop_hw
     oh, ow = ch // 2, cw // 2
     xs = np.empty((len(idx), x.shape[1], ch, cw), dtype=np.float32)
@@ -207,7 +219,7 @@ def _crops(x: np.ndarray[Any, Any], y: np.ndarray[Any, Any], idx: np.ndarray[Any
             yi = np.stack([cv2.resize(c, (ow, oh), interpolation=interp) for c in yi])
         if augment:
             xi = np.array(xi)  # a copy: the crop may be a view of the data
-            xi[0] *= rng.uniform(*relief_range)
+            xi[list(relief_channels)] *= rng.uniform(*relief_range)
         if rng.uniform() < 0.5:
             xi, yi = xi[..., ::-1], yi[..., ::-1]
         xs[k], ys[k] = xi, yi
@@ -244,10 +256,12 @@ def train(data: TaskMapData, val: TaskMapData, config: TaskMapTrainConfig | None
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed)
-    net_cfg = TaskMapNetConfig(**{**asdict(cfg.net), "in_channels": 5 if cfg.rgb else 2})
+    names = channels(cfg.rgb, cfg.height)
+    net_cfg = TaskMapNetConfig(**{**asdict(cfg.net), "in_channels": len(names)})
     net = TaskMapNet(net_cfg)
-    x, y = inputs(data, cfg.normalisation, cfg.rgb), data.target
-    xv, yv = inputs(val, cfg.normalisation, cfg.rgb)[: cfg.val_frames], val.target[: cfg.val_frames]
+    x, y = inputs(data, cfg.normalisation, cfg.rgb, cfg.height), data.target
+    xv, yv = inputs(val, cfg.normalisation, cfg.rgb, cfg.height)[: cfg.val_frames], val.target[: cfg.val_frames]
+    relief_channels = tuple(names.index(c) for c in ("depth", *HEIGHT_CHANNELS) if c in names)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = max(1, len(x) // cfg.batch_size)
     total_steps = cfg.epochs * steps_per_epoch
@@ -271,7 +285,7 @@ def train(data: TaskMapData, val: TaskMapData, config: TaskMapTrainConfig | None
             for g in opt.param_groups:
                 g["lr"] = cfg.lr * warm * 0.5 * (1.0 + np.cos(np.pi * frac))
             xb, yb = _crops(x, y, order[s * cfg.batch_size : (s + 1) * cfg.batch_size], cfg.crop_hw, rng,
-                             zoom_range=cfg.zoom_range, relief_range=cfg.relief_range)
+                             zoom_range=cfg.zoom_range, relief_range=cfg.relief_range, relief_channels=relief_channels)
             loss = loss_fn(net(xb), yb)
             opt.zero_grad()
             loss.backward()
@@ -350,9 +364,12 @@ def export_onnx(net: TaskMapNet, checkpoint: Mapping[str, Any], out_path: str | 
                       opset_version=17, dynamo=False)
     proto = onnx.load_from_string(buf.getvalue())
     tc = checkpoint["train_config"]
+    names = channels(bool(tc.get("rgb")), bool(tc.get("height")))  # a checkpoint from before the height channel has none
+    if len(names) != c:
+        raise ValueError(f"the checkpoint's network takes {c} channels, its training config names {names}")
     meta: dict[str, Any] = {
         "format": FORMAT, "format_version": FORMAT_VERSION, "tasks": list(TASKS),
-        "input": {"name": INPUT_NAME, "channels": channels(c == 5), "height_px": h, "width_px": w, "layout": "NCHW"},
+        "input": {"name": INPUT_NAME, "channels": names, "height_px": h, "width_px": w, "layout": "NCHW"},
         "output": {"height_px": h // net.config.output_stride, "width_px": w // net.config.output_stride,
                    "task_maps": f"P(compatible | object) per task, in the order of 'tasks' ({OUTPUT_TASKS})",
                    "object_mask": f"P(object) per pixel ({OUTPUT_OBJECT})"},

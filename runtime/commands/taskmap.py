@@ -1,7 +1,7 @@
 """`vtgrasp taskmap`: train, export and evaluate the task-map model (per-pixel task compatibility from the depth image).
 
     vtgrasp taskmap train --out RUN [--scenes 1000] [--seed 100000] [--val-scenes 100] [--val-seed 200000] [--rgb]
-                          [--epochs 12] [--max-minutes 12] [--threads 2]
+                          [--height | --no-height] [--zoom LO,HI] [--relief LO,HI] [--epochs 12] [--max-minutes 12] [--threads 2]
     vtgrasp taskmap export --checkpoint RUN --out MODEL.onnx [--eval-scenes 100] [--eval-seed 300000]
     vtgrasp taskmap evaluate --model MODEL.onnx --scenes N --seed S [--split test|train|all] [--families F1,F2]
                              [--threads 1] [--pictures DIR] [--json]
@@ -48,6 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--val-scenes", type=int, default=100)
     t.add_argument("--val-seed", type=int, default=200000)
     t.add_argument("--rgb", action="store_true", help="also feed colour (default: depth only, as any depth camera gives)")
+    t.add_argument("--height", action=argparse.BooleanOptionalAction, default=None,
+                   help="feed the height above the table (fit to the depth with the camera intrinsics) as an input channel "
+                   "(default: the config's)")
     t.add_argument("--epochs", type=int, default=12)
     t.add_argument("--max-minutes", type=float, default=12.0, help="training wall-clock budget")
     t.add_argument("--threads", type=int, default=2, help="torch threads")
@@ -106,9 +109,11 @@ def _concat(parts: list[Any]) -> Any:
     from policy.training.scenes import TaskMapData
 
     rgb = parts[0].rgb is not None
+    camera = all(p.camera is not None for p in parts)  # chunks rendered before the intrinsics were kept have none
     return TaskMapData(depth=np.concatenate([p.depth for p in parts]), valid=np.concatenate([p.valid for p in parts]),
                        rgb=np.concatenate([p.rgb for p in parts]) if rgb else None,
-                       target=np.concatenate([p.target for p in parts]), seeds=np.concatenate([p.seeds for p in parts]))
+                       target=np.concatenate([p.target for p in parts]), seeds=np.concatenate([p.seeds for p in parts]),
+                       camera=np.concatenate([p.camera for p in parts]) if camera else None)
 
 
 def _chunks(data_dir: Path, prefix: str, seed0: int, n: int, spec: Any, *, rgb: bool) -> Any:
@@ -138,7 +143,10 @@ def _net_config(args: argparse.Namespace) -> Any:
 
     if not args.widths and not args.dilations:
         return None
-    fields: dict[str, Any] = {"in_channels": 5 if args.rgb else 2}
+    from policy.training.taskmap import TaskMapTrainConfig, channels
+
+    height = TaskMapTrainConfig.height if args.height is None else bool(args.height)
+    fields: dict[str, Any] = {"in_channels": len(channels(args.rgb, height))}
     for name, text, n in (("widths", args.widths, 2), ("dilations", args.dilations, None)):
         if not text:
             continue
@@ -180,7 +188,8 @@ def _train(args: argparse.Namespace) -> int:
     augment = _augment(args)
     try:
         cfg = TaskMapTrainConfig(epochs=args.epochs, max_minutes=args.max_minutes, threads=args.threads, rgb=args.rgb,
-                                 seed=args.train_seed, **augment, **({} if net is None else {"net": net}))
+                                 seed=args.train_seed, **augment, **({} if args.height is None else {"height": args.height}),
+                                 **({} if net is None else {"net": net}))
     except ValueError as exc:  # the config's own bounds (the augmentation's ranges)
         from hal.errors import ConfigError
 

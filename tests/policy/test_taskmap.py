@@ -20,9 +20,12 @@ from policy.taskmap import (
     TaskMapModelFileError,
     TaskMapModelMismatchError,
     downsample_frame,
+    input_intrinsics,
+    normalise,
     prepare_input,
     read_taskmap_metadata,
     resize_matrix,
+    table_height,
 )
 from tests.policy.training.helpers import INPUT_HW, export_small_model
 
@@ -94,6 +97,56 @@ def test_rgb_model_needs_colour(tmp_path: Path) -> None:
     assert src.task_map(frame(rgb=True), "pour").shape == (96, 128)
     with pytest.raises(ConfigError, match="needs colour"):
         src.task_map(frame(rgb=False, seq=3), "pour")
+
+
+def _tilted_table(h: int = 120, w: int = 160, *, box_m: float = 0.05) -> tuple[np.ndarray, np.ndarray, CameraIntrinsics]:
+    """Depth of a table 0.65 m below a camera pitched 55 degrees down (as the sim's head camera), with a box top
+    ``box_m`` above it in the middle of the image, and 5 % of pixels invalid."""
+    k = CameraIntrinsics.from_fov(w, h, np.deg2rad(58.0))
+    pitch = np.deg2rad(55.0)
+    normal = np.array([0.0, -np.cos(pitch), -np.sin(pitch)])  # the table's up, in the camera frame (y down, z forward)
+    v, u = np.mgrid[0:h, 0:w]
+    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones((h, w))], axis=-1)
+    # a plane n . X = -d (d: the camera's height above it) meets the ray t * r at t = -d / (n . r)
+    dist = np.full((h, w), 0.65)
+    dist[h // 3 : h // 2, w // 3 : 2 * w // 3] -= box_m
+    depth = (-dist / (rays @ normal)).astype(np.float32)
+    valid = np.random.default_rng(0).random((h, w)) > 0.05
+    return np.where(valid, depth, 0.0).astype(np.float32), valid, k
+
+
+def test_table_height_is_the_same_over_a_tilted_table() -> None:
+    depth, valid, k = _tilted_table()
+    fit = table_height(depth, valid, (k.fx, k.fy, k.cx, k.cy))
+    box = np.zeros_like(valid)
+    box[40:60, 53:106] = True
+    assert np.abs(fit[valid & ~box]).max() < 1e-4  # the table is 0 wherever the camera sees it
+    assert np.allclose(fit[valid & box], 0.05, atol=1e-4)  # the box top is 5 cm up, not "the depth minus the median"
+    assert np.all(fit[~valid] == 0.0)
+    rel = depth[valid & ~box]
+    assert rel.max() - rel.min() > 0.3  # while depth alone spans 30 cm of table
+
+
+def test_input_intrinsics_follow_the_area_downsampling() -> None:
+    k = CameraIntrinsics(width=640, height=480, K=np.array([[615.0, 0, 320.0], [0, 615.0, 240.0], [0, 0, 1]]))
+    assert input_intrinsics(k, 240, 320) == pytest.approx((307.5, 307.5, 159.75, 119.75))
+    # the back-projection at the input resolution matches the frame's: a 2x2 block's centre is the mean of its pixels'
+    depth, valid, kf = _tilted_table(240, 320)
+    d, vf, _ = downsample_frame(depth, valid, None, 120, 160)
+    small = table_height(d, vf > 0.5, input_intrinsics(kf, 120, 160))
+    assert np.median(np.abs(small[vf == 1.0][:2000])) < 2e-3
+
+
+def test_height_model_takes_the_height_channel_and_needs_intrinsics(tmp_path: Path) -> None:
+    src = OnnxTaskMapSource(export_small_model(tmp_path / "height.onnx", height=True, epochs=1))
+    assert src.metadata["input"]["channels"] == ["depth", "valid", "height"] and not src.uses_rgb
+    x = prepare_input(frame(), src.metadata)
+    scale = src.metadata["normalisation"]["depth_scale_m"]
+    assert x.shape == (3, *INPUT_HW)
+    assert np.median(x[2]) == pytest.approx(0.0, abs=1e-3) and x[2].max() == pytest.approx(0.08 / scale, rel=0.05)
+    assert src.task_map(frame(), "open").shape == (96, 128)
+    with pytest.raises(ConfigError, match="needs the camera intrinsics"):
+        normalise(x[0], x[1], None, src.metadata["input"]["channels"], src.metadata["normalisation"])
 
 
 def _rewrite(src: Path, dst: Path, change: object) -> Path:

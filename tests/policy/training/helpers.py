@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from hal.tasks import TASKS
+from hal.types import CameraIntrinsics
 from policy.training.scenes import TaskMapData
 
 INPUT_HW = (48, 64)
@@ -24,15 +25,17 @@ def synthetic_data(n: int, *, seed: int = 0, rgb: bool = False) -> TaskMapData:
         target[i, -1, y0 // 2 : (y0 + 16) // 2, x0 // 2 : (x0 + 20) // 2] = 255
         target[i, :-1, y0 // 2 : (y0 + 8) // 2, x0 // 2 : (x0 + 20) // 2] = 255
     col = rng.integers(0, 256, (n, h, w, 3), dtype=np.uint8) if rgb else None
+    k = CameraIntrinsics.from_fov(w, h, np.deg2rad(58.0))
+    camera = np.tile([k.fx, k.fy, k.cx, k.cy], (n, 1))
     return TaskMapData(depth=depth.astype(np.float16), valid=np.full((n, h, w), 255, dtype=np.uint8), rgb=col, target=target,
-                       seeds=np.arange(n, dtype=np.int64))
+                       seeds=np.arange(n, dtype=np.int64), camera=camera)
 
 
-def export_small_model(path: Path, *, rgb: bool = False, epochs: int = 2) -> Path:
+def export_small_model(path: Path, *, rgb: bool = False, height: bool = False, epochs: int = 2) -> Path:
     from policy.training.taskmap import TaskMapNetConfig, TaskMapTrainConfig, export_onnx, load_checkpoint, save_checkpoint, train
 
     data, val = synthetic_data(24, seed=0, rgb=rgb), synthetic_data(6, seed=1, rgb=rgb)
-    cfg = TaskMapTrainConfig(epochs=epochs, batch_size=8, crop_hw=(32, 48), threads=1, rgb=rgb,
+    cfg = TaskMapTrainConfig(epochs=epochs, batch_size=8, crop_hw=(32, 48), threads=1, rgb=rgb, height=height,
                              net=TaskMapNetConfig(widths=(8, 16), dilations=(2,)))
     result = train(data, val, cfg)
     run = save_checkpoint(result, path.parent / f"{path.stem}-run", extra={"input_hw": list(INPUT_HW)})

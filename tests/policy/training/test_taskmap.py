@@ -7,7 +7,8 @@ import pytest
 
 pytest.importorskip("torch")
 
-from policy.training.taskmap import TaskMapTrainConfig, _crops  # noqa: E402
+from policy.training.taskmap import TaskMapTrainConfig, _crops, inputs  # noqa: E402
+from tests.policy.training.helpers import synthetic_data  # noqa: E402
 
 
 def _scene(h: int = 120, w: int = 160, box: tuple[int, int, int, int] = (50, 70, 70, 90)) -> tuple[np.ndarray, np.ndarray]:
@@ -58,3 +59,26 @@ def test_zoom_above_one_makes_objects_narrower() -> None:
 def test_the_config_refuses_bad_ranges_by_name(field: str, value: tuple[float, float]) -> None:
     with pytest.raises(ValueError, match=field):
         TaskMapTrainConfig(**{field: value})
+
+
+def test_relief_scales_every_channel_it_is_given_and_no_other() -> None:
+    x, y = _scene()
+    x = np.concatenate([x, -x[:, :1]], axis=1)  # a third channel: the height (the relief, positive)
+    xb, _ = _crops(x, y, np.array([0]), (64, 96), np.random.default_rng(3), relief_range=(2.0, 2.0),
+                   relief_channels=(0, 2))
+    xb = xb.numpy()
+    assert xb[0, 0].min() == pytest.approx(-1.0) and xb[0, 2].max() == pytest.approx(1.0)
+    assert xb[0, 1].min() == pytest.approx(1.0)
+
+
+def test_the_height_channel_needs_data_with_their_intrinsics() -> None:
+    data = synthetic_data(3)
+    norm = TaskMapTrainConfig().normalisation
+    x = inputs(data, norm, rgb=False, height=True)
+    box = 0.06 / norm["depth_scale_m"]  # the raised box, 6 cm up (2 mm depth noise per pixel)
+    assert x.shape[1] == 3 and np.median(x[:, 2][x[:, 2] > box / 2]) == pytest.approx(box, rel=0.03)
+    assert np.median(np.abs(x[:, 2][x[:, 2] < box / 2])) < 0.02
+    data.camera = None
+    with pytest.raises(ValueError, match="render them again"):
+        inputs(data, norm, rgb=False, height=True)
+    assert inputs(data, norm, rgb=False).shape[1] == 2  # depth only needs none

@@ -62,9 +62,10 @@ def test_train_takes_the_network_width_context_and_augmentation_and_refuses_bad_
     run = tmp_path / "run"
     assert cli_main(["taskmap", "train", "--out", str(run), "--scenes", "2", "--val-scenes", "1", "--epochs", "1",
                      "--threads", "1", "--widths", "8,16", "--dilations", "2,4,8", "--zoom", "0.6,1.4",
-                     "--relief", "0.7,1.2"]) == 0
+                     "--relief", "0.7,1.2", "--height"]) == 0
     capsys.readouterr()
     doc = json.loads((run / "checkpoint.json").read_text())
+    assert doc["train_config"]["height"] is True and doc["net_config"]["in_channels"] == 3
     assert doc["net_config"]["widths"] == [8, 16] and doc["net_config"]["dilations"] == [2, 4, 8]
     assert doc["train_config"]["zoom_range"] == [0.6, 1.4] and doc["train_config"]["relief_range"] == [0.7, 1.2]
     for flag, value in (("--widths", "8"), ("--widths", "8,x"), ("--dilations", "0,2"), ("--zoom", "1.4,0.6"),
