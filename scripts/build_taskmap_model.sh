@@ -2,16 +2,22 @@
 # Rebuild the shipped task-map model, models/vtgrasp-taskmap.onnx: render -> train -> export -> evaluate on held-out
 # scenes -> export again with those metrics in the metadata (the same graph: the export checks its checksum).
 #
-# The exact commands of the shipped model (2026-12-24, on the 2-core machine with one other training beside it, 12
-# minutes of training: the 300 epochs ended before the 35-minute budget):
-#   vtgrasp taskmap train --out runs/tm-augB --seed-ranges 100000:1000 --val-scenes 100 --val-seed 200000 \
+# The exact commands of the shipped model (2026-12-24, on the 2-core machine, 14 minutes of training: the 300 epochs
+# ended before the 35-minute budget):
+#   vtgrasp taskmap train --out runs/tm-height --seed-ranges 100000:1000 --val-scenes 100 --val-seed 200000 \
 #       --epochs 300 --max-minutes 35 --threads 1 --train-seed 0 --widths 24,48 --dilations 2,4 --zoom 0.67,1.25 \
-#       --relief 0.8,1.25
-#   vtgrasp taskmap export --checkpoint runs/tm-augB --out models/vtgrasp-taskmap.onnx
+#       --relief 0.8,1.25 --height
+#   vtgrasp taskmap export --checkpoint runs/tm-height --out models/vtgrasp-taskmap.onnx
 #   vtgrasp taskmap evaluate --model models/vtgrasp-taskmap.onnx --scenes 30 --seed 400000 --split test --json \
 #       --pictures docs/taskmap --n-pictures 3 > runs/taskmap-eval/test.json
-#   vtgrasp taskmap export --checkpoint runs/tm-augB --out models/vtgrasp-taskmap.onnx --metrics runs/taskmap-eval/test.json
+#   vtgrasp taskmap export --checkpoint runs/tm-height --out models/vtgrasp-taskmap.onnx --metrics runs/taskmap-eval/test.json
 # How it was chosen:
+#   - The height channel (--height; the default now): each pixel's height above the table plane, fit per frame to the
+#     back-projected depth with the camera intrinsics, as a third input channel. Against the same network, data and
+#     augmentation without it, on validation scenes: per pixel (30 scenes, seeds 420000-) mean AUC 0.938 against 0.872,
+#     pour IoU 0.64 against 0.52, the held-out families' object IoU 0.94 against 0.75; in closed loop (bench_mission,
+#     predicted_map and touch_predicted_map, 400 scenes, seeds 40000- and 41000-) the same within noise: -0.5 and -0.3
+#     points, paired (docs/benchmarks.md, "The height channel").
 #   - The shape augmentation (--zoom, --relief; the defaults now) against none, on the same data, network and epochs.
 #     Four settings were trained; each was scored per pixel on 30 validation scenes of the test split (seeds 420000-)
 #     and in closed loop on 200 validation scenes (bench_mission, seeds 40000-, predicted_map and touch_predicted_map).
@@ -55,7 +61,7 @@ PICTURES=${PICTURES:-docs/taskmap}
 echo "== training $RUNS/taskmap-model" >&2
 "$VTGRASP" taskmap train --out "$RUNS/taskmap-model" --seed-ranges "$SEED_RANGES" --val-scenes 100 --val-seed 200000 \
   --epochs "$EPOCHS" --max-minutes "$MAX_MINUTES" --threads "$THREADS" --train-seed 0 --widths "$WIDTHS" \
-  --dilations "$DILATIONS" --zoom "$ZOOM" --relief "$RELIEF"
+  --dilations "$DILATIONS" --zoom "$ZOOM" --relief "$RELIEF" --height
 
 echo "== exporting $OUT" >&2
 mkdir -p "$(dirname "$OUT")" "$RUNS/taskmap-eval"

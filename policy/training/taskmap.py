@@ -144,8 +144,10 @@ class TaskMapTrainConfig:
     threads: int = 2
     rgb: bool = False
     # the height above the table as a third input channel (policy.taskmap.table_height): a rim, neck or lid is where an
-    # object's top is, whatever the shape and wherever the tilted camera sees it
-    height: bool = False
+    # object's top is, whatever the shape and wherever the tilted camera sees it. Chosen on validation scenes (per pixel
+    # mean AUC 0.872 -> 0.938, held-out families' object IoU 0.75 -> 0.94; closed loop the same within noise over 400
+    # scenes: docs/benchmarks.md, "The height channel")
+    height: bool = True
     net: TaskMapNetConfig = field(default_factory=TaskMapNetConfig)
     normalisation: Mapping[str, Any] = field(default_factory=lambda: dict(DEFAULT_NORMALISATION))
 

@@ -203,7 +203,8 @@ def test_the_shipped_model_opens_and_says_how_it_was_made() -> None:
     meta = read_taskmap_metadata(path)
     assert path.stat().st_size < 2_000_000
     assert meta["tasks"] == list(TASKS) and len(meta["training"]["data_sha256"]) == 64
-    assert meta["input"]["channels"] == ["depth", "valid"]  # depth only: any depth camera feeds it
+    # depth only (any depth camera feeds it), with the height above the table fit to it with the camera intrinsics
+    assert meta["input"]["channels"] == ["depth", "valid", "height"]
     aug = meta["training"]["augmentation"]  # trained with the shape augmentation (models/README.md)
     assert aug["zoom_range"][0] < 1.0 < aug["zoom_range"][1] and aug["relief_range"][0] < 1.0 < aug["relief_range"][1]
     test = meta["metrics"]["test"]
