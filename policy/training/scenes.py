@@ -172,10 +172,18 @@ def iou(y: NDArray[np.bool_], p: NDArray[np.bool_]) -> float:
     return 1.0 if union == 0 else float(np.count_nonzero(y & p)) / union
 
 
+def task_iou(y: NDArray[np.bool_], p: NDArray[np.bool_]) -> float | None:
+    """A task's IoU, or None when the truth has no compatible pixel. Then the IoU only says whether the source claimed
+    any pixel at all (1.0 or 0.0), as the AUC is undefined without both classes; ``predicted_fraction`` tells how much
+    it claimed (scenes of the held-out families have no ``open`` part)."""
+    return None if not y.any() else iou(y, p)
+
+
 def evaluate_source(source: Any, scenes: Sequence[RenderedScene] | Iterator[RenderedScene], *,
                     timing_frames: int = 20) -> dict[str, Any]:
     """Per task AUC and IoU (prediction and truth thresholded at 0.5) on the ground truth's object pixels, pooled over the
-    scenes; ``mean_auc`` over the tasks with both classes present; ``ms_median``: one frame through the source (input
+    scenes; ``mean_auc`` over the tasks with both classes present, ``min_iou`` over those with a compatible pixel
+    (``task_iou``); ``ms_median``: one frame through the source (input
     preparation, onnxruntime, one task map resized to the frame), median over ``timing_frames`` frames, cache cleared;
     ``cpu_ms_median`` the same in CPU time of the calling thread (onnxruntime with one thread runs on it), which a loaded
     machine does not inflate."""
@@ -212,14 +220,17 @@ def evaluate_source(source: Any, scenes: Sequence[RenderedScene] | Iterator[Rend
         y = np.concatenate(ys[t])
         p = np.concatenate(ps[t])
         auc = roc_auc(y.astype(np.int64), p.astype(np.float64))
-        per[t] = {"auc": None if np.isnan(auc) else round(auc, 4), "iou": round(iou(y, p >= IOU_THRESHOLD), 4),
-                  "positive_fraction": round(float(y.mean()), 4), "pixels": int(y.size)}
+        ti = task_iou(y, p >= IOU_THRESHOLD)
+        per[t] = {"auc": None if np.isnan(auc) else round(auc, 4), "iou": None if ti is None else round(ti, 4),
+                  "positive_fraction": round(float(y.mean()), 4),
+                  "predicted_fraction": round(float(np.mean(p >= IOU_THRESHOLD)), 4), "pixels": int(y.size)}
     aucs = [v["auc"] for v in per.values() if v["auc"] is not None]
+    ious = [v["iou"] for v in per.values() if v["iou"] is not None]
     oy, op = np.concatenate(obj_y), np.concatenate(obj_p)
     ms = [1e3 * x for x in times]
     return {
         "scenes": n, "tasks": per, "mean_auc": round(float(np.mean(aucs)), 4) if aucs else None,
-        "min_iou": round(min(v["iou"] for v in per.values()), 4),
+        "min_iou": round(min(ious), 4) if ious else None,
         "object_iou": round(iou(oy, op >= IOU_THRESHOLD), 4),
         "object_auc": round(float(roc_auc(oy.astype(np.int64), op.astype(np.float64))), 4),
         "ms_median": round(statistics.median(ms), 3), "ms_p90": round(float(np.percentile(ms, 90)), 3),
@@ -238,5 +249,6 @@ __all__ = [
     "build_data",
     "evaluate_source",
     "iou",
+    "task_iou",
     "render_scenes",
 ]

@@ -13,7 +13,8 @@ trains (torch) and writes RUN/weights.pt + RUN/checkpoint.json. Validation scene
 stores those metrics in the metadata. ``evaluate`` renders fresh scenes (``--split test``: held-out shapes of the training
 families and every shape of the held-out families; ``--families`` narrows the families, e.g. ``bowl,composite`` for the
 held-out families alone) and prints one JSON object: ``scenes``, per task ``auc`` and ``iou`` (``tasks.<task>`` and
-``<task>_auc`` / ``<task>_iou``), ``mean_auc``, ``min_iou``, ``ms_median`` (one 640x480 frame through onnxruntime on
+``<task>_auc`` / ``<task>_iou``; both null where the scenes hold no compatible pixel, ``predicted_fraction`` says
+what the model claimed there), ``mean_auc``, ``min_iou``, ``ms_median`` (one 640x480 frame through onnxruntime on
 ``--threads`` threads: input preparation, inference, one map resized to the frame). ``--pictures DIR`` writes predicted
 and true maps over the image of the first scenes (PNG). Evaluation needs the sim extra, not torch.
 

@@ -42,7 +42,9 @@ def test_train_export_evaluate(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert ev["scenes"] == 2 and set(ev["tasks"]) == set(TASKS) and ev["threads"] == 1
     for t in TASKS:
         assert ev["tasks"][t]["auc"] is None or 0.0 <= ev["tasks"][t]["auc"] <= 1.0
-        assert 0.0 <= ev[f"{t}_iou"] <= 1.0
+        # an IoU wherever the scenes hold a compatible pixel, none where they hold none
+        assert (ev[f"{t}_iou"] is None) == (ev["tasks"][t]["positive_fraction"] == 0.0)
+        assert ev[f"{t}_iou"] is None or 0.0 <= ev[f"{t}_iou"] <= 1.0
     assert ev["ms_median"] > 0 and "mean_auc" in ev
     assert [Path(p).name for p in ev["pictures"]] == ["scene-300000.png"] and (pics / "scene-300000.png").stat().st_size > 1000
 
