@@ -58,18 +58,28 @@ class PinchGeometry:
         ``per_axis`` points along each box edge. Used to find what a closed hand touches (the pinch planner's task
         footprint): at most counts the distal pad is tilted, so it reaches well above and below its centre."""
         w = np.asarray(width_m, dtype=np.float64)
+        profile, is_a = self.points_profile(per_axis=per_axis, distal_only=distal_only)
+        # linear in the corners, so interpolating the points between profile samples is interpolating the corners
+        return self.interpolate_profile(w, profile).reshape(*w.shape, -1, 3), is_a
+
+    def points_profile(self, *, per_axis: int = 4, distal_only: bool = False
+                       ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """:meth:`finger_points_at`'s points at every profile sample, ``(M, P, 3)``, and ``(P,)`` True for finger A's."""
         key = (int(per_axis), distal_only)
         if key not in self._points_profile:
             self._points_profile[key] = self._profile_points(*key)
-        profile, is_a = self._points_profile[key]  # (M, P, 3) at every profile sample
-        # linear in the corners, so interpolating the points between profile samples is interpolating the corners
+        return self._points_profile[key]
+
+    def interpolate_profile(self, width_m: NDArray[np.float64] | float, profile: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``profile`` (M, ...: a value per profile sample) linearly interpolated at the count where the pads touch an object
+        of each width: (n, ...) for the n widths. Element by element the same arithmetic whatever the trailing layout, so a
+        caller may interpolate only the part (or the arrangement) of the points it needs."""
         xp = self.widths_m[::-1]  # increasing
-        wc = np.clip(w, xp[0], xp[-1]).reshape(-1)
+        wc = np.clip(np.asarray(width_m, dtype=np.float64), xp[0], xp[-1]).reshape(-1)
         j = np.clip(np.searchsorted(xp, wc, side="right") - 1, 0, len(xp) - 2)
-        f = ((wc - xp[j]) / np.maximum(xp[j + 1] - xp[j], 1e-12))[:, None, None]
+        f = ((wc - xp[j]) / np.maximum(xp[j + 1] - xp[j], 1e-12)).reshape(-1, *([1] * (profile.ndim - 1)))
         rev = profile[::-1]
-        pts = (1.0 - f) * rev[j] + f * rev[j + 1]
-        return pts.reshape(*w.shape, -1, 3), is_a
+        return np.asarray((1.0 - f) * rev[j] + f * rev[j + 1])
 
     def _profile_points(self, per_axis: int, distal_only: bool) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         boxes = self._sweep_boxes(distal_only)

@@ -170,6 +170,7 @@ class PinchPlanner(AntipodalPlanner):
 
     def __init__(self, config: PinchPlannerConfig | None = None) -> None:
         super().__init__(config if config is not None else PinchPlannerConfig())
+        self._pad_cache: dict[int, tuple[list[NDArray[np.float64]], NDArray[np.float64]]] = {}  # see _pad_profiles
 
     def __repr__(self) -> str:
         return f"PinchPlanner(max_width={self.max_width_m:.3f} m, mu={self.config.friction_coefficient})"
@@ -444,41 +445,62 @@ class PinchPlanner(AntipodalPlanner):
             return met
         # 5 points along each edge of the distal box: 1 cm apart along the 4 cm pad, so a 6 mm lid or a rim is not missed
         per_axis = 5  # 125 points per pad
-        pts = self.geometry.finger_points_at(width, per_axis=per_axis, distal_only=True)[0]  # (m, P, 3) wrist frame
-        finger = self.geometry.finger_of_points(per_axis=per_axis, distal_only=True)
-        inward = np.where(finger == 0, -1.0, 1.0)  # A closes along -x, B and C along +x (wrist x: from B/C toward A)
-        # each point's sweep runs along wrist x: from footprint_margin_m in, by t (0, 1/2, 1) times half the width in
-        px0 = pts[..., 0] + cfg.footprint_margin_m * inward[None, :]  # (m, P) wrist frame, one coordinate at a time
-        py, pz = pts[..., 1], pts[..., 2]
-        dx = inward[None, :] * (0.5 * width)[:, None]
-        # per pad, (m, 3, Q): the points of finger k's distal box, pad by pad
-        q = per_axis ** 3
-        if np.bincount(finger, minlength=3).tolist() != [q, q, q]:
-            raise ConfigError("pad_check", "needs one distal collision box per finger in the gripper's URDF",
-                              hint="set pad_check: off for a gripper description with another finger layout")
-        by_pad = np.argsort(finger, kind="stable")
-        px0, py, pz, dx = (a[:, by_pad].reshape(m, 3, q) for a in (px0, py, pz, np.broadcast_to(dx, px0.shape)))
-        # every third point of a pad first (spread over it: one in three of the points inside is among them), the others
-        # only for the pads those left short of pad_min_points; the two counts added are the count over all the points
-        groups = (np.arange(0, q, 3), np.setdiff1d(np.arange(q), np.arange(0, q, 3)))
+        groups, inward = self._pad_profiles(per_axis)
+        # each point's sweep runs along wrist x: from footprint_margin_m in, by t (0, 1/2, 1) times half the width in.
+        # Every third point of a pad first (spread over it: one in three of the points inside is among them), the others
+        # only for the pads those left short of pad_min_points; the two counts added are the count over all the points.
+        # Per group, each wrist-frame coordinate as (m * 3, points of the group): row 3 i + k is grasp i's pad k, so the
+        # loop below takes whole rows (a fancy index over three axes per sweep step costs more than the arithmetic)
+        by_group = []
+        for prof in groups:  # (M, 3 coordinates, 3 pads, points)
+            xyz = self.geometry.interpolate_profile(width, prof)  # (m, 3 coordinates, 3 pads, points)
+            px = xyz[:, 0] + cfg.footprint_margin_m * inward[None, :, None]
+            by_group.append([px.reshape(3 * m, -1), xyz[:, 1].reshape(3 * m, -1), xyz[:, 2].reshape(3 * m, -1)])
+        # a pad's sweep is the same for all its points: one value per (grasp, pad), rows grasp-major as above
+        dx_pad = (inward[None, :] * (0.5 * width)[:, None]).reshape(-1)
+        M, oc = self._wrist_in_camera(frame, T)
         rows = np.arange(m)
         for t in (0.0, 0.5, 1.0):  # most pads meet the object where they touch: sweep further only the grasps that have not
             r, k = np.nonzero(~met[rows])  # the (grasp, pad) pairs still open
             r = rows[r]
             counts = np.zeros(len(r), dtype=np.int64)
-            for g, group in enumerate(groups):
+            for g, (gx, gy, gz) in enumerate(by_group):
                 todo = np.arange(len(r)) if g == 0 else np.flatnonzero(counts < cfg.pad_min_points)
                 if len(todo) == 0:
                     break
-                rr, kk = r[todo], k[todo]
-                sel = (rr[:, None], kk[:, None], group[None, :])
-                world, cam = self._wrist_to_world_and_camera(frame, T[rr], px0[sel] + t * dx[sel], py[sel], pz[sel])
+                rr = r[todo]
+                row = 3 * rr + k[todo]
+                px = np.take(gx, row, axis=0)
+                px += t * dx_pad[row][:, None]
+                world, cam = self._to_world_and_camera(T[rr], M[rr], oc[rr], px, np.take(gy, row, axis=0),
+                                                       np.take(gz, row, axis=0))
                 counts[todo] += self._inside_xyz(scene, frame, *world, *cam).sum(axis=1)
             met[r, k] = counts >= cfg.pad_min_points
             rows = rows[~met[rows].all(axis=1)]
             if len(rows) == 0:
                 break
         return met
+
+    def _pad_profiles(self, per_axis: int) -> tuple[list[NDArray[np.float64]], NDArray[np.float64]]:
+        """The distal pads' points at every profile sample, arranged for :meth:`pads_meet`: per group of points (every
+        third one, then the others) an (M, 3 coordinates, 3 pads A B C, points) array; and each pad's closing direction
+        along wrist x (A closes along -x, B and C along +x: wrist x points from B/C toward A). Built once per planner."""
+        cached = self._pad_cache.get(per_axis)
+        if cached is not None:
+            return cached
+        profile, _ = self.geometry.points_profile(per_axis=per_axis, distal_only=True)  # (M, P, 3)
+        finger = self.geometry.finger_of_points(per_axis=per_axis, distal_only=True)
+        q = per_axis ** 3
+        if np.bincount(finger, minlength=3).tolist() != [q, q, q]:
+            raise ConfigError("pad_check", "needs one distal collision box per finger in the gripper's URDF",
+                              hint="set pad_check: off for a gripper description with another finger layout")
+        by_pad = np.argsort(finger, kind="stable").reshape(3, q)  # pad k's points
+        first = np.arange(0, q, 3)
+        groups = [np.ascontiguousarray(profile[:, by_pad[:, g]].transpose(0, 3, 1, 2))
+                  for g in (first, np.setdiff1d(np.arange(q), first))]
+        out = (groups, np.where(finger[by_pad[:, 0]] == 0, -1.0, 1.0))
+        self._pad_cache[per_axis] = out
+        return out
 
     def _check_pads(self, scene: SceneModel, frame: DepthFrame, pool: Arrays, idx: NDArray[np.int64],
                     free: NDArray[np.bool_]) -> None:
@@ -503,9 +525,20 @@ class PinchPlanner(AntipodalPlanner):
                                    ) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
         """Points given in each grasp's wrist frame, (m, P) per coordinate, in the world and camera frames: ([x, y, z],
         [x, y, z]), (m, P) each (one coordinate at a time: numpy's inner loops over a last axis of 3 are slow)."""
+        return PinchPlanner._to_world_and_camera(T, *PinchPlanner._wrist_in_camera(frame, T), px, py, pz)
+
+    @staticmethod
+    def _wrist_in_camera(frame: DepthFrame, T: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Each grasp's wrist frame in the camera frame: rotations (m, 3, 3) and origins (m, 3)."""
         T_cw = invert(np.asarray(frame.T_world_camera, dtype=np.float64))
-        M = np.matmul(T_cw[:3, :3], T[:, :3, :3])  # (m, 3, 3) wrist -> camera
-        oc = T[:, :3, 3] @ T_cw[:3, :3].T + T_cw[:3, 3]
+        return np.matmul(T_cw[:3, :3], T[:, :3, :3]), T[:, :3, 3] @ T_cw[:3, :3].T + T_cw[:3, 3]
+
+    @staticmethod
+    def _to_world_and_camera(T: NDArray[np.float64], M: NDArray[np.float64], oc: NDArray[np.float64], px: NDArray[np.float64],
+                             py: NDArray[np.float64], pz: NDArray[np.float64]
+                             ) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
+        """:meth:`_wrist_to_world_and_camera` given the wrists in the camera frame (:meth:`_wrist_in_camera`), which a
+        caller transforming many batches of the same grasps computes once."""
         world = [T[:, i:i + 1, 0] * px + T[:, i:i + 1, 1] * py + T[:, i:i + 1, 2] * pz + T[:, i:i + 1, 3] for i in range(3)]
         cam = [M[:, i:i + 1, 0] * px + M[:, i:i + 1, 1] * py + M[:, i:i + 1, 2] * pz + oc[:, i:i + 1] for i in range(3)]
         return world, cam

@@ -87,3 +87,16 @@ def test_finger_of_points_names_each_finger_and_b_and_c_straddle_the_centre_line
     distal = [b for b, link in enumerate(geo.sweep_box_links) if link.endswith("_link_3")]
     got = geo.finger_points_at(w, per_axis=2, distal_only=True)[0].reshape(len(distal), 8, 3)
     assert np.allclose(got, corners[distal], atol=1e-12)  # per_axis 2: exactly the corners
+
+
+def test_interpolating_a_rearranged_profile_gives_the_same_points_rearranged(geo):
+    # the pad check interpolates the pads' points coordinate-major and pad by pad: every value must be the one
+    # finger_points_at gives, bit for bit, or the planner's choices would change with the layout
+    w = np.array([0.013, 0.05, geo.widths_m[7], 0.3])  # between samples, on one, beyond the widest (clipped)
+    pts, _ = geo.finger_points_at(w, per_axis=5, distal_only=True)  # (4, P, 3)
+    profile, _ = geo.points_profile(per_axis=5, distal_only=True)  # (M, P, 3)
+    order = np.random.default_rng(0).permutation(profile.shape[1])
+    got = geo.interpolate_profile(w, np.ascontiguousarray(profile[:, order].transpose(0, 2, 1)))  # (4, 3, P)
+    assert got.shape == (4, 3, profile.shape[1])
+    assert np.array_equal(got, pts[:, order].transpose(0, 2, 1))
+    assert np.array_equal(geo.interpolate_profile(0.05, profile)[0], pts[1])
